@@ -1,0 +1,145 @@
+"""The ``mvdhpe`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from . import __version__
+from .errors import MvdhpeError
+
+log = logging.getLogger("mvdhpe")
+
+
+def _cmd_info(args: argparse.Namespace) -> int:
+    from .io.datasets import describe
+
+    info = describe(args.path)
+    if args.json:
+        print(
+            json.dumps(
+                {
+                    "kind": info.kind,
+                    "path": str(info.path),
+                    "frames": info.frames,
+                    "cameras": [{"name": n, "type": t, "size": [w, h], "depth": d} for n, t, w, h, d in info.cameras],
+                    "gt_cameras": info.gt_cameras,
+                    "gt_poses": info.gt_poses,
+                    "persons": info.persons,
+                },
+                indent=2,
+            )
+        )
+        return 0
+    types = ", ".join(f"{n} {t}" for t, n in sorted(info.camera_types().items()))
+    print(f"{info.path}  ({info.kind})")
+    print(f"  cameras: {len(info.cameras)} ({types})")
+    print(f"  frames:  {info.frames}")
+    print(
+        f"  ground truth: cameras {'yes' if info.gt_cameras else 'no'}, "
+        f"3D poses {'yes' if info.gt_poses else 'no'}" + (f" ({info.persons} persons)" if info.persons else "")
+    )
+    for note in info.notes:
+        print(f"  {note}")
+    by_type: dict[str, list] = {}
+    for cam in info.cameras:
+        by_type.setdefault(cam[1], []).append(cam)
+    for kind, cams in sorted(by_type.items()):
+        if len(cams) > 40:
+            print(f"  {kind}: {len(cams)} cameras (not listed)")
+            continue
+        print(f"  {kind}:")
+        for name, _, w, h, depth in cams:
+            print(f"    {name:12s} {w}x{h}" + ("  + depth" if depth else ""))
+    return 0
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from .evaluation import evaluate_cameras, evaluate_poses
+    from .io.datasets import load_reference
+
+    pred_cams, pred_poses = load_reference(args.pred)
+    gt_cams, gt_poses = load_reference(args.gt)
+    out: dict = {}
+    if pred_cams and gt_cams:
+        out.update(evaluate_cameras(pred_cams, gt_cams, args.reference).summary())
+    if pred_poses is not None and gt_poses is not None:
+        actors = [int(a) for a in args.actors.split(",")] if args.actors else None
+        out.update(evaluate_poses(pred_poses, gt_poses, actors, args.alpha).summary())
+    if not out:
+        raise MvdhpeError(f"nothing to compare: {args.pred} and {args.gt} share neither cameras nor 3D poses")
+    if args.json:
+        print(json.dumps(out, indent=2))
+    else:
+        for key, value in out.items():
+            shown = ", ".join(f"{k}: {v:.1f}" for k, v in value.items()) if isinstance(value, dict) else value
+            print(f"{key:38s} {shown:.3f}" if isinstance(shown, float) else f"{key:38s} {shown}")
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from .demo import run_demo
+
+    res = run_demo(args.out, n_cameras=args.cameras, n_people=args.people, n_frames=args.frames, seed=args.seed)
+    m = res.metrics
+    print(f"mvdhpe demo: {res.persons} people walking, {res.cameras} RGBD cameras, {res.frames} frames")
+    print("  2D poses: true joints projected with 2 px noise and 5% drop-outs; cameras: the rig's own")
+    print(f"  {'PCP (13-joint protocol)':28s} {m['pcp.average']:6.1f} %")
+    print(f"  {'MPJPE':28s} {m['mpjpe_mm']:6.1f} mm")
+    for stage, seconds in res.timings.items():
+        print(f"  {'time ' + stage:28s} {seconds:6.2f} s")
+    print(f"  results: {Path(res.out_dir).resolve()}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="mvdhpe", description="Multi-person 3D poses from uncalibrated RGBD cameras.")
+    p.add_argument("--version", action="version", version=f"mvdhpe {__version__}")
+    p.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
+    p.add_argument("-q", "--quiet", action="store_true", help="log only errors")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    info = sub.add_parser("info", help="describe a session, Shelf, Panoptic or results folder")
+    info.add_argument("path")
+    info.add_argument("--json", action="store_true", help="print JSON")
+    info.set_defaults(func=_cmd_info)
+
+    ev = sub.add_parser("eval", help="score estimated cameras / 3D poses against ground truth")
+    ev.add_argument("pred", help="results folder, calibration .toml or poses .npz/.jsonl")
+    ev.add_argument("gt", help="dataset or session folder, or a file as for PRED")
+    ev.add_argument("--json", action="store_true", help="print JSON")
+    ev.add_argument("--actors", help="comma-separated true person ids to score (default: all)")
+    ev.add_argument("--alpha", type=float, default=0.5, help="PCP threshold as a fraction of part length")
+    ev.add_argument("--reference", help="reference camera name (default: the first true camera)")
+    ev.set_defaults(func=_cmd_eval)
+
+    demo = sub.add_parser("demo", help="run the pipeline on a built-in simulated scene")
+    demo.add_argument("--out", default="mvdhpe-demo", help="output folder (default: ./mvdhpe-demo)")
+    demo.add_argument("--cameras", type=int, default=4)
+    demo.add_argument("--people", type=int, default=3)
+    demo.add_argument("--frames", type=int, default=90)
+    demo.add_argument("--seed", type=int, default=0)
+    demo.set_defaults(func=_cmd_demo)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    level = logging.DEBUG if args.verbose else logging.ERROR if args.quiet else logging.WARNING
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return args.func(args)
+    except MvdhpeError as exc:
+        print(f"mvdhpe: error: {exc}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:  # output piped into a program that stopped reading
+        sys.stderr.close()
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

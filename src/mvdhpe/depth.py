@@ -1,0 +1,145 @@
+"""Depth images: back-projection, depth-to-colour registration and robust depth lookup.
+
+Depth images are float arrays in metres with 0 meaning "no reading" (session files store
+uint16 millimetres; see :func:`depth_from_mm`). Registration follows the appendix of the
+MVD-HPE paper: every depth pixel is back-projected with the depth intrinsics, moved into
+the colour camera by the depth-to-colour [R|t], and projected with the colour intrinsics.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .camera import Intrinsics, Pose
+from .errors import InputError
+
+MAX_SPLAT = 5  # largest footprint (colour pixels per side) one depth pixel may cover
+SPLAT_MARGIN = 0.35  # pixels added to each footprint's half-width so neighbours overlap
+
+
+def depth_from_mm(depth_mm: np.ndarray) -> np.ndarray:
+    """uint16 millimetres (H, W) -> float32 metres (H, W); 0 stays 0."""
+    arr = np.asarray(depth_mm)
+    if arr.dtype != np.uint16:
+        raise InputError(f"depth in millimetres must be uint16, got {arr.dtype}")
+    return arr.astype(np.float32) / 1000.0
+
+
+def depth_to_mm(depth_m: np.ndarray) -> np.ndarray:
+    """float metres (H, W) -> uint16 millimetres (H, W); invalid, negative or > 65.535 m -> 0."""
+    d = np.nan_to_num(np.asarray(depth_m, dtype=np.float64), nan=0.0)
+    mm = np.rint(d * 1000.0)
+    return np.where((mm > 0) & (mm <= 65535), mm, 0).astype(np.uint16)
+
+
+def _check_image(depth: np.ndarray, intr: Intrinsics, what: str) -> np.ndarray:
+    d = np.asarray(depth, dtype=np.float64)
+    if d.shape != (intr.height, intr.width):
+        raise InputError(f"{what} is {d.shape[::-1]} (w, h) but its intrinsics say {intr.size}")
+    return d
+
+
+def depth_to_points(
+    depth: np.ndarray, intr: Intrinsics, stride: int = 1, mask: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Back-project every valid pixel of a depth image.
+
+    Args:
+        depth: (H, W) metres, 0 or NaN = no reading.
+        intr: intrinsics of that image.
+        stride: keep every stride-th row and column.
+        mask: optional (H, W) bool, pixels to keep.
+    Returns:
+        points (N, 3) in the sensor frame and their pixels (N, 2) as (x, y).
+    """
+    d = _check_image(depth, intr, "depth image")
+    keep = np.isfinite(d) & (d > 0)
+    if mask is not None:
+        keep &= np.asarray(mask, dtype=bool)
+    if stride > 1:
+        sub = np.zeros_like(keep)
+        sub[::stride, ::stride] = True
+        keep &= sub
+    v, u = np.nonzero(keep)
+    pixels = np.stack([u, v], axis=-1).astype(np.float64)
+    return intr.backproject(pixels, d[v, u]), pixels
+
+
+def _footprint(centre: np.ndarray, half: np.ndarray, limit: int) -> tuple[np.ndarray, np.ndarray]:
+    """Integer pixel range [lo, hi] covered by a splat of half-width ``half`` around ``centre``."""
+    nearest = np.rint(centre)
+    lo = np.minimum(np.ceil(centre - half), nearest)
+    hi = np.maximum(np.floor(centre + half), nearest)
+    hi = np.minimum(hi, lo + limit - 1)
+    return lo.astype(np.int64), hi.astype(np.int64)
+
+
+def register_depth_to_color(
+    depth: np.ndarray,
+    depth_intr: Intrinsics,
+    depth_to_color: Pose,
+    color_intr: Intrinsics,
+    splat: bool = True,
+) -> np.ndarray:
+    """Map a depth image into the colour image's pixel grid (z-buffered).
+
+    Where several depth pixels land on one colour pixel the nearest (smallest z) wins;
+    colour pixels that no depth pixel reaches are 0. With ``splat`` each depth pixel fills
+    the colour pixels its own footprint covers (about ``f_c / f_d`` pixels wide), so a
+    colour image of higher resolution than the depth image has no pin holes; with
+    ``splat=False`` every depth pixel fills only its nearest colour pixel, as in the paper.
+
+    Args:
+        depth: (Hd, Wd) metres, 0 = no reading.
+        depth_intr, color_intr: intrinsics of the two sensors.
+        depth_to_color: transform from depth-sensor frame to colour-camera frame.
+    Returns:
+        (Hc, Wc) float32 z-depth in metres in the colour camera's frame.
+    """
+    pts_d, _ = depth_to_points(depth, depth_intr)
+    pts_c = depth_to_color.apply(pts_d)
+    uv = color_intr.project(pts_c)
+    out = np.full(color_intr.height * color_intr.width, np.inf)
+    ok = np.all(np.isfinite(uv), axis=1)
+    uv, z, zd = uv[ok], pts_c[ok, 2], pts_d[ok, 2]
+    if splat:
+        ratio = color_intr.K[[0, 1], [0, 1]] / depth_intr.K[[0, 1], [0, 1]]
+        half = 0.5 * ratio[None, :] * (zd / z)[:, None] + SPLAT_MARGIN
+    else:
+        half = np.zeros_like(uv)
+    lo, hi = _footprint(uv, half, MAX_SPLAT)
+    for dy in range(MAX_SPLAT):
+        for dx in range(MAX_SPLAT):
+            x, y = lo[:, 0] + dx, lo[:, 1] + dy
+            sel = (x <= hi[:, 0]) & (y <= hi[:, 1])
+            sel &= (x >= 0) & (y >= 0) & (x < color_intr.width) & (y < color_intr.height)
+            if np.any(sel):
+                np.minimum.at(out, y[sel] * color_intr.width + x[sel], z[sel])
+    out[~np.isfinite(out)] = 0.0
+    return out.reshape(color_intr.height, color_intr.width).astype(np.float32)
+
+
+def depth_at(depth: np.ndarray, pixels: np.ndarray, radius: int = 2) -> np.ndarray:
+    """Robust depth at (..., 2) pixel positions -> (...) metres.
+
+    The median of the valid (non-zero, finite) readings in the (2r+1) x (2r+1) window
+    around the nearest pixel; NaN where the window holds none or lies outside the image.
+    """
+    d = np.asarray(depth, dtype=np.float64)
+    px = np.asarray(pixels, dtype=np.float64)
+    if d.ndim != 2 or px.shape[-1:] != (2,):
+        raise InputError(f"need depth (H, W) and pixels (..., 2), got {d.shape} and {px.shape}")
+    flat = px.reshape(-1, 2)
+    finite = np.all(np.isfinite(flat), axis=1)
+    centre = np.where(finite[:, None], np.rint(flat), -(10**6)).astype(np.int64)
+    offs = np.arange(-radius, radius + 1)
+    xs = centre[:, 0, None, None] + offs[None, None, :]
+    ys = centre[:, 1, None, None] + offs[None, :, None]
+    inside = (xs >= 0) & (ys >= 0) & (xs < d.shape[1]) & (ys < d.shape[0])
+    vals = d[np.clip(ys, 0, d.shape[0] - 1), np.clip(xs, 0, d.shape[1] - 1)]
+    vals = np.where(inside & np.isfinite(vals) & (vals > 0), vals, np.nan).reshape(len(flat), -1)
+    out = np.full(len(flat), np.nan)
+    has = np.any(np.isfinite(vals), axis=1)
+    if np.any(has):
+        out[has] = np.nanmedian(vals[has], axis=1)
+    return out.reshape(px.shape[:-1])

@@ -1,0 +1,19 @@
+"""Exception types raised for problems a user can fix (bad files, bad arguments)."""
+
+from __future__ import annotations
+
+
+class MvdhpeError(Exception):
+    """Base class of every error the package raises on purpose; the CLI prints its message."""
+
+
+class InputError(MvdhpeError, ValueError):
+    """An argument or array has the wrong shape, type or value."""
+
+
+class DataError(MvdhpeError):
+    """A file or folder is missing, unreadable or not in the expected format."""
+
+
+class CalibrationError(MvdhpeError):
+    """Cameras cannot be related (no shared view, degenerate geometry)."""

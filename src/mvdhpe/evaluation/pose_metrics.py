@@ -1,0 +1,150 @@
+"""PCP and MPJPE of estimated 3D poses.
+
+Protocol, as computed here:
+
+- Joint sets: ground truth in SHELF15 is scored with the ten Shelf parts
+  (:data:`mvdhpe.skeleton.SHELF_PCP`), estimates converted to SHELF15 first; any other
+  ground truth is converted to COCO-17 and scored with the paper's 13-joint protocol
+  (:data:`mvdhpe.skeleton.COCO13_PCP`: eight limbs, head, torso).
+- Matching: in every ground-truth frame, estimated and true persons are paired one to
+  one by the Hungarian algorithm on MPJPE (over joints finite in both). A true person
+  left without a partner scores 0 on every part in that frame; extra estimates are not
+  penalised. Estimates of frames without ground truth are ignored.
+- PCP: a part is correct when the mean of its two endpoint errors is at most
+  ``alpha`` (0.5) times the true part length. Parts whose true endpoints are missing are
+  not scored. Per-actor PCP is over that actor's scored parts in all frames; the average
+  is the mean over actors.
+- MPJPE (mm): the mean joint error over matched persons, all finite joint pairs of the
+  scored joint set (SHELF15: 15 joints; COCO: the 13 paper joints).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from ..poses import Poses3D
+from ..skeleton import COCO13_INDICES, COCO13_PCP, SHELF_PCP, PCPProtocol
+
+_NO_OVERLAP = 1e9
+
+
+def _nanmean(x: np.ndarray, axis=None) -> np.ndarray:
+    """Mean of the finite entries; NaN (without a warning) where there are none."""
+    finite = np.isfinite(x)
+    total = np.where(finite, x, 0.0).sum(axis=axis)
+    count = finite.sum(axis=axis)
+    return np.where(count > 0, total / np.maximum(count, 1), np.nan)
+
+
+def per_joint_error(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(..., J, 3) and (..., J, 3) -> (..., J) distances (NaN where either is missing)."""
+    return np.linalg.norm(a - b, axis=-1)
+
+
+def match_persons(pred: np.ndarray, gt: np.ndarray) -> list[tuple[int, int]]:
+    """One-to-one pairing of true (Kg, J, 3) and estimated (Kp, J, 3) persons by MPJPE.
+
+    Returns (gt index, pred index) pairs; pairs without a shared finite joint are dropped.
+    """
+    if len(pred) == 0 or len(gt) == 0:
+        return []
+    err = per_joint_error(gt[:, None], pred[None, :])  # (Kg, Kp, J)
+    cost = _nanmean(err, axis=-1)
+    cost = np.where(np.isfinite(cost), cost, _NO_OVERLAP)
+    rows, cols = linear_sum_assignment(cost)
+    return [(int(r), int(c)) for r, c in zip(rows, cols, strict=True) if cost[r, c] < _NO_OVERLAP]
+
+
+def pcp_correct(pred: np.ndarray, gt: np.ndarray, protocol: PCPProtocol, alpha: float = 0.5) -> np.ndarray:
+    """Per-part correctness of (..., J, 3) estimates against (..., J, 3) truth -> (..., P).
+
+    1.0 correct, 0.0 wrong (also when the estimate is missing), NaN not scored.
+    """
+    pe, ge = protocol.endpoints(pred), protocol.endpoints(gt)  # (..., P, 2, 3)
+    length = np.linalg.norm(ge[..., 0, :] - ge[..., 1, :], axis=-1)
+    err = np.linalg.norm(pe - ge, axis=-1).mean(axis=-1)
+    with np.errstate(invalid="ignore"):
+        ok = (err <= alpha * length).astype(np.float64)
+    return np.where(np.isfinite(length), ok, np.nan)
+
+
+@dataclass(frozen=True)
+class PoseScores:
+    """Pose metrics; see the module docstring.
+
+    Attributes:
+        protocol: PCP protocol name.
+        pcp_per_actor: ``{actor id: PCP %}``.
+        pcp_per_part: ``{part name: PCP %}`` over all actors.
+        mpjpe_mm: mean joint error of matched persons.
+        gt_persons: true person instances scored; matched: how many got an estimate.
+    """
+
+    protocol: str
+    pcp_per_actor: dict[int, float]
+    pcp_per_part: dict[str, float]
+    mpjpe_mm: float
+    gt_persons: int
+    matched: int
+
+    @property
+    def pcp_average(self) -> float:
+        return float(np.mean(list(self.pcp_per_actor.values()))) if self.pcp_per_actor else float("nan")
+
+    def summary(self) -> dict:
+        return {
+            "pcp.protocol": self.protocol,
+            "pcp.average": self.pcp_average,
+            "pcp.per_actor": {str(k): v for k, v in self.pcp_per_actor.items()},
+            "pcp.per_part": self.pcp_per_part,
+            "mpjpe_mm": self.mpjpe_mm,
+            "persons.gt": self.gt_persons,
+            "persons.matched": self.matched,
+        }
+
+
+def _prepare(pred: Poses3D, gt: Poses3D) -> tuple[Poses3D, Poses3D, PCPProtocol, tuple[int, ...]]:
+    if gt.skeleton == "shelf15":
+        return pred.to_skeleton("shelf15"), gt, SHELF_PCP, tuple(range(15))
+    return pred.to_skeleton("coco17"), gt.to_skeleton("coco17"), COCO13_PCP, COCO13_INDICES
+
+
+def evaluate_poses(pred: Poses3D, gt: Poses3D, actors: list[int] | None = None, alpha: float = 0.5) -> PoseScores:
+    """PCP per actor and MPJPE of ``pred`` against ``gt`` (see the module docstring).
+
+    Args:
+        actors: true person ids to score (default: all of them).
+    """
+    pred, gt, protocol, scored = _prepare(pred, gt)
+    joints = np.array(scored)
+    wanted = set(actors) if actors is not None else None
+    part_scores: dict[int, list[np.ndarray]] = {}
+    errors: list[np.ndarray] = []
+    n_gt = n_matched = 0
+    for frame in gt.frames:
+        g_ids, g_joints = gt.frame(frame)
+        keep = [i for i, pid in enumerate(g_ids) if wanted is None or pid in wanted]
+        g_ids, g_joints = g_ids[keep], g_joints[keep]
+        _, p_joints = pred.frame(frame)
+        pairs = dict(match_persons(p_joints[:, joints], g_joints[:, joints]))
+        for gi, pid in enumerate(g_ids):
+            n_gt += 1
+            if gi in pairs:
+                n_matched += 1
+                est = p_joints[pairs[gi]]
+                errors.append(per_joint_error(est[joints], g_joints[gi][joints]))
+            else:
+                est = np.full_like(g_joints[gi], np.nan)
+            part_scores.setdefault(int(pid), []).append(pcp_correct(est, g_joints[gi], protocol, alpha))
+    per_actor = {pid: 100.0 * float(_nanmean(np.stack(s))) for pid, s in sorted(part_scores.items())}
+    all_parts = np.concatenate([np.stack(s) for s in part_scores.values()]) if part_scores else None
+    per_part = {
+        name: 100.0 * float(_nanmean(all_parts[:, p])) if all_parts is not None else float("nan")
+        for p, name in enumerate(protocol.part_names)
+    }
+    err = np.concatenate(errors) if errors else np.zeros(0)
+    mpjpe = 1000.0 * float(_nanmean(err))
+    return PoseScores(protocol.name, per_actor, per_part, mpjpe, n_gt, n_matched)

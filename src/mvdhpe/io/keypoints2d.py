@@ -1,0 +1,246 @@
+"""2D person detections per view and frame, and the COCO / OpenPose JSON files that hold them.
+
+- COCO keypoint JSON (what mmpose, detectron2, RTMPose write): ``images`` and
+  ``annotations`` with ``keypoints`` as 17 x (x, y, v-or-score), ``bbox`` as (x, y, w, h) and
+  ``score``; optional ``keypoint_scores``. Our files add ``camera`` and ``frame`` to each
+  image entry; other files are mapped to (view, frame) through their ``file_name``.
+- OpenPose per-frame JSON: one ``*_<12 digits>_keypoints.json`` per frame with
+  ``people[].pose_keypoints_2d`` (BODY_25 or COCO-18 layout).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import DataError, InputError
+from ..skeleton import convert, joint_set
+from .atomic import write_text
+
+_FRAME_RE = re.compile(r"(\d+)(?!.*\d)")
+
+
+def boxes_from_keypoints(kps: np.ndarray, min_score: float = 0.0) -> np.ndarray:
+    """(N, J, 3) keypoints -> (N, 5) boxes x0, y0, x1, y1, mean score over confident joints."""
+    out = np.full((len(kps), 5), np.nan)
+    for n, person in enumerate(kps):
+        ok = np.isfinite(person[:, :2]).all(axis=1) & (person[:, 2] > min_score)
+        if ok.any():
+            out[n, :2] = person[ok, :2].min(axis=0)
+            out[n, 2:4] = person[ok, :2].max(axis=0)
+            out[n, 4] = person[ok, 2].mean()
+    return out
+
+
+@dataclass(frozen=True)
+class Detections2D:
+    """2D persons per (view, frame).
+
+    Attributes:
+        skeleton: joint set of the keypoints.
+        keypoints: ``{(view, frame): (N, J, 3)}`` pixel x, y and score in [0, 1].
+        boxes: ``{(view, frame): (N, 5)}`` x0, y0, x1, y1, score; derived from the
+            keypoints where a detector gave none.
+    """
+
+    skeleton: str
+    keypoints: dict[tuple[str, int], np.ndarray]
+    boxes: dict[tuple[str, int], np.ndarray] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        J = len(joint_set(self.skeleton))
+        for key, kp in self.keypoints.items():
+            if kp.ndim != 3 or kp.shape[1:] != (J, 3):
+                raise InputError(f"keypoints of {key} must be (N, {J}, 3), got {kp.shape}")
+            if key not in self.boxes:
+                self.boxes[key] = boxes_from_keypoints(kp)
+
+    @property
+    def views(self) -> list[str]:
+        return sorted({v for v, _ in self.keypoints})
+
+    @property
+    def frames(self) -> list[int]:
+        return sorted({f for _, f in self.keypoints})
+
+    def get(self, view: str, frame: int) -> np.ndarray:
+        """(N, J, 3) keypoints of one view and frame, (0, J, 3) when none."""
+        empty = np.zeros((0, len(joint_set(self.skeleton)), 3))
+        return self.keypoints.get((view, frame), empty)
+
+    def to_skeleton(self, skeleton: str) -> Detections2D:
+        """Convert keypoints to another joint set (confidence combined like positions)."""
+        if skeleton == self.skeleton:
+            return self
+        kps = {k: convert(v, self.skeleton, skeleton) for k, v in self.keypoints.items()}
+        for v in kps.values():
+            v[..., 2] = np.nan_to_num(v[..., 2], nan=0.0)
+        return Detections2D(skeleton, kps, dict(self.boxes))
+
+    def merged(self, other: Detections2D) -> Detections2D:
+        """Union of two detection sets of the same skeleton (other wins on a shared key)."""
+        if other.skeleton != self.skeleton:
+            other = other.to_skeleton(self.skeleton)
+        return Detections2D(self.skeleton, {**self.keypoints, **other.keypoints}, {**self.boxes, **other.boxes})
+
+
+def save_coco_keypoints(
+    path: str | Path, det: Detections2D, images: dict[tuple[str, int], tuple[str, int, int]] | None = None
+) -> Path:
+    """Write COCO keypoint JSON atomically.
+
+    Args:
+        det: detections (converted to COCO-17 when in another joint set).
+        images: optional ``{(view, frame): (file_name, width, height)}``.
+    """
+    det = det.to_skeleton("coco17")
+    out = {"images": [], "annotations": [], "categories": [_coco_category()]}
+    for image_id, key in enumerate(sorted(det.keypoints)):
+        view, frame = key
+        file_name, w, h = (images or {}).get(key, (f"{view}/{frame:06d}.jpg", 0, 0))
+        out["images"].append(
+            {"id": image_id, "file_name": file_name, "width": w, "height": h, "camera": view, "frame": frame}
+        )
+        for kp, box in zip(det.keypoints[key], det.boxes[key], strict=True):
+            out["annotations"].append(_coco_annotation(len(out["annotations"]), image_id, kp, box))
+    return write_text(path, json.dumps(out))
+
+
+def _coco_category() -> dict:
+    from ..skeleton import COCO17
+
+    return {"id": 1, "name": "person", "keypoints": list(COCO17), "skeleton": []}
+
+
+def _coco_annotation(ann_id: int, image_id: int, kp: np.ndarray, box: np.ndarray) -> dict:
+    ok = np.isfinite(kp[:, :2]).all(axis=1) & (kp[:, 2] > 0)
+    flat = np.where(ok[:, None], np.nan_to_num(kp[:, :2]), 0.0)
+    vis = np.where(ok, 2, 0)
+    x0, y0, x1, y1, score = (np.nan_to_num(box, nan=0.0)).tolist()
+    return {
+        "id": ann_id,
+        "image_id": image_id,
+        "category_id": 1,
+        "keypoints": np.column_stack([flat, vis]).reshape(-1).tolist(),
+        "keypoint_scores": np.where(ok, kp[:, 2], 0.0).tolist(),
+        "num_keypoints": int(ok.sum()),
+        "bbox": [x0, y0, x1 - x0, y1 - y0],
+        "area": float((x1 - x0) * (y1 - y0)),
+        "score": score,
+        "iscrowd": 0,
+    }
+
+
+def _image_key(img: dict, view: str | None) -> tuple[str, int]:
+    if "camera" in img and "frame" in img:
+        return str(img["camera"]), int(img["frame"])
+    name = Path(str(img.get("file_name", "")))
+    match = _FRAME_RE.search(name.stem)
+    frame = int(match.group(1)) if match else int(img["id"])
+    cam = view if view is not None else (name.parent.name if name.parent.name else "0")
+    if cam in ("color", "images"):
+        cam = name.parent.parent.name or "0"
+    return cam, frame
+
+
+def load_coco_keypoints(path: str | Path, view: str | None = None) -> Detections2D:
+    """Read COCO keypoint JSON (a dataset file, or a bare results list of annotations).
+
+    Args:
+        view: camera name for files that do not say it (bare results lists and files
+            whose image names carry no camera folder).
+    """
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise DataError(f"keypoint file not found: {path}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise DataError(f"{path} is not valid JSON: {exc}") from None
+    anns = doc if isinstance(doc, list) else doc.get("annotations", [])
+    images = {} if isinstance(doc, list) else {img["id"]: img for img in doc.get("images", [])}
+    kps: dict[tuple[str, int], list] = {}
+    boxes: dict[tuple[str, int], list] = {}
+    for ann in anns:
+        try:
+            img = images.get(ann["image_id"], {"id": ann["image_id"]})
+            key = _image_key(img, view)
+            kp, box = _parse_annotation(ann)
+        except (KeyError, ValueError, TypeError) as exc:
+            raise DataError(f"{path}: bad annotation {ann.get('id', '?')}: {exc}") from None
+        kps.setdefault(key, []).append(kp)
+        boxes.setdefault(key, []).append(box)
+    for img in images.values():
+        key = _image_key(img, view)
+        kps.setdefault(key, [])
+        boxes.setdefault(key, [])
+    return Detections2D(
+        "coco17",
+        {k: np.array(v).reshape(-1, 17, 3) for k, v in kps.items()},
+        {k: np.array(v).reshape(-1, 5) for k, v in boxes.items()},
+    )
+
+
+def _parse_annotation(ann: dict) -> tuple[np.ndarray, np.ndarray]:
+    raw = np.asarray(ann["keypoints"], dtype=np.float64)
+    if raw.size != 51:
+        raise ValueError(f"expected 17 keypoints (51 numbers), got {raw.size} numbers")
+    raw = raw.reshape(17, 3)
+    if "keypoint_scores" in ann:
+        score = np.asarray(ann["keypoint_scores"], dtype=np.float64)
+    elif np.all(np.isin(raw[:, 2], (0, 1, 2))):
+        score = (raw[:, 2] > 0).astype(float)  # COCO visibility flags
+    else:
+        score = raw[:, 2]
+    kp = np.column_stack([raw[:, :2], score])
+    kp[score <= 0, :2] = np.nan
+    kp[score <= 0, 2] = 0.0
+    box = np.full(5, np.nan)
+    if "bbox" in ann:
+        x, y, w, h = (float(v) for v in ann["bbox"])
+        box[:4] = (x, y, x + w, y + h)
+    box[4] = float(ann.get("score", np.nanmean(score) if np.any(score > 0) else 0.0))
+    if not np.isfinite(box[:4]).all():
+        box[:4] = boxes_from_keypoints(kp[None])[0, :4]
+    return kp, box
+
+
+def load_openpose_folder(folder: str | Path, view: str) -> Detections2D:
+    """Read OpenPose's per-frame JSON files (``*_<frame>_keypoints.json``) of one camera.
+
+    Returns BODY_25 or OpenPose COCO-18 detections, whichever layout the files hold.
+    """
+    folder = Path(folder)
+    files = sorted(folder.glob("*.json"))
+    if not files:
+        raise DataError(f"no OpenPose JSON files in {folder}")
+    kps: dict[tuple[str, int], np.ndarray] = {}
+    skeleton = None
+    for f in files:
+        match = re.search(r"(\d+)(?:_keypoints)?$", f.stem)
+        if not match:
+            raise DataError(f"{f.name}: no frame number in the file name")
+        try:
+            people = json.loads(f.read_text(encoding="utf-8")).get("people", [])
+            arr = np.array([p["pose_keypoints_2d"] for p in people], dtype=np.float64)
+        except (json.JSONDecodeError, KeyError, ValueError) as exc:
+            raise DataError(f"{f}: not an OpenPose keypoint file: {exc}") from None
+        n_values = arr.shape[1] if arr.ndim == 2 and len(arr) else None
+        if n_values is not None:
+            this = {75: "body25", 54: "openpose18"}.get(n_values)
+            if this is None or (skeleton is not None and this != skeleton):
+                raise DataError(f"{f}: {n_values} values per person; expected 75 (BODY_25) or 54 (COCO-18)")
+            skeleton = this
+        kps[(view, int(match.group(1)))] = arr
+    skeleton = skeleton or "body25"
+    J = len(joint_set(skeleton))
+    out = {}
+    for key, arr in kps.items():
+        kp = arr.reshape(-1, J, 3)
+        kp[kp[..., 2] <= 0, :2] = np.nan  # OpenPose writes (0, 0, 0) for a missing joint
+        out[key] = kp
+    return Detections2D(skeleton, out)

@@ -1,0 +1,275 @@
+"""The session folder: what N RGBD cameras recorded, and optionally the ground truth.
+
+Layout (all names fixed, frame numbers zero-padded to six digits)::
+
+    SESSION/
+      cameras.toml                 intrinsics of every camera (calibration layout, no extrinsics)
+      <camera>/color/000000.jpg    colour frames (.jpg or .png), 8-bit
+      <camera>/depth/000000.png    depth frames, uint16 millimetres, 0 = no reading
+      <camera>/keypoints2d.json    optional 2D detections (COCO keypoint JSON)
+      gt/calibration.toml          optional true extrinsics (read only by evaluation)
+      gt/poses3d.npz               optional true 3D poses (or poses3d.jsonl)
+
+``cameras.toml`` uses the tables of :mod:`mvdhpe.io.calibration` without ``rotation`` and
+``translation``; a ``[metadata]`` table may give ``fps``. A camera with ``depth_*`` keys
+must have a ``depth/`` folder; frame *i* of every camera was taken at the same time.
+``cameras.toml`` is written last, so an interrupted write never looks like a session.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..camera import Camera
+from ..depth import depth_from_mm, depth_to_mm
+from ..errors import DataError, InputError
+from ..poses import Poses3D, load_poses, save_poses
+from .atomic import write_bytes, write_text
+from .calibration import dumps_calibration, load_calibration, load_metadata, save_calibration
+from .keypoints2d import Detections2D, load_coco_keypoints, save_coco_keypoints
+
+log = logging.getLogger(__name__)
+
+CAMERAS_FILE = "cameras.toml"
+COLOR_SUFFIXES = (".jpg", ".jpeg", ".png")
+GT_CALIBRATION = Path("gt") / "calibration.toml"
+GT_POSES = (Path("gt") / "poses3d.npz", Path("gt") / "poses3d.jsonl")
+KEYPOINTS_FILE = "keypoints2d.json"
+
+
+def is_session(root: Path) -> bool:
+    return (root / CAMERAS_FILE).is_file()
+
+
+def _frame_files(folder: Path, suffixes: tuple[str, ...]) -> dict[int, Path]:
+    out = {}
+    for f in sorted(folder.iterdir()) if folder.is_dir() else []:
+        if f.suffix.lower() in suffixes and f.stem.isdigit():
+            out[int(f.stem)] = f
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class Session:
+    """An opened session folder (see the module docstring).
+
+    Attributes:
+        root: the folder.
+        cameras: cameras with intrinsics (identity extrinsics: unknown).
+        frames: synchronised frame numbers present for every camera.
+        fps: frame rate (30 when the folder does not say).
+    """
+
+    root: Path
+    cameras: tuple[Camera, ...]
+    frames: tuple[int, ...]
+    fps: float
+    color_files: dict[str, dict[int, Path]] = field(repr=False)
+    depth_files: dict[str, dict[int, Path]] = field(repr=False)
+
+    def camera(self, name: str) -> Camera:
+        for cam in self.cameras:
+            if cam.name == name:
+                return cam
+        raise InputError(f"no camera {name!r} in {self.root}; cameras: {[c.name for c in self.cameras]}")
+
+    def _file(self, files: dict[str, dict[int, Path]], view: str, frame: int, what: str) -> Path:
+        self.camera(view)
+        try:
+            return files[view][frame]
+        except KeyError:
+            raise DataError(f"{self.root}: camera {view!r} has no {what} frame {frame}") from None
+
+    def color_image(self, view: str, frame: int) -> np.ndarray:
+        """(H, W, 3) uint8 RGB colour frame."""
+        path = self._file(self.color_files, view, frame, "colour")
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if img is None:
+            raise DataError(f"cannot read colour image {path} (corrupt or not an image)")
+        cam = self.camera(view)
+        if img.shape[:2] != (cam.color.height, cam.color.width):
+            raise DataError(
+                f"{path} is {img.shape[1]}x{img.shape[0]} but {CAMERAS_FILE} says {cam.color.width}x{cam.color.height}"
+            )
+        return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+    def depth_image(self, view: str, frame: int) -> np.ndarray:
+        """(Hd, Wd) float32 depth in metres (0 = no reading) in the depth sensor's grid."""
+        cam = self.camera(view)
+        if cam.depth is None:
+            raise DataError(f"camera {view!r} has no depth sensor in {self.root / CAMERAS_FILE}")
+        path = self._file(self.depth_files, view, frame, "depth")
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise DataError(f"cannot read depth image {path} (corrupt or not a PNG)")
+        if img.dtype != np.uint16 or img.ndim != 2:
+            raise DataError(
+                f"{path} is {img.dtype} with shape {img.shape}; depth must be single-channel uint16 millimetres"
+            )
+        if img.shape != (cam.depth.height, cam.depth.width):
+            raise DataError(
+                f"{path} is {img.shape[1]}x{img.shape[0]} but {CAMERAS_FILE} says depth "
+                f"{cam.depth.width}x{cam.depth.height}"
+            )
+        return depth_from_mm(img)
+
+    @property
+    def gt_calibration_path(self) -> Path | None:
+        p = self.root / GT_CALIBRATION
+        return p if p.is_file() else None
+
+    @property
+    def gt_poses_path(self) -> Path | None:
+        return next((self.root / p for p in GT_POSES if (self.root / p).is_file()), None)
+
+    def load_gt_cameras(self) -> list[Camera] | None:
+        """True extrinsics (and intrinsics) if the session has them."""
+        return load_calibration(self.gt_calibration_path) if self.gt_calibration_path else None
+
+    def load_gt_poses(self) -> Poses3D | None:
+        return load_poses(self.gt_poses_path) if self.gt_poses_path else None
+
+    def load_keypoints(self) -> Detections2D | None:
+        """Precomputed 2D detections of every camera that has a ``keypoints2d.json``."""
+        out = None
+        for cam in self.cameras:
+            path = self.root / cam.name / KEYPOINTS_FILE
+            if path.is_file():
+                det = load_coco_keypoints(path, view=cam.name)
+                out = det if out is None else out.merged(det)
+        return out
+
+
+def _synchronise(root: Path, names: list[str], files: dict[str, dict[int, Path]], sync: str) -> tuple[int, ...]:
+    sets = {n: set(files[n]) for n in names}
+    common = set.intersection(*sets.values())
+    union = set.union(*sets.values())
+    if common == union:
+        return tuple(sorted(common))
+    gaps = {n: sorted(union - s)[:5] for n, s in sets.items() if union - s}
+    if sync != "common":
+        detail = "; ".join(f"{n} lacks {g}" for n, g in gaps.items())
+        raise DataError(
+            f"{root}: cameras do not have the same frames ({detail}); add the missing frames or open with sync='common'"
+        )
+    log.warning("%s: keeping the %d frames all cameras share (of %d)", root, len(common), len(union))
+    return tuple(sorted(common))
+
+
+def load_session(root: str | Path, sync: str = "strict") -> Session:
+    """Open a session folder and check its layout.
+
+    Args:
+        sync: "strict" (every camera must have the same frame numbers) or "common"
+            (keep the frames that every camera has).
+    """
+    root = Path(root)
+    if not (root / CAMERAS_FILE).is_file():
+        raise DataError(f"{root} is not a session folder: {CAMERAS_FILE} is missing")
+    cameras = load_calibration(root / CAMERAS_FILE, with_pose=False)
+    fps = float(load_metadata(root / CAMERAS_FILE).get("fps", 30.0))
+    names = [c.name for c in cameras]
+    strays = sorted(p.name for p in root.iterdir() if (p / "color").is_dir() and p.name not in names)
+    if strays:
+        raise DataError(f"{root}: camera folders {strays} are not in {CAMERAS_FILE} (it lists {names})")
+    color = {c.name: _frame_files(root / c.name / "color", COLOR_SUFFIXES) for c in cameras}
+    depth = {c.name: _frame_files(root / c.name / "depth", (".png",)) for c in cameras if c.depth is not None}
+    files = {**{f"{k}/color": v for k, v in color.items()}, **{f"{k}/depth": v for k, v in depth.items()}}
+    empty = [k for k, v in files.items() if not v]
+    if empty:
+        raise DataError(f"{root}: no frames in {', '.join(k + '/' for k in empty)} (expected files like 000000.png)")
+    frames = _synchronise(root, list(files), files, sync)
+    session = Session(root, tuple(cameras), frames, fps, color, depth)
+    _check_gt_cameras(session)
+    return session
+
+
+def _check_gt_cameras(session: Session) -> None:
+    gt = session.load_gt_cameras()
+    if gt is not None and sorted(c.name for c in gt) != sorted(c.name for c in session.cameras):
+        raise DataError(
+            f"{session.gt_calibration_path} has cameras {[c.name for c in gt]} "
+            f"but {CAMERAS_FILE} has {[c.name for c in session.cameras]}"
+        )
+
+
+class SessionWriter:
+    """Writes a session folder frame by frame; :meth:`finish` writes ``cameras.toml`` last.
+
+    Use as a context manager: the folder becomes a session only when the block ends
+    without an error. An existing session is never overwritten unless ``overwrite``.
+    """
+
+    def __init__(
+        self,
+        root: str | Path,
+        cameras: Sequence[Camera],
+        fps: float = 30.0,
+        color_format: str = ".jpg",
+        overwrite: bool = False,
+    ):
+        self.root = Path(root)
+        if (self.root / CAMERAS_FILE).exists() and not overwrite:
+            raise DataError(f"{self.root} already holds a session; pass overwrite=True to replace its files")
+        if color_format not in (".jpg", ".png"):
+            raise InputError(f"color_format must be '.jpg' or '.png', got {color_format!r}")
+        dumps_calibration(cameras, with_pose=False)  # validates names before anything is written
+        self.cameras = {c.name: c for c in cameras}
+        self.fps = float(fps)
+        self.color_format = color_format
+
+    def __enter__(self) -> SessionWriter:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.finish()
+
+    def write_frame(self, view: str, frame: int, color: np.ndarray, depth: np.ndarray | None = None) -> None:
+        """Write one camera's frame: colour (H, W, 3) uint8 RGB and depth (Hd, Wd) metres."""
+        cam = self.cameras.get(view)
+        if cam is None:
+            raise InputError(f"unknown camera {view!r}; cameras: {list(self.cameras)}")
+        color = np.asarray(color)
+        if color.dtype != np.uint8 or color.shape != (cam.color.height, cam.color.width, 3):
+            expected = (cam.color.height, cam.color.width, 3)
+            raise InputError(f"colour frame of {view} must be uint8 {expected}, got {color.dtype} {color.shape}")
+        ok, buf = cv2.imencode(self.color_format, cv2.cvtColor(color, cv2.COLOR_RGB2BGR))
+        write_bytes(self.root / view / "color" / f"{frame:06d}{self.color_format}", buf.tobytes())
+        if (depth is None) != (cam.depth is None):
+            raise InputError(f"camera {view} {'needs' if cam.depth is not None else 'has no'} depth frames")
+        if depth is not None:
+            if depth.shape != (cam.depth.height, cam.depth.width):
+                expected = (cam.depth.height, cam.depth.width)
+                raise InputError(f"depth frame of {view} must be {expected}, got {depth.shape}")
+            ok, buf = cv2.imencode(".png", depth_to_mm(depth))
+            write_bytes(self.root / view / "depth" / f"{frame:06d}.png", buf.tobytes())
+
+    def write_ground_truth(self, cameras: Sequence[Camera] | None = None, poses: Poses3D | None = None) -> None:
+        """Store true extrinsics and/or 3D poses under ``gt/``."""
+        if cameras is not None:
+            save_calibration(self.root / GT_CALIBRATION, cameras)
+        if poses is not None:
+            save_poses(self.root / GT_POSES[0], poses)
+
+    def write_keypoints(self, det: Detections2D) -> None:
+        """Store 2D detections per camera as ``<camera>/keypoints2d.json``."""
+        for view in det.views:
+            sub = Detections2D(
+                det.skeleton,
+                {k: v for k, v in det.keypoints.items() if k[0] == view},
+                {k: v for k, v in det.boxes.items() if k[0] == view},
+            )
+            save_coco_keypoints(self.root / view / KEYPOINTS_FILE, sub)
+
+    def finish(self) -> Path:
+        """Write ``cameras.toml``; returns the session folder."""
+        text = dumps_calibration(list(self.cameras.values()), {"fps": self.fps}, with_pose=False)
+        write_text(self.root / CAMERAS_FILE, text)
+        return self.root

@@ -1,0 +1,72 @@
+"""Linear (DLT) triangulation from any number of views with per-view weights.
+
+Reference: Hartley & Zisserman, Multiple View Geometry, 2nd ed., section 12.2.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from .camera import Camera
+from .errors import InputError
+
+
+def triangulate_dlt(projections: np.ndarray, points2d: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+    """Triangulate (..., V, 2) image points seen through (V, 3, 4) projection matrices.
+
+    Each view contributes two rows of the homogeneous system ``A X = 0``; every row is
+    normalised to unit length (for conditioning) and multiplied by the view's weight.
+    A view with weight 0 or a non-finite point is ignored.
+
+    Args:
+        projections: (V, 3, 4) or (..., V, 3, 4) matrices mapping world to the image
+            coordinates of ``points2d`` (pixels with ``K[R|t]``, or normalised with ``[R|t]``).
+        points2d: (..., V, 2).
+        weights: (..., V) non-negative, default 1.
+    Returns:
+        (..., 3) world points; NaN where fewer than two views have positive weight.
+    """
+    x = np.asarray(points2d, dtype=np.float64)
+    P = np.asarray(projections, dtype=np.float64)
+    if x.ndim < 2 or x.shape[-1] != 2 or P.shape[-2:] != (3, 4) or P.shape[-3] != x.shape[-2]:
+        raise InputError(f"need projections (V, 3, 4) and points (..., V, 2), got {P.shape} and {x.shape}")
+    w = np.ones(x.shape[:-1]) if weights is None else np.broadcast_to(np.asarray(weights, float), x.shape[:-1])
+    if np.any(w < 0):
+        raise InputError("triangulation weights must be non-negative")
+    usable = np.all(np.isfinite(x), axis=-1) & (w > 0)
+    w = np.where(usable, w, 0.0)
+    x = np.where(usable[..., None], x, 0.0)
+    rows = np.stack(
+        [x[..., 0:1] * P[..., 2, :] - P[..., 0, :], x[..., 1:2] * P[..., 2, :] - P[..., 1, :]], axis=-2
+    )  # (..., V, 2, 4)
+    norm = np.linalg.norm(rows, axis=-1, keepdims=True)
+    rows = rows / np.where(norm > 0, norm, 1.0) * w[..., None, None]
+    A = rows.reshape(rows.shape[:-3] + (-1, 4))
+    _, _, vt = np.linalg.svd(A)
+    X = vt[..., -1, :]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = X[..., :3] / X[..., 3:4]
+    out[usable.sum(axis=-1) < 2] = np.nan
+    return out
+
+
+def triangulate(cameras: Sequence[Camera], pixels: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+    """Triangulate distorted colour-image pixels (..., V, 2) of V cameras -> (..., 3) world points.
+
+    Pixels are undistorted to normalised coordinates with each camera's intrinsics first,
+    so lens distortion is handled and the system is well conditioned.
+    """
+    px = np.asarray(pixels, dtype=np.float64)
+    if px.ndim < 2 or px.shape[-2] != len(cameras) or px.shape[-1] != 2:
+        raise InputError(f"pixels must be (..., {len(cameras)}, 2) for {len(cameras)} cameras, got {px.shape}")
+    norm = np.stack([cam.color.normalize(px[..., v, :]) for v, cam in enumerate(cameras)], axis=-2)
+    P = np.stack([np.hstack([c.pose.R, c.pose.t[:, None]]) for c in cameras])
+    return triangulate_dlt(P, norm, weights)
+
+
+def reprojection_error(cameras: Sequence[Camera], points3d: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+    """Pixel distance between (..., V, 2) observations and projected (..., 3) points -> (..., V)."""
+    proj = np.stack([cam.project(points3d) for cam in cameras], axis=-2)
+    return np.linalg.norm(proj - np.asarray(pixels, dtype=np.float64), axis=-1)

@@ -57,7 +57,8 @@ def test_pose_inverse_compose_and_rvec(rng):
 
 
 def test_camera_world_projection_and_backprojection(rng):
-    cam = Camera("c", Intrinsics(K, 640, 480, np.array([-0.1, 0.01, 0, 0, 0])), Pose.from_rvec([0.1, -0.2, 0.05], [0.1, 0, 2]))
+    intr = Intrinsics(K, 640, 480, np.array([-0.1, 0.01, 0, 0, 0]))
+    cam = Camera("c", intr, Pose.from_rvec([0.1, -0.2, 0.05], [0.1, 0, 2]))
     world = rng.normal(scale=0.3, size=(50, 3))
     z = cam.pose.apply(world)[:, 2]
     np.testing.assert_allclose(cam.backproject(cam.project(world), z), world, atol=1e-9)

@@ -51,7 +51,7 @@ def test_z_buffer_keeps_the_nearest_surface():
     reg = register_depth_to_color(d, intr, shifted, intr)
     assert reg.max() == pytest.approx(3.0) and reg[reg > 0].min() == pytest.approx(1.0)
     # the near square covers where it lands; the wall never shows through it
-    assert (reg[25:35, 45:55] == pytest.approx(1.0))
+    assert reg[25:35, 45:55] == pytest.approx(1.0)
 
 
 def test_identity_registration_reproduces_the_image(rng):

@@ -28,7 +28,7 @@ class Poses3D:
 
     Attributes:
         frames: (T,) frame indices, increasing.
-        ids: (T, K) person ids, -1 where a slot is empty.
+        ids: (T, K) person ids, -1 where a slot is empty (its joints are NaN).
         joints: (T, K, J, 3) metres, NaN where missing.
         skeleton: joint set name of J (see :mod:`mvdhpe.skeleton`).
         confidence: optional (T, K, J) per-joint confidence.
@@ -55,16 +55,17 @@ class Poses3D:
             )
         if T > 1 and np.any(np.diff(frames) <= 0):
             raise InputError("Poses3D frames must be strictly increasing")
+        empty = ids < 0
         object.__setattr__(self, "frames", frames)
-        object.__setattr__(self, "ids", ids)
-        object.__setattr__(self, "joints", joints)
-        for name, dtype in (("confidence", np.float64), ("views", np.int64)):
+        object.__setattr__(self, "ids", np.where(empty, -1, ids))
+        object.__setattr__(self, "joints", np.where(empty[..., None, None], np.nan, joints))
+        for name, dtype, blank in (("confidence", np.float64, np.nan), ("views", np.int64, 0)):
             val = getattr(self, name)
             if val is not None:
                 val = np.asarray(val, dtype=dtype)
                 if val.shape != joints.shape[:3]:
                     raise InputError(f"{name} must be {joints.shape[:3]}, got {val.shape}")
-                object.__setattr__(self, name, val)
+                object.__setattr__(self, name, np.where(empty[..., None], blank, val).astype(dtype))
 
     @classmethod
     def from_dict(cls, per_frame: dict[int, dict[int, np.ndarray]], skeleton: str = "coco17") -> Poses3D:

@@ -1,0 +1,59 @@
+import json
+
+import numpy as np
+import pytest
+
+from conftest import shared
+from mvdhpe.cli import main
+from mvdhpe.io.calibration import load_calibration
+from mvdhpe.poses import load_poses
+
+EVAL_KEYS = {"camera.rotation_deg_mean", "camera.position_mm_mean", "pcp.average", "pcp.per_actor", "mpjpe_mm"}
+
+
+def test_demo_writes_results_and_scores_well(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path / "d"), "--frames", "12"]) == 0
+    out = capsys.readouterr().out
+    assert "PCP" in out and "MPJPE" in out
+    poses = load_poses(tmp_path / "d" / "poses3d.npz")
+    assert poses.num_frames == 12 and len(load_calibration(tmp_path / "d" / "calibration.toml")) == 4
+    assert main(["eval", str(tmp_path / "d"), str(tmp_path / "d" / "gt_poses3d.npz"), "--json"]) == 0
+    metrics = json.loads(capsys.readouterr().out)
+    assert metrics["pcp.average"] > 98.0 and 3.0 < metrics["mpjpe_mm"] < 30.0
+
+
+def test_demo_is_deterministic(tmp_path):
+    main(["-q", "demo", "--out", str(tmp_path / "a"), "--frames", "5"])
+    main(["-q", "demo", "--out", str(tmp_path / "b"), "--frames", "5"])
+    a, b = (load_poses(tmp_path / d / "poses3d.npz") for d in "ab")
+    np.testing.assert_array_equal(a.joints, b.joints)
+
+
+def test_user_errors_exit_2_with_a_message(tmp_path, capsys):
+    assert main(["info", str(tmp_path / "missing")]) == 2
+    assert "no such file or folder" in capsys.readouterr().err
+    (tmp_path / "cameras.toml").write_text("[cam_0]\nname='x'\n")
+    assert main(["info", str(tmp_path)]) == 2
+    assert "missing key 'size'" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main(["frobnicate"])
+    assert exc.value.code == 2
+
+
+def test_info_and_eval_on_shelf(capsys):
+    root = shared("shelf")
+    assert main(["info", str(root)]) == 0
+    out = capsys.readouterr().out
+    assert "cameras: 5" in out and "frames:  301" in out and "3D poses yes" in out
+    assert main(["eval", str(root), str(root), "--json"]) == 0
+    metrics = json.loads(capsys.readouterr().out)
+    assert EVAL_KEYS <= set(metrics)
+    assert metrics["pcp.average"] == 100.0 and metrics["mpjpe_mm"] == 0.0
+    assert metrics["camera.rotation_deg_mean"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_info_on_panoptic_lists_kinect_cameras(capsys):
+    assert main(["info", str(shared("panoptic", "160906_band1"))]) == 0
+    out = capsys.readouterr().out
+    assert "10 kinect-color" in out and all(f"50_{i:02d}" in out for i in range(1, 11))
+    assert "frames:  20" in out

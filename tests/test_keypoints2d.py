@@ -1,0 +1,66 @@
+import json
+
+import numpy as np
+import pytest
+
+from mvdhpe.errors import DataError
+from mvdhpe.io.keypoints2d import Detections2D, load_coco_keypoints, load_openpose_folder, save_coco_keypoints
+
+
+def test_coco_round_trip(tmp_path, rng):
+    kp = np.concatenate([rng.uniform(0, 500, (2, 17, 2)), rng.uniform(0.1, 1, (2, 17, 1))], axis=-1)
+    kp[0, 3] = [np.nan, np.nan, 0.0]
+    det = Detections2D("coco17", {("a", 4): kp, ("b", 4): kp[:1], ("b", 5): np.zeros((0, 17, 3))})
+    path = save_coco_keypoints(tmp_path / "k.json", det)
+    back = load_coco_keypoints(path)
+    assert sorted(back.keypoints) == [("a", 4), ("b", 4), ("b", 5)]
+    np.testing.assert_allclose(back.get("a", 4), kp, equal_nan=True)
+    np.testing.assert_allclose(back.boxes[("a", 4)], det.boxes[("a", 4)], equal_nan=True)
+    assert back.get("b", 5).shape == (0, 17, 3)
+
+
+def test_plain_coco_file_with_visibility_flags(tmp_path):
+    kps = [0.0] * 51
+    kps[0:3] = [100, 50, 2]
+    kps[15:18] = [90, 80, 1]
+    ann = {"id": 1, "image_id": 7, "keypoints": kps, "bbox": [80, 40, 30, 60], "score": 0.9}
+    doc = {"images": [{"id": 7, "file_name": "cam3/color/000012.jpg"}], "annotations": [ann]}
+    (tmp_path / "k.json").write_text(json.dumps(doc))
+    det = load_coco_keypoints(tmp_path / "k.json")
+    kp = det.get("cam3", 12)[0]
+    assert kp[0].tolist() == [100, 50, 1.0] and kp[5].tolist() == [90, 80, 1.0]
+    assert np.isnan(kp[1, 0]) and kp[1, 2] == 0
+    assert det.boxes[("cam3", 12)][0].tolist() == [80, 40, 110, 100, 0.9]
+
+
+def test_results_list_with_given_view(tmp_path):
+    kps = np.tile([10.0, 20.0, 0.7], 17).tolist()
+    (tmp_path / "r.json").write_text(json.dumps([{"image_id": 3, "keypoints": kps, "score": 0.8}]))
+    det = load_coco_keypoints(tmp_path / "r.json", view="left")
+    assert det.get("left", 3)[0, 0].tolist() == [10, 20, 0.7]
+
+
+def test_openpose_folder(tmp_path):
+    person = np.zeros((25, 3))
+    person[:, :2] = np.arange(50).reshape(25, 2)
+    person[:, 2] = 0.8
+    person[4] = 0  # right wrist not found
+    for f in (0, 1):
+        doc = {"version": 1.3, "people": [{"person_id": [-1], "pose_keypoints_2d": person.reshape(-1).tolist()}]}
+        (tmp_path / f"clip_{f:012d}_keypoints.json").write_text(json.dumps(doc))
+    det = load_openpose_folder(tmp_path, "cam0")
+    assert det.skeleton == "body25" and det.frames == [0, 1]
+    coco = det.to_skeleton("coco17").get("cam0", 1)[0]
+    np.testing.assert_allclose(coco[5, :2], person[5, :2])  # left shoulder
+    assert np.isnan(coco[10, 0]) and coco[10, 2] == 0  # right wrist stays missing
+
+
+def test_bad_files(tmp_path):
+    (tmp_path / "k.json").write_text("{")
+    with pytest.raises(DataError, match="not valid JSON"):
+        load_coco_keypoints(tmp_path / "k.json")
+    (tmp_path / "k.json").write_text(json.dumps([{"image_id": 0, "keypoints": [1, 2, 3]}]))
+    with pytest.raises(DataError, match="51 numbers"):
+        load_coco_keypoints(tmp_path / "k.json")
+    with pytest.raises(DataError, match="no OpenPose JSON"):
+        load_openpose_folder(tmp_path / "empty", "c")

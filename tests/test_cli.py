@@ -40,6 +40,16 @@ def test_user_errors_exit_2_with_a_message(tmp_path, capsys):
     assert exc.value.code == 2
 
 
+def test_info_on_a_session(tmp_path, capsys, rng):
+    from test_session import write
+
+    write(tmp_path / "s", rng)
+    assert main(["info", str(tmp_path / "s"), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["kind"] == "session" and info["frames"] == 3 and len(info["cameras"]) == 2
+    assert info["cameras"][0]["depth"] and info["gt_cameras"] and info["gt_poses"] and info["persons"] == 2
+
+
 def test_info_and_eval_on_shelf(capsys):
     root = shared("shelf")
     assert main(["info", str(root)]) == 0

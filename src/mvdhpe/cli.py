@@ -133,12 +133,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     try:
         return args.func(args)
-    except MvdhpeError as exc:
-        print(f"mvdhpe: error: {exc}", file=sys.stderr)
-        return 2
     except BrokenPipeError:  # output piped into a program that stopped reading
         sys.stderr.close()
         return 0
+    except (MvdhpeError, OSError) as exc:  # OSError: permissions, full disk, ...
+        print(f"mvdhpe: error: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -144,8 +144,8 @@ def convert(x: np.ndarray, src: str, dst: str) -> np.ndarray:
     return combine(arr, src_names, _recipes(src, dst))
 
 
-#: Bones of COCO-17 used by body priors: (name, joint a, joint b).
-COCO17_BONES = (
+#: The eight limb segments (name, joint a, joint b), shared by bone tables and PCP.
+LIMBS = (
     ("left_upper_arm", "left_shoulder", "left_elbow"),
     ("right_upper_arm", "right_shoulder", "right_elbow"),
     ("left_lower_arm", "left_elbow", "left_wrist"),
@@ -154,6 +154,9 @@ COCO17_BONES = (
     ("right_upper_leg", "right_hip", "right_knee"),
     ("left_lower_leg", "left_knee", "left_ankle"),
     ("right_lower_leg", "right_knee", "right_ankle"),
+)
+#: Bones of COCO-17 used by body priors: (name, joint a, joint b).
+COCO17_BONES = LIMBS + (
     ("left_flank", "left_shoulder", "left_hip"),
     ("right_flank", "right_shoulder", "right_hip"),
     ("shoulders", "left_shoulder", "right_shoulder"),
@@ -204,20 +207,7 @@ def _limbs(pairs: list[tuple[str, str, str]]) -> tuple[tuple[str, Recipe, Recipe
 SHELF_PCP = PCPProtocol(
     "shelf10",
     "shelf15",
-    _limbs(
-        [
-            ("left_upper_arm", "left_shoulder", "left_elbow"),
-            ("right_upper_arm", "right_shoulder", "right_elbow"),
-            ("left_lower_arm", "left_elbow", "left_wrist"),
-            ("right_lower_arm", "right_elbow", "right_wrist"),
-            ("left_upper_leg", "left_hip", "left_knee"),
-            ("right_upper_leg", "right_hip", "right_knee"),
-            ("left_lower_leg", "left_knee", "left_ankle"),
-            ("right_lower_leg", "right_knee", "right_ankle"),
-            ("head", "neck", "head_top"),
-            ("torso", "neck", "pelvis"),
-        ]
-    ),
+    _limbs([*LIMBS, ("head", "neck", "head_top"), ("torso", "neck", "pelvis")]),
 )
 
 #: The paper's protocol on its 13 COCO joints: eight limb segments, torso
@@ -225,8 +215,7 @@ SHELF_PCP = PCPProtocol(
 COCO13_PCP = PCPProtocol(
     "coco13",
     "coco17",
-    tuple(p for p in SHELF_PCP.parts[:8])
-    + (("head", {"nose": 1.0}, _MID_SHOULDER), ("torso", _MID_SHOULDER, _MID_HIP)),
+    _limbs(list(LIMBS)) + (("head", {"nose": 1.0}, _MID_SHOULDER), ("torso", _MID_SHOULDER, _MID_HIP)),
 )
 
 PCP_PROTOCOLS = {p.name: p for p in (SHELF_PCP, COCO13_PCP)}

@@ -53,6 +53,7 @@ class Detections2D:
 
     def __post_init__(self) -> None:
         J = len(joint_set(self.skeleton))
+        object.__setattr__(self, "boxes", dict(self.boxes))  # never alias the caller's dict
         for key, kp in self.keypoints.items():
             if kp.ndim != 3 or kp.shape[1:] != (J, 3):
                 raise InputError(f"keypoints of {key} must be (N, {J}, 3), got {kp.shape}")

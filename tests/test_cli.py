@@ -48,6 +48,11 @@ def test_info_on_a_session(tmp_path, capsys, rng):
     info = json.loads(capsys.readouterr().out)
     assert info["kind"] == "session" and info["frames"] == 3 and len(info["cameras"]) == 2
     assert info["cameras"][0]["depth"] and info["gt_cameras"] and info["gt_poses"] and info["persons"] == 2
+    assert main(["info", str(tmp_path / "s"), "--check"]) == 0
+    assert "all 12 images read" in capsys.readouterr().out
+    (tmp_path / "s" / "cam1" / "color" / "000002.png").write_bytes(b"broken")
+    assert main(["info", str(tmp_path / "s"), "--check"]) == 2
+    assert "cannot read colour image" in capsys.readouterr().err
 
 
 def test_info_and_eval_on_shelf(capsys):

@@ -45,6 +45,9 @@ def test_write_then_read_round_trip(tmp_path, rng):
     assert [c.pose.t[0] for c in s.load_gt_cameras()] == [0, 1]
     assert s.load_gt_poses().num_frames == 3
     assert s.load_keypoints().get("cam1", 1).shape == (1, 17, 3)
+    assert s.check_frames() == 12
+    reg = s.registered_depth("cam0", 0)
+    assert reg.shape == (48, 64) and 0.4 < np.median(reg[reg > 0]) < 3.1
 
 
 def test_missing_frame_is_reported_and_common_sync_drops_it(tmp_path, rng):
@@ -70,6 +73,8 @@ def test_depth_of_wrong_type_or_size(tmp_path, rng):
         s.depth_image("cam0", 2)
     with pytest.raises(DataError, match="no depth frame 7"):
         s.depth_image("cam0", 7)
+    with pytest.raises(DataError, match="uint16"):
+        s.check_frames()
 
 
 def test_inconsistent_camera_counts(tmp_path, rng):

@@ -19,6 +19,12 @@ def _cmd_info(args: argparse.Namespace) -> int:
     from .io.datasets import describe
 
     info = describe(args.path)
+    if args.check:
+        if info.kind != "session":
+            raise MvdhpeError(f"--check reads the frames of a session folder; {args.path} is a {info.kind} folder")
+        from .io.session import load_session
+
+        info.notes.append(f"check: all {load_session(args.path).check_frames()} images read")
     if args.json:
         print(
             json.dumps(
@@ -106,6 +112,7 @@ def build_parser() -> argparse.ArgumentParser:
     info = sub.add_parser("info", help="describe a session, Shelf, Panoptic or results folder")
     info.add_argument("path")
     info.add_argument("--json", action="store_true", help="print JSON")
+    info.add_argument("--check", action="store_true", help="read every frame of a session to find bad files")
     info.set_defaults(func=_cmd_info)
 
     ev = sub.add_parser("eval", help="score estimated cameras / 3D poses against ground truth")

@@ -27,7 +27,7 @@ import cv2
 import numpy as np
 
 from ..camera import Camera
-from ..depth import depth_from_mm, depth_to_mm
+from ..depth import depth_from_mm, depth_to_mm, register_depth_to_color
 from ..errors import DataError, InputError
 from ..poses import Poses3D, load_poses, save_poses
 from .atomic import write_bytes, write_text
@@ -118,6 +118,25 @@ class Session:
                 f"{cam.depth.width}x{cam.depth.height}"
             )
         return depth_from_mm(img)
+
+    def registered_depth(self, view: str, frame: int) -> np.ndarray:
+        """(H, W) float32 depth in metres mapped into the colour image's grid (0 = none)."""
+        cam = self.camera(view)
+        return register_depth_to_color(self.depth_image(view, frame), cam.depth, cam.depth_to_color, cam.color)
+
+    def check_frames(self) -> int:
+        """Read every colour and depth frame once; raises DataError on the first bad one.
+
+        Returns the number of images read.
+        """
+        count = 0
+        for cam in self.cameras:
+            for frame in self.frames:
+                self.color_image(cam.name, frame)
+                if cam.depth is not None:
+                    self.depth_image(cam.name, frame)
+                count += 1 + (cam.depth is not None)
+        return count
 
     @property
     def gt_calibration_path(self) -> Path | None:

@@ -15,32 +15,7 @@ from .errors import MvdhpeError
 log = logging.getLogger("mvdhpe")
 
 
-def _cmd_info(args: argparse.Namespace) -> int:
-    from .io.datasets import describe
-
-    info = describe(args.path)
-    if args.check:
-        if info.kind != "session":
-            raise MvdhpeError(f"--check reads the frames of a session folder; {args.path} is a {info.kind} folder")
-        from .io.session import load_session
-
-        info.notes.append(f"check: all {load_session(args.path).check_frames()} images read")
-    if args.json:
-        print(
-            json.dumps(
-                {
-                    "kind": info.kind,
-                    "path": str(info.path),
-                    "frames": info.frames,
-                    "cameras": [{"name": n, "type": t, "size": [w, h], "depth": d} for n, t, w, h, d in info.cameras],
-                    "gt_cameras": info.gt_cameras,
-                    "gt_poses": info.gt_poses,
-                    "persons": info.persons,
-                },
-                indent=2,
-            )
-        )
-        return 0
+def _print_info(info) -> None:
     types = ", ".join(f"{n} {t}" for t, n in sorted(info.camera_types().items()))
     print(f"{info.path}  ({info.kind})")
     print(f"  cameras: {len(info.cameras)} ({types})")
@@ -61,6 +36,22 @@ def _cmd_info(args: argparse.Namespace) -> int:
         print(f"  {kind}:")
         for name, _, w, h, depth in cams:
             print(f"    {name:12s} {w}x{h}" + ("  + depth" if depth else ""))
+
+
+def _cmd_info(args: argparse.Namespace) -> int:
+    from .io.datasets import describe
+
+    info = describe(args.path)
+    if args.check:
+        if info.kind != "session":
+            raise MvdhpeError(f"--check reads the frames of a session folder; {args.path} is a {info.kind} folder")
+        from .io.session import load_session
+
+        info.notes.append(f"check: all {load_session(args.path).check_frames()} images read")
+    if args.json:
+        print(json.dumps(info.to_dict(), indent=2))
+    else:
+        _print_info(info)
     return 0
 
 

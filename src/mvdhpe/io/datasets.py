@@ -41,6 +41,19 @@ class DatasetInfo:
     def camera_types(self) -> Counter:
         return Counter(c[1] for c in self.cameras)
 
+    def to_dict(self) -> dict:
+        """Plain JSON-ready form."""
+        return {
+            "kind": self.kind,
+            "path": str(self.path),
+            "frames": self.frames,
+            "cameras": [{"name": n, "type": t, "size": [w, h], "depth": d} for n, t, w, h, d in self.cameras],
+            "gt_cameras": self.gt_cameras,
+            "gt_poses": self.gt_poses,
+            "persons": self.persons,
+            "notes": self.notes,
+        }
+
 
 def _rows(cameras: list[Camera], kind: str = "rgb") -> list[tuple[str, str, int, int, bool]]:
     return [(c.name, "rgbd" if c.is_rgbd else kind, c.color.width, c.color.height, c.is_rgbd) for c in cameras]

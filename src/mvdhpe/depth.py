@@ -108,8 +108,9 @@ def register_depth_to_color(
     else:
         half = np.zeros_like(uv)
     lo, hi = _footprint(uv, half, MAX_SPLAT)
-    for dy in range(MAX_SPLAT):
-        for dx in range(MAX_SPLAT):
+    span = (hi - lo).max(axis=0) + 1 if len(lo) else np.zeros(2, dtype=np.int64)
+    for dy in range(int(span[1])):
+        for dx in range(int(span[0])):
             x, y = lo[:, 0] + dx, lo[:, 1] + dy
             sel = (x <= hi[:, 0]) & (y <= hi[:, 1])
             sel &= (x >= 0) & (y >= 0) & (x < color_intr.width) & (y < color_intr.height)

@@ -93,6 +93,23 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_synth(args: argparse.Namespace) -> int:
+    from .io.session import load_session
+    from .synth.generate import synthesize
+    from .synth.presets import get_preset
+    from .synth.preview import write_preview
+
+    preset = get_preset(args.preset, args.cameras, args.people)
+    res = synthesize(preset, args.out, args.frames, args.seed, args.size, args.detector, args.mocap,
+                     distortion=args.distortion, overwrite=args.overwrite)  # fmt: skip
+    print(f"mvdhpe synth: {preset.name}, {preset.n_cameras} cameras, {preset.n_people} people, "
+          f"{args.frames} frames in {res.seconds:.1f} s -> {Path(res.root).resolve()}")  # fmt: skip
+    if args.preview:
+        for path in write_preview(load_session(res.root), preset, res.cameras, res.poses, Path(res.root) / "preview"):
+            print(f"  preview: {path}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mvdhpe", description="Multi-person 3D poses from uncalibrated RGBD cameras.")
     p.add_argument("--version", action="version", version=f"mvdhpe {__version__}")
@@ -114,6 +131,21 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--alpha", type=float, default=0.5, help="PCP threshold as a fraction of part length")
     ev.add_argument("--reference", help="reference camera name (default: the first true camera)")
     ev.set_defaults(func=_cmd_eval)
+
+    syn = sub.add_parser("synth", help="simulate an RGBD session with ground truth")
+    syn.add_argument("--preset", default="office", help="office, garage, classroom or classroom-v2")
+    syn.add_argument("--frames", type=int, default=200)
+    syn.add_argument("--seed", type=int, default=0)
+    syn.add_argument("--out", required=True, help="session folder to write")
+    syn.add_argument("--size", default="default", help="default (1280x720 colour, 640x576 depth) or small (1/4)")
+    syn.add_argument("--detector", default="realistic", choices=["realistic", "clean"], help="2D detector errors")
+    syn.add_argument("--mocap", help="folder of BVH files (default: a procedural gait)")
+    syn.add_argument("--cameras", type=int, help="override the preset's camera count (2-8)")
+    syn.add_argument("--people", type=int, help="override the preset's person count")
+    syn.add_argument("--distortion", action="store_true", help="give the colour lenses radial distortion")
+    syn.add_argument("--preview", action="store_true", help="save pictures of the result under OUT/preview")
+    syn.add_argument("--overwrite", action="store_true", help="replace an existing session at OUT")
+    syn.set_defaults(func=_cmd_synth)
 
     demo = sub.add_parser("demo", help="run the pipeline on a built-in simulated scene")
     demo.add_argument("--out", default="mvdhpe-demo", help="output folder (default: ./mvdhpe-demo)")

@@ -9,6 +9,7 @@ Layout (all names fixed, frame numbers zero-padded to six digits)::
       <camera>/keypoints2d.json    optional 2D detections (COCO keypoint JSON)
       gt/calibration.toml          optional true extrinsics (read only by evaluation)
       gt/poses3d.npz               optional true 3D poses (or poses3d.jsonl)
+      gt/detection_ids.json        optional true person id of every 2D detection (simulations)
 
 ``cameras.toml`` uses the tables of :mod:`mvdhpe.io.calibration` without ``rotation`` and
 ``translation``; a ``[metadata]`` table may give ``fps``. A camera with ``depth_*`` keys
@@ -18,6 +19,7 @@ must have a ``depth/`` folder; frame *i* of every camera was taken at the same t
 
 from __future__ import annotations
 
+import json
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -41,6 +43,7 @@ COLOR_SUFFIXES = (".jpg", ".jpeg", ".png")
 GT_CALIBRATION = Path("gt") / "calibration.toml"
 GT_POSES = (Path("gt") / "poses3d.npz", Path("gt") / "poses3d.jsonl")
 KEYPOINTS_FILE = "keypoints2d.json"
+GT_DETECTION_IDS = Path("gt") / "detection_ids.json"
 
 
 def is_session(root: Path) -> bool:
@@ -153,6 +156,19 @@ class Session:
 
     def load_gt_poses(self) -> Poses3D | None:
         return load_poses(self.gt_poses_path) if self.gt_poses_path else None
+
+    def load_gt_detection_ids(self) -> dict[tuple[str, int], np.ndarray] | None:
+        """True person id of each detection in ``keypoints2d.json`` order (-1: nobody in the GT)."""
+        path = self.root / GT_DETECTION_IDS
+        if not path.is_file():
+            return None
+        try:
+            doc = json.loads(path.read_text())
+            return {
+                (v, int(f)): np.array(ids, dtype=np.int64) for v, frames in doc.items() for f, ids in frames.items()
+            }
+        except (json.JSONDecodeError, AttributeError, ValueError) as exc:
+            raise DataError(f"{path} is not a detection id file: {exc}") from None
 
     def load_keypoints(self) -> Detections2D | None:
         """Precomputed 2D detections of every camera that has a ``keypoints2d.json``."""
@@ -270,12 +286,22 @@ class SessionWriter:
             ok, buf = cv2.imencode(".png", depth_to_mm(depth))
             write_bytes(self.root / view / "depth" / f"{frame:06d}.png", buf.tobytes())
 
-    def write_ground_truth(self, cameras: Sequence[Camera] | None = None, poses: Poses3D | None = None) -> None:
-        """Store true extrinsics and/or 3D poses under ``gt/``."""
+    def write_ground_truth(
+        self,
+        cameras: Sequence[Camera] | None = None,
+        poses: Poses3D | None = None,
+        detection_ids: dict[tuple[str, int], np.ndarray] | None = None,
+    ) -> None:
+        """Store true extrinsics, 3D poses and/or the true person of each 2D detection under ``gt/``."""
         if cameras is not None:
             save_calibration(self.root / GT_CALIBRATION, cameras)
         if poses is not None:
             save_poses(self.root / GT_POSES[0], poses)
+        if detection_ids is not None:
+            doc: dict[str, dict[str, list[int]]] = {}
+            for (view, frame), ids in sorted(detection_ids.items()):
+                doc.setdefault(view, {})[str(frame)] = [int(i) for i in ids]
+            write_text(self.root / GT_DETECTION_IDS, json.dumps(doc))
 
     def write_keypoints(self, det: Detections2D) -> None:
         """Store 2D detections per camera as ``<camera>/keypoints2d.json``."""

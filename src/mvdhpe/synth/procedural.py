@@ -67,21 +67,24 @@ def _swing(root: np.ndarray, upper: float, lower: float, a1: np.ndarray, a2: np.
     return mid, mid + lower * d2
 
 
-def gait_cycle(phase: np.ndarray, height: float) -> np.ndarray:
-    """COCO-17 joints (T, 17, 3) in the body frame at gait phases (T,) radians."""
+def gait_cycle(phase: np.ndarray, height: float, amplitude: float = 1.0) -> np.ndarray:
+    """COCO-17 joints (T, 17, 3) in the body frame at gait phases (T,) radians.
+
+    ``amplitude`` scales the limb swing (0: standing still).
+    """
     body = _standing_body(height)
     T = len(phase)
     out = {k: np.broadcast_to(v, (T, 3)).copy() for k, v in body.items()}
     for side, offset in (("left", 0.0), ("right", np.pi)):
         p = phase + offset
-        hip = 0.35 * np.sin(p)
-        knee = 0.55 * np.clip(np.sin(p + 1.2), 0, None) + 0.05
+        hip = 0.35 * amplitude * np.sin(p)
+        knee = amplitude * 0.55 * np.clip(np.sin(p + 1.2), 0, None) + 0.05
         leg = _swing(body[f"{side}_hip"], 0.245 * height, 0.246 * height, hip, hip - knee)
         out[f"{side}_knee"], out[f"{side}_ankle"] = leg
-        arm = -0.3 * np.sin(p)
+        arm = -0.3 * amplitude * np.sin(p)
         limb = _swing(body[f"{side}_shoulder"], 0.186 * height, 0.146 * height, arm, arm + 0.35)
         out[f"{side}_elbow"], out[f"{side}_wrist"] = limb
-    bob = 0.01 * height * np.cos(2 * phase)
+    bob = 0.01 * amplitude * height * np.cos(2 * phase)
     joints = np.stack([out[n] for n in COCO17], axis=1)
     joints[..., 2] += bob[:, None]
     return joints

@@ -1,0 +1,151 @@
+"""``mvdhpe synth``: render a preset scene into a session folder with ground truth."""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from ..camera import Camera, Pose
+from ..errors import InputError
+from ..io.keypoints2d import Detections2D
+from ..io.session import SessionWriter
+from ..poses import Poses3D
+from .motion import Clip, load_clips, place_groups, place_people, procedural_clip
+from .presets import Preset, rig
+from .render import SensorRays, lambert, noise_image, render, room_layer, shade
+from .scene import Appearance, Room, body_primitives, joint_radii, random_appearance
+from .sensors import DETECTOR_LEVELS, DepthNoise, DetectorNoise, detect
+
+log = logging.getLogger(__name__)
+
+COLOR_NOISE = 2.0  # colour sensor noise std in 8-bit levels
+
+
+@dataclass
+class SynthResult:
+    """What was written and how long it took."""
+
+    root: Path
+    cameras: list[Camera]
+    poses: Poses3D
+    looks: list[Appearance]
+    seconds: float
+
+
+def _people(preset: Preset, clips: list[Clip], n_frames: int, fps: float, rng: np.random.Generator):
+    looks = [random_appearance(rng) for _ in range(preset.n_people)]
+    if preset.twins and len(looks) >= 2:
+        a = looks[0]
+        looks[1] = replace(looks[1], hair=a.hair, shirt=a.shirt, trousers=a.trousers, shoes=a.shoes,
+                           stripes=a.stripes, long_sleeves=a.long_sleeves)  # fmt: skip
+    heights = np.array([lk.height for lk in looks])
+    area = preset.room.walk_area
+    if preset.groups:
+        tracks = place_groups(preset.groups, heights, n_frames, fps, area, rng)
+    else:
+        tracks = place_people(clips, heights, n_frames, fps, area, rng, obstacles=preset.room.obstacles)
+    return tracks, looks
+
+
+def _mannequin(tracks: np.ndarray, preset: Preset, rng: np.random.Generator):
+    """A still standing figure placed away from everyone's path."""
+    look = random_appearance(rng, height=1.8)
+    pose = procedural_clip().joints[0] * look.height
+    x0, x1, y0, y1 = preset.room.walk_area
+    hips = tracks[:, :, 11:13, :2].mean(axis=2)
+    for _ in range(500):
+        p = rng.uniform([x0, y0], [x1, y1])
+        if np.linalg.norm(hips - p, axis=-1).min() > 0.9:
+            break
+    return pose - np.append(pose[11:13, :2].mean(axis=0) - p, 0.0), look
+
+
+@dataclass(frozen=True)
+class _CameraJob:
+    """Everything one worker needs to render all frames of one camera."""
+
+    room: Room
+    poses: np.ndarray  # (T, K', 17, 3): people, then static figures
+    looks: list[Appearance]
+    n_people: int  # the first n_people of poses are in the ground truth
+    detector: DetectorNoise
+    depth_noise: DepthNoise
+    writer: SessionWriter
+
+    def run(self, cam: Camera, seed: int) -> dict[tuple[str, int], tuple[np.ndarray, np.ndarray]]:
+        """Render, measure and write every frame of ``cam``; returns its detections and their ids."""
+        rng = np.random.default_rng(seed)
+        color_rays = SensorRays(cam.color, cam.pose)
+        depth_rays = SensorRays(cam.depth, cam.depth_to_color.inverse().compose(cam.pose))
+        room_c, room_d = room_layer(color_rays, self.room), room_layer(depth_rays, self.room)
+        room_shaded = lambert(room_c)
+        grain = noise_image(cam.color.height, cam.color.width, COLOR_NOISE, rng)
+        bias = self.depth_noise.camera_bias(rng)
+        radii = np.stack([joint_radii(lk) for lk in self.looks])
+        out = {}
+        for t, poses in enumerate(self.poses):
+            prims = body_primitives(poses, self.looks)
+            color_layer = render(color_rays, room_c, prims, self.looks)
+            depth = self.depth_noise.apply(render(depth_rays, room_d, prims, self.looks), bias, rng)
+            kp, ids = detect(cam, poses, color_layer, radii, self.detector, rng)
+            out[(cam.name, t)] = (kp, np.where(ids < self.n_people, ids, -1))  # static figures are no one
+            self.writer.write_frame(cam.name, t, shade(color_layer, room_shaded, grain, rng), depth)
+        log.info("camera %s: %d frames rendered", cam.name, len(self.poses))
+        return out
+
+
+def _run_job(job: _CameraJob, cam: Camera, seed: int):
+    return job.run(cam, seed)
+
+
+def synthesize(
+    preset: Preset,
+    out: str | Path,
+    n_frames: int = 200,
+    seed: int = 0,
+    size: str = "default",
+    detector: str = "realistic",
+    mocap: str | Path | None = None,
+    fps: float = 30.0,
+    distortion: bool = False,
+    overwrite: bool = False,
+    workers: int | None = None,
+) -> SynthResult:
+    """Simulate ``preset`` for ``n_frames`` and write it as a session folder at ``out``.
+
+    Cameras are rendered in parallel by ``workers`` processes (default: one per CPU core);
+    each camera has its own random stream, so the same arguments give byte-identical files
+    whatever the number of workers. ``mocap`` is a folder of BVH files; without one people
+    walk with the procedural gait.
+    """
+    if n_frames < 1:
+        raise InputError(f"need at least one frame, got {n_frames}")
+    if detector not in DETECTOR_LEVELS:
+        raise InputError(f"unknown detector level {detector!r}; choose one of {', '.join(DETECTOR_LEVELS)}")
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    cams = rig(preset, size, rng, distortion)
+    tracks, looks = _people(preset, load_clips(mocap), n_frames, fps, rng)
+    statics = [_mannequin(tracks, preset, rng)] if preset.mannequin else []
+    poses = np.concatenate([tracks, *[np.broadcast_to(p, (n_frames, 1, 17, 3)) for p, _ in statics]], axis=1)
+    seeds = [int(s) for s in rng.integers(0, 2**62, len(cams))]
+    with SessionWriter(out, [c.with_pose(Pose()) for c in cams], fps, overwrite=overwrite) as writer:
+        job = _CameraJob(preset.room, poses, looks + [lk for _, lk in statics], len(looks),
+                         DETECTOR_LEVELS[detector], DepthNoise(), writer)  # fmt: skip
+        workers = min(workers or os.cpu_count() or 1, len(cams))
+        if workers > 1:
+            with ProcessPoolExecutor(workers) as pool:
+                results = list(pool.map(_run_job, [job] * len(cams), cams, seeds))
+        else:
+            results = [job.run(cam, s) for cam, s in zip(cams, seeds, strict=True)]
+        merged = {k: v for r in results for k, v in r.items()}
+        gt = Poses3D(np.arange(n_frames), np.tile(np.arange(len(looks)), (n_frames, 1)), tracks, "coco17")
+        writer.write_ground_truth(cams, gt, {k: ids for k, (_, ids) in merged.items()})
+        writer.write_keypoints(Detections2D("coco17", {k: kp for k, (kp, _) in merged.items()}))
+    return SynthResult(Path(out), cams, gt, looks, time.perf_counter() - t0)

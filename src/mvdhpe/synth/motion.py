@@ -1,0 +1,195 @@
+"""Motion for simulated people: mocap clips in metres, resampled and placed in a room.
+
+Clips come from BVH files (CMU motion capture) or, where none are available, from the
+procedural gait of :mod:`mvdhpe.synth.procedural`. Each person gets a clip, a playback
+speed, a time window, a heading and a position such that the whole path stays inside the
+walkable area and no two people come closer than a minimum distance.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..skeleton import COCO17
+from .bvh import coco_from_bvh, forward_kinematics, load_bvh, to_z_up
+from .procedural import gait_cycle
+
+log = logging.getLogger(__name__)
+
+_HIPS = [COCO17.index("left_hip"), COCO17.index("right_hip")]
+
+
+@dataclass(frozen=True)
+class Clip:
+    """COCO-17 joints of one performer.
+
+    Attributes:
+        name: where the clip came from.
+        joints: (T, 17, 3) metres, z up, feet on z = 0, stature 1 m (scale per person).
+        fps: frames per second.
+    """
+
+    name: str
+    joints: np.ndarray
+    fps: float
+
+
+def clip_from_bvh(path: str | Path) -> Clip:
+    """Load a BVH file as a clip of unit stature (head top 1.0 above the floor)."""
+    motion = load_bvh(path)
+    positions = to_z_up(forward_kinematics(motion))
+    joints, top = coco_from_bvh(motion, positions)
+    floor = positions[..., 2].min()
+    stature = float(np.median(top[:, 2]) - floor)
+    joints = (joints - [0.0, 0.0, floor]) / stature
+    return Clip(Path(path).stem, joints, motion.fps)
+
+
+def procedural_clip(seconds: float = 12.0, fps: float = 30.0, speed: float = 1.2) -> Clip:
+    """A straight walk along +x of unit stature (fallback when no mocap files exist)."""
+    t = np.arange(int(seconds * fps)) / fps
+    joints = gait_cycle(2 * np.pi * speed / 0.8 * t, 1.0)
+    joints[..., 0] += speed * t[:, None]
+    return Clip("procedural-walk", joints, fps)
+
+
+def standing_clip(rng: np.random.Generator, seconds: float = 12.0, fps: float = 30.0) -> Clip:
+    """Someone standing and talking (unit stature, facing +x): weight shifts, sway, gestures."""
+    t = np.arange(int(seconds * fps)) / fps
+    joints = gait_cycle(0.6 * np.sin(2 * np.pi * 0.15 * t + rng.uniform(0, 6)), 1.0, amplitude=0.25)
+    joints[..., 1] += 0.015 * np.sin(2 * np.pi * 0.2 * t + rng.uniform(0, 6))[:, None]
+    for side in ("left", "right"):
+        lift = np.clip(np.sin(2 * np.pi * rng.uniform(0.1, 0.3) * t + rng.uniform(0, 6)), 0, None) ** 2
+        elbow, wrist = COCO17.index(f"{side}_elbow"), COCO17.index(f"{side}_wrist")
+        forearm = joints[:, wrist] - joints[:, elbow]
+        raised = np.stack([np.full_like(t, 0.14), np.zeros_like(t), np.full_like(t, 0.03)], axis=-1)
+        joints[:, wrist] = joints[:, elbow] + (1 - lift[:, None]) * forearm + lift[:, None] * raised
+    return Clip("standing", joints, fps)
+
+
+def place_groups(
+    sizes: tuple[int, ...],
+    heights: np.ndarray,
+    n_frames: int,
+    fps: float,
+    area: tuple[float, float, float, float],
+    rng: np.random.Generator,
+    spacing: float = 2.2,
+) -> np.ndarray:
+    """Tracks (T, K, 17, 3) of people standing in chatting groups, facing each group's centre."""
+    centres: list[np.ndarray] = []
+    for _ in range(1000):
+        if len(centres) == len(sizes):
+            break
+        c = rng.uniform([area[0], area[2]], [area[1], area[3]])
+        if all(np.linalg.norm(c - o) >= spacing for o in centres):
+            centres.append(c)
+    else:
+        raise InputError(f"cannot fit {len(sizes)} groups {spacing} m apart in the area {area}")
+    tracks, k = [], 0
+    for centre, size in zip(centres, sizes, strict=True):
+        for m in range(size):
+            angle = 2 * np.pi * m / size + rng.uniform(-0.3, 0.3)
+            radius = rng.uniform(0.5, 0.65)
+            joints = _window(standing_clip(rng, n_frames / fps + 1, fps).joints * heights[k], n_frames, rng)
+            joints = _rotate_z(joints, angle + np.pi)  # face the centre
+            pos = centre + radius * np.array([np.cos(angle), np.sin(angle)])
+            tracks.append(joints + np.append(pos, 0.0))
+            k += 1
+    return np.stack(tracks, axis=1)
+
+
+def load_clips(folder: str | Path | None) -> list[Clip]:
+    """Every ``*.bvh`` below ``folder``; the procedural walk when there are none."""
+    files = sorted(Path(folder).rglob("*.bvh")) if folder is not None and Path(folder).is_dir() else []
+    if not files:
+        log.info("no BVH files found; using the procedural gait")
+        return [procedural_clip()]
+    return [clip_from_bvh(f) for f in files]
+
+
+def resample(clip: Clip, fps: float, speed: float = 1.0) -> np.ndarray:
+    """Clip joints at ``fps`` played ``speed`` times faster (linear interpolation) -> (T', 17, 3)."""
+    duration = (len(clip.joints) - 1) / clip.fps
+    t = np.arange(0.0, duration / speed, 1.0 / fps) * speed * clip.fps
+    i0 = np.clip(np.floor(t).astype(int), 0, len(clip.joints) - 2)
+    w = (t - i0)[:, None, None]
+    return (1 - w) * clip.joints[i0] + w * clip.joints[i0 + 1]
+
+
+def _window(joints: np.ndarray, n_frames: int, rng: np.random.Generator) -> np.ndarray:
+    """n_frames consecutive frames; a short clip is played forth and back to fill them."""
+    while len(joints) < n_frames:
+        joints = np.concatenate([joints, joints[::-1][1:]])
+    start = int(rng.integers(0, len(joints) - n_frames + 1))
+    return joints[start : start + n_frames]
+
+
+def _rotate_z(points: np.ndarray, angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return points @ R.T
+
+
+def _try_place(track: np.ndarray, area: tuple[float, float, float, float], rng: np.random.Generator):
+    """Rotate and move a track so its hips stay in ``area``; None if it cannot fit."""
+    hips = track[:, _HIPS, :2].mean(axis=1)
+    track = track - np.append(hips.mean(axis=0), 0.0)
+    track = _rotate_z(track, rng.uniform(0, 2 * np.pi))
+    hips = track[:, _HIPS, :2].mean(axis=1)
+    lo = np.array([area[0], area[2]]) - hips.min(axis=0)
+    hi = np.array([area[1], area[3]]) - hips.max(axis=0)
+    if np.any(lo > hi):
+        return None
+    return track + np.append(rng.uniform(lo, hi), 0.0)
+
+
+def place_people(
+    clips: list[Clip],
+    heights: np.ndarray,
+    n_frames: int,
+    fps: float,
+    area: tuple[float, float, float, float],
+    rng: np.random.Generator,
+    min_distance: float = 0.7,
+    attempts: int = 300,
+    obstacles: list[tuple[np.ndarray, np.ndarray]] = (),
+) -> np.ndarray:
+    """Tracks (T, K, 17, 3) for K = len(heights) people inside ``area`` (x0, x1, y0, y1).
+
+    ``obstacles`` are floor rectangles (lo (2,), hi (2,)) that pelvis paths keep 0.35 m
+    away from. Raises InputError when the people cannot be placed without coming closer
+    than ``min_distance`` (pelvis to pelvis); use fewer people or a larger area.
+    """
+    tracks: list[np.ndarray] = []
+    for k, height in enumerate(heights):
+        for _ in range(attempts):
+            clip = clips[int(rng.integers(len(clips)))]
+            joints = resample(clip, fps, rng.uniform(0.85, 1.15)) * height
+            track = _try_place(_window(joints, n_frames, rng), area, rng)
+            if track is None or _hits_obstacle(track, obstacles):
+                continue
+            if all(_min_gap(track, other) >= min_distance for other in tracks):
+                tracks.append(track)
+                break
+        else:
+            raise InputError(
+                f"could not place person {k + 1} of {len(heights)} in the area {area} without collisions; "
+                "use fewer people or a larger room"
+            )
+    return np.stack(tracks, axis=1)
+
+
+def _hits_obstacle(track: np.ndarray, obstacles, clearance: float = 0.35) -> bool:
+    hips = track[:, _HIPS, :2].mean(axis=1)
+    return any(np.any(np.all((hips > lo - clearance) & (hips < hi + clearance), axis=1)) for lo, hi in obstacles)
+
+
+def _min_gap(a: np.ndarray, b: np.ndarray) -> float:
+    pa, pb = a[:, _HIPS, :2].mean(axis=1), b[:, _HIPS, :2].mean(axis=1)
+    return float(np.linalg.norm(pa - pb, axis=1).min())

@@ -12,21 +12,34 @@ EVAL_KEYS = {"camera.rotation_deg_mean", "camera.position_mm_mean", "pcp.average
 
 
 def test_demo_writes_results_and_scores_well(tmp_path, capsys):
-    assert main(["demo", "--out", str(tmp_path / "d"), "--frames", "12"]) == 0
+    assert main(["demo", "--out", str(tmp_path / "d"), "--frames", "6"]) == 0
     out = capsys.readouterr().out
-    assert "PCP" in out and "MPJPE" in out
+    assert "PCP" in out and "MPJPE" in out and "depth point to joint" in out
     poses = load_poses(tmp_path / "d" / "poses3d.npz")
-    assert poses.num_frames == 12 and len(load_calibration(tmp_path / "d" / "calibration.toml")) == 4
-    assert main(["eval", str(tmp_path / "d"), str(tmp_path / "d" / "gt_poses3d.npz"), "--json"]) == 0
+    assert poses.num_frames == 6 and len(load_calibration(tmp_path / "d" / "calibration.toml")) == 4
+    assert main(["eval", str(tmp_path / "d"), str(tmp_path / "d" / "session"), "--json"]) == 0
     metrics = json.loads(capsys.readouterr().out)
-    assert metrics["pcp.average"] > 98.0 and 3.0 < metrics["mpjpe_mm"] < 30.0
+    assert metrics["pcp.average"] > 90.0 and 5.0 < metrics["mpjpe_mm"] < 60.0
+    assert metrics["camera.rotation_deg_mean"] == pytest.approx(0.0, abs=1e-9)
 
 
 def test_demo_is_deterministic(tmp_path):
-    main(["-q", "demo", "--out", str(tmp_path / "a"), "--frames", "5"])
-    main(["-q", "demo", "--out", str(tmp_path / "b"), "--frames", "5"])
+    main(["-q", "demo", "--out", str(tmp_path / "a"), "--frames", "3"])
+    main(["-q", "demo", "--out", str(tmp_path / "b"), "--frames", "3"])
     a, b = (load_poses(tmp_path / d / "poses3d.npz") for d in "ab")
     np.testing.assert_array_equal(a.joints, b.joints)
+
+
+def test_synth_command_writes_a_session_and_preview(tmp_path, capsys):
+    out = tmp_path / "g"
+    assert (
+        main(["synth", "--preset", "garage", "--frames", "2", "--size", "small", "--out", str(out), "--preview"]) == 0
+    )
+    assert (out / "preview" / "top_view.png").is_file() and (out / "cameras.toml").is_file()
+    assert main(["synth", "--preset", "garage", "--frames", "2", "--size", "small", "--out", str(out)]) == 2
+    assert "already holds a session" in capsys.readouterr().err
+    assert main(["synth", "--preset", "gym", "--out", str(tmp_path / "x")]) == 2
+    assert "unknown preset" in capsys.readouterr().err
 
 
 def test_user_errors_exit_2_with_a_message(tmp_path, capsys):

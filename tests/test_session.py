@@ -104,6 +104,17 @@ def test_existing_session_is_not_overwritten_and_failed_write_is_not_a_session(t
         load_session(tmp_path / "u")
 
 
+def test_overwrite_replaces_every_frame(tmp_path, rng):
+    write(tmp_path / "s", rng, frames=(0, 1, 2, 3))
+    (tmp_path / "s" / "notes.txt").write_text("mine")
+    with SessionWriter(tmp_path / "s", small_rig(), overwrite=True) as w:
+        w.write_frame("cam0", 0, np.zeros((48, 64, 3), np.uint8), np.ones((32, 40)))
+        w.write_frame("cam1", 0, np.zeros((48, 64, 3), np.uint8), np.ones((32, 40)))
+    s = load_session(tmp_path / "s")
+    assert s.frames == (0,) and s.load_gt_poses() is None and s.load_keypoints() is None
+    assert (tmp_path / "s" / "notes.txt").read_text() == "mine"
+
+
 def test_writer_rejects_bad_frames(tmp_path):
     w = SessionWriter(tmp_path / "s", small_rig())
     with pytest.raises(InputError, match="unknown camera"):

@@ -81,14 +81,15 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from .demo import run_demo
 
-    res = run_demo(args.out, n_cameras=args.cameras, n_people=args.people, n_frames=args.frames, seed=args.seed)
+    res = run_demo(args.out, n_frames=args.frames, seed=args.seed, size=args.size)
     m = res.metrics
-    print(f"mvdhpe demo: {res.persons} people walking, {res.cameras} RGBD cameras, {res.frames} frames")
-    print("  2D poses: true joints projected with 2 px noise and 5% drop-outs; cameras: the rig's own")
-    print(f"  {'PCP (13-joint protocol)':28s} {m['pcp.average']:6.1f} %")
-    print(f"  {'MPJPE':28s} {m['mpjpe_mm']:6.1f} mm")
+    print(f"mvdhpe demo: simulated office, {res.persons} people, {res.cameras} RGBD cameras, {res.frames} frames")
+    print("  2D: simulated detector; association: simulator identities; cameras: true ones (calibration comes later)")
+    print(f"  {'PCP (13-joint protocol)':34s} {m['pcp.average']:7.1f} %")
+    print(f"  {'MPJPE, triangulated':34s} {m['mpjpe_mm']:7.1f} mm")
+    print(f"  {'depth point to joint (median)':34s} {res.depth_offset_mm:7.1f} mm")
     for stage, seconds in res.timings.items():
-        print(f"  {'time ' + stage:28s} {seconds:6.2f} s")
+        print(f"  {'time ' + stage:34s} {seconds:7.2f} s")
     print(f"  results: {Path(res.out_dir).resolve()}")
     return 0
 
@@ -147,12 +148,11 @@ def build_parser() -> argparse.ArgumentParser:
     syn.add_argument("--overwrite", action="store_true", help="replace an existing session at OUT")
     syn.set_defaults(func=_cmd_synth)
 
-    demo = sub.add_parser("demo", help="run the pipeline on a built-in simulated scene")
+    demo = sub.add_parser("demo", help="run what exists of the pipeline on a built-in simulated office")
     demo.add_argument("--out", default="mvdhpe-demo", help="output folder (default: ./mvdhpe-demo)")
-    demo.add_argument("--cameras", type=int, default=4)
-    demo.add_argument("--people", type=int, default=3)
-    demo.add_argument("--frames", type=int, default=90)
+    demo.add_argument("--frames", type=int, default=60)
     demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--size", default="small", help="image size of the simulation: small or default")
     demo.set_defaults(func=_cmd_demo)
     return p
 

@@ -1,9 +1,13 @@
-"""``mvdhpe demo``: the chain that exists so far, on a built-in procedural scene.
+"""``mvdhpe demo``: the chain that exists so far, on the built-in simulated office.
 
-A ring of Kinect-like cameras watches people walking; their true joints are projected
-into every camera with pixel noise and drop-outs (standing in for a 2D detector), the
-per-person 2D poses are triangulated with the cameras, and the result is scored.
-Everything is written to the output folder in the project's file formats.
+The simulator renders a small ``office`` session (four Kinect-like RGBD cameras, four
+people, simulated 2D detections). The demo then lifts every detection to 3D with the
+registered depth of its own camera, triangulates each person from all views, scores both
+against the ground truth and writes the results in the project's file formats.
+
+Stages that are still to come stand in with ground truth, and the printout says so:
+cross-view association uses the simulator's detection identities and the cameras are the
+true ones.
 """
 
 from __future__ import annotations
@@ -15,15 +19,18 @@ from pathlib import Path
 
 import numpy as np
 
-from .camera import Camera
+from .depth import depth_at
 from .evaluation import evaluate_poses
-from .io.calibration import load_calibration, save_calibration
-from .io.keypoints2d import Detections2D, save_coco_keypoints
+from .io.calibration import save_calibration
+from .io.session import Session, load_session
 from .poses import Poses3D, save_poses
-from .synth.procedural import ring_rig, walking_people
+from .synth.generate import synthesize
+from .synth.presets import get_preset
 from .triangulation import triangulate
 
 log = logging.getLogger(__name__)
+
+MIN_SCORE = 0.3  # keypoints below this confidence are not used
 
 
 @dataclass
@@ -35,60 +42,71 @@ class DemoResult:
     frames: int
     persons: int
     metrics: dict
+    depth_offset_mm: float
     timings: dict[str, float] = field(default_factory=dict)
 
 
-def observe(cameras: list[Camera], poses: Poses3D, noise_px: float, dropout: float, rng: np.random.Generator):
-    """Noisy 2D views of true poses -> pixels (T, K, V, J, 2) and confidences (T, K, V, J)."""
-    px = np.stack([cam.project(poses.joints) for cam in cameras], axis=2)
-    inside = np.stack([cam.color.contains(px[:, :, v]) for v, cam in enumerate(cameras)], axis=2)
-    px = px + rng.normal(0.0, noise_px, px.shape)
-    keep = inside & (rng.random(inside.shape) >= dropout)
-    conf = np.where(keep, rng.uniform(0.6, 1.0, keep.shape), 0.0)
-    return np.where(keep[..., None], px, np.nan), conf
+def gather_views(session: Session, n_people: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame, person and camera the 2D keypoints of that person (true identities).
+
+    Returns pixels (T, K, J, V, 2) (NaN where unseen) and weights (T, K, J, V).
+    """
+    det, ids = session.load_keypoints(), session.load_gt_detection_ids()
+    T, V = len(session.frames), len(session.cameras)
+    px = np.full((T, n_people, 17, V, 2), np.nan)
+    w = np.zeros((T, n_people, 17, V))
+    for t, frame in enumerate(session.frames):
+        for v, cam in enumerate(session.cameras):
+            for kp, person in zip(det.get(cam.name, frame), ids[(cam.name, frame)], strict=True):
+                if person >= 0:
+                    px[t, person, :, v] = kp[:, :2]
+                    w[t, person, :, v] = np.where(kp[:, 2] >= MIN_SCORE, kp[:, 2], 0.0)
+    return px, w
 
 
-def _detections(cameras: list[Camera], poses: Poses3D, px: np.ndarray, conf: np.ndarray) -> Detections2D:
-    kps = {}
+def depth_offsets(session: Session, cameras, truth: Poses3D, px: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Distances (N,) from true joints to the depth points measured at their detections."""
+    out = []
     for v, cam in enumerate(cameras):
-        for t, frame in enumerate(poses.frames):
-            kps[(cam.name, int(frame))] = np.concatenate([px[t, :, v], conf[t, :, v, :, None]], axis=-1)
-    return Detections2D("coco17", kps)
+        for t, frame in enumerate(session.frames):
+            seen = w[t, :, :, v] > 0
+            if not seen.any():
+                continue
+            z = depth_at(session.registered_depth(cam.name, frame), px[t, :, :, v])
+            points = cam.backproject(px[t, :, :, v], z)
+            d = np.linalg.norm(points - truth.joints[t], axis=-1)
+            out.append(d[seen & np.isfinite(d)])
+    return np.concatenate(out) if out else np.zeros(0)
 
 
-def run_demo(
-    out_dir: str | Path = "mvdhpe-demo",
-    n_cameras: int = 4,
-    n_people: int = 3,
-    n_frames: int = 90,
-    noise_px: float = 2.0,
-    dropout: float = 0.05,
-    seed: int = 0,
-) -> DemoResult:
-    """Simulate, triangulate, evaluate and write the results; see the module docstring."""
+def run_demo(out_dir: str | Path = "mvdhpe-demo", n_frames: int = 60, seed: int = 0, size: str = "small") -> DemoResult:
+    """Simulate, lift, triangulate, evaluate and write the results; see the module docstring."""
     out = Path(out_dir)
-    rng = np.random.default_rng(seed)
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    cameras = ring_rig(n_cameras, rng=rng)
-    truth = walking_people(n_people, n_frames, rng=rng)
-    px, conf = observe(cameras, truth, noise_px, dropout, rng)
+    preset = get_preset("office")
+    synthesize(preset, out / "session", n_frames, seed, size=size, overwrite=True)
+    session = load_session(out / "session")
+    truth, cameras = session.load_gt_poses(), session.load_gt_cameras()
     timings["simulate"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    save_calibration(out / "calibration.toml", cameras, {"source": "procedural demo rig"})
-    cameras = load_calibration(out / "calibration.toml")
-    joints = triangulate(cameras, np.moveaxis(px, 2, -2), np.moveaxis(conf, 2, -1))
-    estimate = Poses3D(truth.frames, truth.ids, joints, "coco17", views=(conf > 0).sum(axis=2))
+    px, w = gather_views(session, preset.n_people)
+    offsets = depth_offsets(session, cameras, truth, px, w)
+    timings["depth lookup"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    joints = triangulate(cameras, px, w)
+    estimate = Poses3D(truth.frames, truth.ids, joints, "coco17", views=(w > 0).sum(axis=-1))
     timings["triangulate"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     scores = evaluate_poses(estimate, truth)
     timings["evaluate"] = time.perf_counter() - t0
 
+    save_calibration(out / "calibration.toml", cameras, {"source": "simulated ground truth"})
     save_poses(out / "poses3d.jsonl", estimate)
     save_poses(out / "poses3d.npz", estimate)
-    save_poses(out / "gt_poses3d.npz", truth)
-    save_coco_keypoints(out / "keypoints2d.json", _detections(cameras, truth, px, conf))
     log.info("demo results written to %s", out)
-    return DemoResult(out, n_cameras, n_frames, n_people, scores.summary(), timings)
+    offset = 1000.0 * float(np.median(offsets)) if len(offsets) else float("nan")
+    return DemoResult(out, len(cameras), n_frames, preset.n_people, scores.summary(), offset, timings)

@@ -238,7 +238,8 @@ class SessionWriter:
     """Writes a session folder frame by frame; :meth:`finish` writes ``cameras.toml`` last.
 
     Use as a context manager: the folder becomes a session only when the block ends
-    without an error. An existing session is never overwritten unless ``overwrite``.
+    without an error. An existing session is never overwritten unless ``overwrite``; then
+    its frame, keypoint and ground-truth files are removed first (other files are kept).
     """
 
     def __init__(
@@ -258,6 +259,20 @@ class SessionWriter:
         self.cameras = {c.name: c for c in cameras}
         self.fps = float(fps)
         self.color_format = color_format
+        if overwrite and (self.root / CAMERAS_FILE).exists():
+            self._clear_previous()
+
+    def _clear_previous(self) -> None:
+        """Remove the files of the session being replaced (cameras.toml first), nothing else."""
+        (self.root / CAMERAS_FILE).unlink()
+        old = [p.name for p in self.root.iterdir() if (p / "color").is_dir()]
+        for name in old:
+            for sub, suffixes in (("color", COLOR_SUFFIXES), ("depth", (".png",))):
+                for f in _frame_files(self.root / name / sub, suffixes).values():
+                    f.unlink()
+            (self.root / name / KEYPOINTS_FILE).unlink(missing_ok=True)
+        for f in (GT_CALIBRATION, *GT_POSES, GT_DETECTION_IDS):
+            (self.root / f).unlink(missing_ok=True)
 
     def __enter__(self) -> SessionWriter:
         return self

@@ -25,6 +25,7 @@ from .sensors import DETECTOR_LEVELS, DepthNoise, DetectorNoise, detect
 log = logging.getLogger(__name__)
 
 COLOR_NOISE = 2.0  # colour sensor noise std in 8-bit levels
+CAMERA_CLEARANCE = 1.0  # metres people keep from a camera (Azure Kinect minimum range 0.5 m)
 
 
 @dataclass
@@ -38,7 +39,9 @@ class SynthResult:
     seconds: float
 
 
-def _people(preset: Preset, clips: list[Clip], n_frames: int, fps: float, rng: np.random.Generator):
+def _people(preset: Preset, cams: list[Camera], clips: list[Clip], n_frames: int, fps: float, rng):
+    """Tracks (T, K, 17, 3) and appearances; nobody walks through furniture or within
+    CAMERA_CLEARANCE of a camera."""
     looks = [random_appearance(rng) for _ in range(preset.n_people)]
     if preset.twins and len(looks) >= 2:
         a = looks[0]
@@ -46,10 +49,13 @@ def _people(preset: Preset, clips: list[Clip], n_frames: int, fps: float, rng: n
                            stripes=a.stripes, long_sleeves=a.long_sleeves)  # fmt: skip
     heights = np.array([lk.height for lk in looks])
     area = preset.room.walk_area
+    obstacles = preset.room.obstacles() + [
+        (c.center[:2] - CAMERA_CLEARANCE, c.center[:2] + CAMERA_CLEARANCE) for c in cams
+    ]
     if preset.groups:
-        tracks = place_groups(preset.groups, heights, n_frames, fps, area, rng)
+        tracks = place_groups(preset.groups, heights, n_frames, fps, area, rng, obstacles=obstacles)
     else:
-        tracks = place_people(clips, heights, n_frames, fps, area, rng, obstacles=preset.room.obstacles)
+        tracks = place_people(clips, heights, n_frames, fps, area, rng, obstacles=obstacles)
     return tracks, looks
 
 
@@ -131,7 +137,7 @@ def synthesize(
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
     cams = rig(preset, size, rng, distortion)
-    tracks, looks = _people(preset, load_clips(mocap), n_frames, fps, rng)
+    tracks, looks = _people(preset, cams, load_clips(mocap), n_frames, fps, rng)
     statics = [_mannequin(tracks, preset, rng)] if preset.mannequin else []
     poses = np.concatenate([tracks, *[np.broadcast_to(p, (n_frames, 1, 17, 3)) for p, _ in statics]], axis=1)
     seeds = [int(s) for s in rng.integers(0, 2**62, len(cams))]

@@ -50,12 +50,21 @@ def clip_from_bvh(path: str | Path) -> Clip:
     return Clip(Path(path).stem, joints, motion.fps)
 
 
-def procedural_clip(seconds: float = 12.0, fps: float = 30.0, speed: float = 1.2) -> Clip:
-    """A straight walk along +x of unit stature (fallback when no mocap files exist)."""
+def procedural_clip(seconds: float = 20.0, fps: float = 30.0, speed: float = 0.65, radius: float = 0.6) -> Clip:
+    """Walking round a circle (fallback when no mocap files exist).
+
+    Unit stature: ``speed`` and ``radius`` are in statures (0.65 and 0.6 give about 1.1 m/s
+    on a 1 m circle for a 1.75 m person).
+    """
     t = np.arange(int(seconds * fps)) / fps
-    joints = gait_cycle(2 * np.pi * speed / 0.8 * t, 1.0)
-    joints[..., 0] += speed * t[:, None]
-    return Clip("procedural-walk", joints, fps)
+    local = gait_cycle(2 * np.pi * speed / 0.8 * t, 1.0)
+    angle = speed * t / radius
+    heading = angle + np.pi / 2
+    c, s = np.cos(heading), np.sin(heading)
+    zero, one = np.zeros_like(t), np.ones_like(t)
+    rot = np.stack([np.stack([c, -s, zero], -1), np.stack([s, c, zero], -1), np.stack([zero, zero, one], -1)], 1)
+    pos = np.stack([radius * np.cos(angle), radius * np.sin(angle), zero], -1)
+    return Clip("procedural-circle", np.einsum("tij,tnj->tni", rot, local) + pos[:, None], fps)
 
 
 def standing_clip(rng: np.random.Generator, seconds: float = 12.0, fps: float = 30.0) -> Clip:
@@ -80,17 +89,13 @@ def place_groups(
     area: tuple[float, float, float, float],
     rng: np.random.Generator,
     spacing: float = 2.2,
+    obstacles: list[tuple[np.ndarray, np.ndarray]] = (),
 ) -> np.ndarray:
-    """Tracks (T, K, 17, 3) of people standing in chatting groups, facing each group's centre."""
-    centres: list[np.ndarray] = []
-    for _ in range(1000):
-        if len(centres) == len(sizes):
-            break
-        c = rng.uniform([area[0], area[2]], [area[1], area[3]])
-        if all(np.linalg.norm(c - o) >= spacing for o in centres):
-            centres.append(c)
-    else:
-        raise InputError(f"cannot fit {len(sizes)} groups {spacing} m apart in the area {area}")
+    """Tracks (T, K, 17, 3) of people standing in chatting groups, facing each group's centre.
+
+    Group centres keep ``spacing`` apart and 0.7 m inside ``area``; no one stands in an obstacle.
+    """
+    centres = _group_centres(len(sizes), area, rng, spacing, obstacles)
     tracks, k = [], 0
     for centre, size in zip(centres, sizes, strict=True):
         for m in range(size):
@@ -102,6 +107,20 @@ def place_groups(
             tracks.append(joints + np.append(pos, 0.0))
             k += 1
     return np.stack(tracks, axis=1)
+
+
+def _group_centres(n: int, area, rng: np.random.Generator, spacing: float, obstacles, restarts: int = 50):
+    """n points ``spacing`` apart, 0.7 m inside ``area``, whose 0.65 m ring misses every obstacle."""
+    circle = 0.65 * np.stack([np.cos(np.linspace(0, 2 * np.pi, 12)), np.sin(np.linspace(0, 2 * np.pi, 12))], 1)
+    for _ in range(restarts):
+        centres: list[np.ndarray] = []
+        for _ in range(200):
+            c = rng.uniform([area[0] + 0.7, area[2] + 0.7], [area[1] - 0.7, area[3] - 0.7])
+            if all(np.linalg.norm(c - o) >= spacing for o in centres) and not _hits_obstacle(c + circle, obstacles):
+                centres.append(c)
+                if len(centres) == n:
+                    return centres
+    raise InputError(f"cannot fit {n} groups {spacing} m apart in the area {area}")
 
 
 def load_clips(folder: str | Path | None) -> list[Clip]:
@@ -162,32 +181,41 @@ def place_people(
 ) -> np.ndarray:
     """Tracks (T, K, 17, 3) for K = len(heights) people inside ``area`` (x0, x1, y0, y1).
 
-    ``obstacles`` are floor rectangles (lo (2,), hi (2,)) that pelvis paths keep 0.35 m
-    away from. Raises InputError when the people cannot be placed without coming closer
-    than ``min_distance`` (pelvis to pelvis); use fewer people or a larger area.
+    ``obstacles`` are floor rectangles (lo (2,), hi (2,)) that pelvis paths stay out of.
+    Pelvises stay ``min_distance`` apart; a person for whom no such walking path is found
+    stands and talks in a free spot instead. Raises InputError when not even that fits.
     """
     tracks: list[np.ndarray] = []
     for k, height in enumerate(heights):
-        for _ in range(attempts):
-            clip = clips[int(rng.integers(len(clips)))]
-            joints = resample(clip, fps, rng.uniform(0.85, 1.15)) * height
-            track = _try_place(_window(joints, n_frames, rng), area, rng)
-            if track is None or _hits_obstacle(track, obstacles):
-                continue
-            if all(_min_gap(track, other) >= min_distance for other in tracks):
-                tracks.append(track)
-                break
-        else:
+        track = _place_one(clips, height, n_frames, fps, area, rng, tracks, min_distance, attempts, obstacles)
+        if track is None:  # no free path left: this person stands somewhere instead
+            stand = [standing_clip(rng, n_frames / fps + 1, fps)]
+            track = _place_one(stand, height, n_frames, fps, area, rng, tracks, min_distance, attempts, obstacles)
+            log.info("person %d stands still: no collision-free walking path was found", k)
+        if track is None:
             raise InputError(
                 f"could not place person {k + 1} of {len(heights)} in the area {area} without collisions; "
                 "use fewer people or a larger room"
             )
+        tracks.append(track)
     return np.stack(tracks, axis=1)
 
 
-def _hits_obstacle(track: np.ndarray, obstacles, clearance: float = 0.35) -> bool:
-    hips = track[:, _HIPS, :2].mean(axis=1)
-    return any(np.any(np.all((hips > lo - clearance) & (hips < hi + clearance), axis=1)) for lo, hi in obstacles)
+def _place_one(clips, height, n_frames, fps, area, rng, others, min_distance, attempts, obstacles):
+    for _ in range(attempts):
+        clip = clips[int(rng.integers(len(clips)))]
+        joints = resample(clip, fps, rng.uniform(0.85, 1.15)) * height
+        track = _try_place(_window(joints, n_frames, rng), area, rng)
+        if track is None or _hits_obstacle(track, obstacles):
+            continue
+        if all(_min_gap(track, other) >= min_distance for other in others):
+            return track
+    return None
+
+
+def _hits_obstacle(track: np.ndarray, obstacles) -> bool:
+    hips = track[:, _HIPS, :2].mean(axis=1) if track.ndim == 3 else track
+    return any(np.any(np.all((hips > lo) & (hips < hi), axis=-1)) for lo, hi in obstacles)
 
 
 def _min_gap(a: np.ndarray, b: np.ndarray) -> float:

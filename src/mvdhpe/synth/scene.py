@@ -45,10 +45,9 @@ class Room:
     furniture: tuple[Box, ...] = ()
     walk_margin: float = 1.2
 
-    @property
-    def obstacles(self) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Floor rectangles (lo (2,), hi (2,)) of the furniture."""
-        return [(np.array(b.lo[:2]), np.array(b.hi[:2])) for b in self.furniture]
+    def obstacles(self, clearance: float = 0.35) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Floor rectangles (lo (2,), hi (2,)) of the furniture, grown by ``clearance``."""
+        return [(np.array(b.lo[:2]) - clearance, np.array(b.hi[:2]) + clearance) for b in self.furniture]
 
     @property
     def walk_area(self) -> tuple[float, float, float, float]:

@@ -66,6 +66,7 @@ class DepthNoise:
         w = rng.random(z.shape)
         noisy = np.where(mix, w * noisy + (1 - w) * far_side, noisy)
         invalid = (z < self.min_range) | (z > self.max_range) | (layer.cos_view < self.grazing_cos)
+        invalid |= (noisy < self.min_range) | (noisy > self.max_range)
         invalid |= (layer.albedo.max(axis=-1) < self.dark_albedo) & (rng.random(z.shape) < self.dark_dropout)
         invalid |= edge & ~mix & (rng.random(z.shape) < self.edge_dropout)
         return np.where(invalid, 0.0, np.round(noisy, 3))

@@ -111,6 +111,20 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from .bench import bench_association
+
+    out = bench_association(args.preset, args.frames, args.size, args.seed, args.mocap, args.session)
+    if args.json:
+        print(json.dumps(out, indent=2))
+        return 0
+    print(f"association on {out['preset']}: {out['frames']} frames, {out['cameras']} cameras")
+    print(f"  {'':24s} {'3D descriptor':>14s} {'RGB baseline':>14s}")
+    for key in ("matching.precision", "matching.recall", "matching.f1", "tracking.id_switches", "speed.associate_fps"):
+        print(f"  {key:24s} {out[key]:14.3f} {out['rgb.' + key]:14.3f}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mvdhpe", description="Multi-person 3D poses from uncalibrated RGBD cameras.")
     p.add_argument("--version", action="version", version=f"mvdhpe {__version__}")
@@ -147,6 +161,18 @@ def build_parser() -> argparse.ArgumentParser:
     syn.add_argument("--preview", action="store_true", help="save pictures of the result under OUT/preview")
     syn.add_argument("--overwrite", action="store_true", help="replace an existing session at OUT")
     syn.set_defaults(func=_cmd_synth)
+
+    bench = sub.add_parser("bench", help="benchmarks that print figures")
+    bench_sub = bench.add_subparsers(dest="benchmark", required=True)
+    assoc = bench_sub.add_parser("association", help="cross-view matching and tracking against true identities")
+    assoc.add_argument("--preset", default="office", help="simulated preset to score")
+    assoc.add_argument("--session", help="score this existing simulated session instead")
+    assoc.add_argument("--frames", type=int, default=200)
+    assoc.add_argument("--size", default="default", help="default or small")
+    assoc.add_argument("--seed", type=int, default=0)
+    assoc.add_argument("--mocap", help="folder of BVH files for the simulation")
+    assoc.add_argument("--json", action="store_true", help="print JSON")
+    assoc.set_defaults(func=_cmd_bench)
 
     demo = sub.add_parser("demo", help="run what exists of the pipeline on a built-in simulated office")
     demo.add_argument("--out", default="mvdhpe-demo", help="output folder (default: ./mvdhpe-demo)")

@@ -170,6 +170,12 @@ class Session:
         except (json.JSONDecodeError, AttributeError, ValueError) as exc:
             raise DataError(f"{path} is not a detection id file: {exc}") from None
 
+    def load_keypoints_cached(self) -> Detections2D | None:
+        """:meth:`load_keypoints`, read once per Session object."""
+        if "_keypoints" not in self.__dict__:
+            object.__setattr__(self, "_keypoints", self.load_keypoints())
+        return self.__dict__["_keypoints"]
+
     def load_keypoints(self) -> Detections2D | None:
         """Precomputed 2D detections of every camera that has a ``keypoints2d.json``."""
         out = None

@@ -1,0 +1,1 @@
+"""Cross-view person association: appearance and shape descriptors, constrained clustering, tracking."""

@@ -1,0 +1,99 @@
+"""Association over a whole session: describe every detection, then track frame by frame."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..io.session import Session
+from .descriptors import describe_3d, describe_rgb
+from .features import Features
+from .metrics import id_switches, matching_scores
+from .tracking import Tracker, TrackerConfig
+
+METHODS = ("3d", "rgb")
+
+
+@dataclass
+class FrameDetections:
+    """One frame's detections across views, flattened: keypoints (N, 17, 3), views (N,) and descriptors."""
+
+    keypoints: np.ndarray
+    views: np.ndarray
+    features: Features
+    boxes: np.ndarray
+    keys: list[tuple[str, int]] = field(default_factory=list)  # (camera, index in that camera's list)
+
+
+def describe_frame(session: Session, frame: int, method: str) -> FrameDetections:
+    """Descriptors of every detection of one frame (``method``: "3d" or "rgb")."""
+    det = session.load_keypoints_cached()
+    parts, views, kps, keys, boxes = [], [], [], [], []
+    for v, cam in enumerate(session.cameras):
+        kp = det.get(cam.name, frame)
+        color = session.color_image(cam.name, frame)
+        if method == "3d":
+            parts.append(describe_3d(kp, color, session.registered_depth(cam.name, frame), cam.color))
+        else:
+            parts.append(describe_rgb(kp, color))
+        views += [v] * len(kp)
+        kps.append(kp)
+        boxes.append(
+            det.boxes[(cam.name, frame)].reshape(-1, 5) if (cam.name, frame) in det.boxes else np.zeros((0, 5))
+        )
+        keys += [(cam.name, i) for i in range(len(kp))]
+    layout = parts[0].layout
+    kp_all = np.concatenate(kps).reshape(-1, 17, 3)
+    return FrameDetections(kp_all, np.array(views, int), Features.concat(parts, layout), np.concatenate(boxes), keys)
+
+
+@dataclass
+class AssociationResult:
+    """Track id of every detection: ``labels[(camera, frame)]`` (N,) in the session's detection order."""
+
+    labels: dict[tuple[str, int], np.ndarray]
+    describe_seconds: float
+    associate_seconds: float
+
+
+def associate(
+    session: Session, method: str = "3d", config: TrackerConfig | None = None, seed: int = 0
+) -> AssociationResult:
+    """Describe and track the detections of every frame of a session."""
+    tracker = Tracker(config, np.random.default_rng(seed))
+    labels: dict[tuple[str, int], np.ndarray] = {}
+    t_desc = t_assoc = 0.0
+    for frame in session.frames:
+        t0 = time.perf_counter()
+        fd = describe_frame(session, frame, method)
+        t1 = time.perf_counter()
+        ids = tracker.step(fd.features, fd.views, fd.boxes)
+        t_assoc += time.perf_counter() - t1
+        t_desc += t1 - t0
+        for v, cam in enumerate(session.cameras):
+            labels[(cam.name, frame)] = ids[fd.views == v]
+    return AssociationResult(labels, t_desc, t_assoc)
+
+
+def score(session: Session, result: AssociationResult) -> dict:
+    """Matching precision / recall / F1 and id switches against the session's true detection ids."""
+    truth = session.load_gt_detection_ids()
+    if truth is None:
+        from ..errors import DataError
+
+        raise DataError(f"{session.root} has no gt/detection_ids.json to score association against")
+    pairs, tracks = [], []
+    for frame in session.frames:
+        t = np.concatenate([truth[(c.name, frame)] for c in session.cameras])
+        p = np.concatenate([result.labels[(c.name, frame)] for c in session.cameras])
+        v = np.concatenate([np.full(len(truth[(c.name, frame)]), i) for i, c in enumerate(session.cameras)])
+        pairs.append((t, p, v))
+        tracks.append((t, p))
+    out = matching_scores(pairs)
+    out["tracking.id_switches"] = id_switches(tracks)
+    n = len(session.frames)
+    out["speed.describe_fps"] = n / result.describe_seconds if result.describe_seconds else float("inf")
+    out["speed.associate_fps"] = n / result.associate_seconds if result.associate_seconds else float("inf")
+    return out

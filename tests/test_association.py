@@ -1,0 +1,166 @@
+"""Cross-view association: descriptors, constrained clustering, tracking and metrics."""
+
+import numpy as np
+import pytest
+
+from mvdhpe.association.clustering import ClusterConfig, constrained_clusters
+from mvdhpe.association.descriptors import DEPTH_LAYOUT, LENGTHS, PARTS, describe_3d, describe_rgb
+from mvdhpe.association.features import Features, distance_matrix, weighted_centres
+from mvdhpe.association.metrics import id_switches, matching_scores, pair_counts
+from mvdhpe.association.session import associate, describe_frame, score
+from mvdhpe.association.tracking import Tracker, box_iou
+from mvdhpe.io.session import load_session
+from mvdhpe.synth.generate import synthesize
+from mvdhpe.synth.presets import get_preset
+
+
+def person_features(color, stature, n_views, rng, noise=2.0):
+    """Descriptors of one person seen by n_views cameras: colour per part (Lab) and body lengths."""
+    colour = np.concatenate([np.concatenate([color[p], [4, 4, 4]]) for p in range(len(PARTS))])
+    lengths = stature * np.array([1.0, 0.22, 0.11, 0.17, 0.15, 0.25, 0.25])
+    values = np.tile(np.concatenate([colour, lengths]), (n_views, 1))
+    values[:, : colour.size] += rng.normal(0, noise, (n_views, colour.size))
+    values[:, colour.size :] += rng.normal(0, 0.01, (n_views, len(LENGTHS)))
+    return Features(DEPTH_LAYOUT, values, np.ones((n_views, len(DEPTH_LAYOUT.blocks))))
+
+
+def random_colors(rng):
+    return [rng.uniform([20, -60, -60], [90, 60, 60]) for _ in PARTS]
+
+
+def frame_of(people, rng):
+    """Stack persons' per-view descriptors (person k seen in views 0..n-1), shuffled."""
+    feats = Features.concat([p for p, _ in people], DEPTH_LAYOUT)
+    views = np.concatenate([np.arange(len(p)) for p, _ in people])
+    truth = np.concatenate([np.full(len(p), k) for k, (p, _) in enumerate(people)])
+    order = rng.permutation(len(views))
+    return feats.take(order), views[order], truth[order]
+
+
+def test_clusters_respect_one_detection_per_view(rng):
+    for _ in range(20):
+        people = [(person_features(random_colors(rng), rng.uniform(1.5, 1.9), int(rng.integers(1, 5)), rng, 8.0), k)
+                  for k in range(int(rng.integers(1, 7)))]  # fmt: skip
+        feats, views, _ = frame_of(people, rng)
+        labels = constrained_clusters(feats, views, rng=rng)
+        for c in np.unique(labels):
+            assert len(set(views[labels == c])) == np.sum(labels == c)
+        assert labels.max() + 1 == len(np.unique(labels))
+
+
+def test_distinct_people_are_recovered(rng):
+    people = [(person_features(random_colors(rng), rng.uniform(1.5, 1.9), 4, rng), k) for k in range(5)]
+    feats, views, truth = frame_of(people, rng)
+    labels = constrained_clusters(feats, views)
+    assert matching_scores([(truth, labels, views)])["matching.f1"] == 1.0
+
+
+def test_people_dressed_alike_are_told_apart_by_their_shape(rng):
+    colors = random_colors(rng)
+    people = [(person_features(colors, 1.58, 4, rng), 0), (person_features(colors, 1.92, 4, rng), 1)]
+    feats, views, truth = frame_of(people, rng)
+    labels = constrained_clusters(feats, views)
+    assert matching_scores([(truth, labels, views)])["matching.f1"] == 1.0
+    no_shape = Features(DEPTH_LAYOUT, feats.values, feats.weights * (np.arange(len(DEPTH_LAYOUT.blocks)) < len(PARTS)))
+    d = distance_matrix(no_shape, no_shape)
+    same, diff = truth[:, None] == truth[None, :], truth[:, None] != truth[None, :]
+    np.fill_diagonal(same, False)
+    assert np.median(d[diff]) < 1.2 * np.median(d[same])  # colour alone cannot separate them
+
+
+def test_single_view_person_and_degenerate_frames(rng):
+    people = [
+        (person_features(random_colors(rng), 1.7, 3, rng), 0),
+        (person_features(random_colors(rng), 1.8, 1, rng), 1),
+    ]
+    feats, views, truth = frame_of(people, rng)
+    labels = constrained_clusters(feats, views)
+    assert np.sum(labels == labels[truth == 1][0]) == 1  # a cluster of one
+    empty = Features(DEPTH_LAYOUT, np.zeros((0, DEPTH_LAYOUT.size)), np.zeros((0, len(DEPTH_LAYOUT.blocks))))
+    assert constrained_clusters(empty, np.zeros(0, int)).size == 0
+    one_view = people[0][0].take([0])
+    assert constrained_clusters(one_view, np.array([2])).tolist() == [0]
+    tracker = Tracker()
+    assert tracker.step(empty, np.zeros(0, int)).size == 0
+    assert tracker.step(one_view, np.array([0])).tolist() == [0]
+
+
+def test_unseen_blocks_do_not_count():
+    layout = DEPTH_LAYOUT
+    a = Features(layout, np.zeros((1, layout.size)), np.zeros((1, len(layout.blocks))))
+    assert np.isinf(distance_matrix(a, a)[0, 0])
+    w = np.zeros((2, len(layout.blocks)))
+    w[0, 1] = 1.0
+    w[1, 1] = 0.5
+    v = np.zeros((2, layout.size))
+    v[1, 6:9] = 12.0  # torso colour differs by one scale unit along L
+    f = Features(layout, v, w)
+    assert distance_matrix(f, f)[0, 1] == pytest.approx(np.sqrt(3))
+    centre = weighted_centres(f, np.array([0, 0]), 1)
+    np.testing.assert_allclose(centre.values[0, 6:9], [4.0, 4.0, 4.0])  # weights 1 and 0.5
+
+
+def test_tracker_keeps_ids_and_retires_lost_tracks(rng):
+    colors = [random_colors(rng) for _ in range(3)]
+    tracker = Tracker()
+    boxes = {k: np.array([100.0 * k, 0, 100.0 * k + 50, 200]) for k in range(3)}
+    history = []
+    for t in range(40):
+        present = [0, 1, 2] if t < 10 or t >= 35 else [0, 1]  # person 2 leaves, comes back after 25 frames
+        people = [(person_features(colors[k], 1.6 + 0.1 * k, 3, rng), k) for k in present]
+        feats = Features.concat([p for p, _ in people], DEPTH_LAYOUT)
+        views = np.concatenate([np.arange(3) for _ in present])
+        truth = np.repeat(present, 3)
+        ids = tracker.step(feats, views, np.stack([boxes[k] for k in truth]))
+        history.append((truth, ids))
+    assert id_switches(history[:35]) == 0
+    first = {k: set(ids[truth == k]) for truth, ids in history[:1] for k in range(3)}
+    assert all(len(v) == 1 for v in first.values())
+    assert len({tuple(ids[truth == 0]) for truth, ids in history}) == 1  # person 0 keeps one id throughout
+
+
+def test_metrics_by_hand():
+    truth = np.array([0, 0, 1, 1, -1])
+    pred = np.array([5, 5, 5, 6, 6])
+    views = np.array([0, 1, 2, 0, 1])
+    # cross-view pairs: (0,1) same/same, (0,2) diff/same, (1,2) diff/same, (1,3)... see below
+    tp, pp, tt = pair_counts(truth, pred, views)
+    assert (tp, tt) == (1, 2) and pp == 4  # predicted: (0,1),(0,2),(1,2),(3,4)
+    s = matching_scores([(truth, pred, views)])
+    assert s["matching.precision"] == 0.25 and s["matching.recall"] == 0.5
+    assert id_switches([(np.array([0, 1]), np.array([3, 4])), (np.array([0, 1]), np.array([4, 3]))]) == 2
+    np.testing.assert_allclose(
+        box_iou(np.array([[0, 0, 2, 2.0]]), np.array([[1, 1, 3, 3.0], [5, 5, 6, 6]])), [[1 / 7, 0]]
+    )
+
+
+@pytest.fixture(scope="module")
+def office(tmp_path_factory):
+    root = tmp_path_factory.mktemp("assoc") / "office"
+    synthesize(get_preset("office"), root, n_frames=6, seed=1, size="small", workers=1)
+    return load_session(root)
+
+
+def test_3d_descriptors_of_a_simulated_session(office):
+    truth = office.load_gt_detection_ids()
+    fd = describe_frame(office, 2, "3d")
+    t = np.concatenate([truth[(c.name, 2)] for c in office.cameras])
+    d = distance_matrix(fd.features, fd.features)
+    cross = (fd.views[:, None] != fd.views[None, :]) & (t[:, None] >= 0) & (t[None, :] >= 0)
+    same, diff = d[cross & (t[:, None] == t[None, :])], d[cross & (t[:, None] != t[None, :])]
+    assert np.median(same) < np.median(diff)
+    stature = fd.features.values[:, DEPTH_LAYOUT.blocks[len(PARTS)].start]
+    seen = fd.features.weights[:, len(PARTS)] > 0
+    assert np.all((stature[seen] > 1.0) & (stature[seen] < 2.2))
+    rgb = describe_rgb(office.load_keypoints().get("kinect_0", 2), office.color_image("kinect_0", 2))
+    np.testing.assert_allclose(rgb.values[rgb.weights[:, 0] > 0, :32].sum(axis=1), 1.0)
+    empty = describe_3d(np.zeros((0, 17, 3)), office.color_image("kinect_0", 2), office.registered_depth("kinect_0", 2),
+                        office.camera("kinect_0").color)  # fmt: skip
+    assert len(empty) == 0
+
+
+def test_session_association_scores(office):
+    scores = score(office, associate(office, "3d"))
+    assert scores["matching.f1"] > 0.8 and scores["tracking.id_switches"] <= 3
+    assert set(scores) >= {"matching.f1", "matching.precision", "matching.recall", "tracking.id_switches"}
+    assert ClusterConfig().open_cost > 0

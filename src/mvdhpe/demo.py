@@ -58,7 +58,7 @@ def gather_views(session: Session, n_people: int) -> tuple[np.ndarray, np.ndarra
     for t, frame in enumerate(session.frames):
         for v, cam in enumerate(session.cameras):
             for kp, person in zip(det.get(cam.name, frame), ids[(cam.name, frame)], strict=True):
-                if person >= 0:
+                if 0 <= person < n_people:  # not a false detection nor a mannequin
                     px[t, person, :, v] = kp[:, :2]
                     w[t, person, :, v] = np.where(kp[:, 2] >= MIN_SCORE, kp[:, 2], 0.0)
     return px, w

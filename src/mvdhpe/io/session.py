@@ -158,7 +158,9 @@ class Session:
         return load_poses(self.gt_poses_path) if self.gt_poses_path else None
 
     def load_gt_detection_ids(self) -> dict[tuple[str, int], np.ndarray] | None:
-        """True person id of each detection in ``keypoints2d.json`` order (-1: nobody in the GT)."""
+        """True identity of each detection in ``keypoints2d.json`` order: the person id of the 3D
+        ground truth, -1 for a false detection, and ids past the last person for static
+        person-shaped objects (a mannequin) that have no 3D ground truth."""
         path = self.root / GT_DETECTION_IDS
         if not path.is_file():
             return None

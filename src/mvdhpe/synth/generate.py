@@ -100,7 +100,7 @@ class _CameraJob:
             color_layer = render(color_rays, room_c, prims, self.looks)
             depth = self.depth_noise.apply(render(depth_rays, room_d, prims, self.looks), bias, rng)
             kp, ids = detect(cam, poses, color_layer, radii, self.detector, rng)
-            out[(cam.name, t)] = (kp, np.where(ids < self.n_people, ids, -1))  # static figures are no one
+            out[(cam.name, t)] = (kp, ids)  # ids >= n_people: static figures, not in the 3D ground truth
             self.writer.write_frame(cam.name, t, shade(color_layer, room_shaded, grain, rng), depth)
         log.info("camera %s: %d frames rendered", cam.name, len(self.poses))
         return out

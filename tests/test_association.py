@@ -16,12 +16,15 @@ from mvdhpe.synth.presets import get_preset
 
 def person_features(color, stature, n_views, rng, noise=2.0):
     """Descriptors of one person seen by n_views cameras: colour per part (Lab) and body lengths."""
+    crop = np.zeros(64)  # the 2D-crop histogram blocks are left unseen here
     colour = np.concatenate([np.concatenate([color[p], [4, 4, 4]]) for p in range(len(PARTS))])
     lengths = stature * np.array([1.0, 0.22, 0.11, 0.17, 0.15, 0.25, 0.25])
-    values = np.tile(np.concatenate([colour, lengths]), (n_views, 1))
-    values[:, : colour.size] += rng.normal(0, noise, (n_views, colour.size))
-    values[:, colour.size :] += rng.normal(0, 0.01, (n_views, len(LENGTHS)))
-    return Features(DEPTH_LAYOUT, values, np.ones((n_views, len(DEPTH_LAYOUT.blocks))))
+    values = np.tile(np.concatenate([crop, colour, lengths]), (n_views, 1))
+    values[:, 64 : 64 + colour.size] += rng.normal(0, noise, (n_views, colour.size))
+    values[:, 64 + colour.size :] += rng.normal(0, 0.01, (n_views, len(LENGTHS)))
+    weights = np.ones((n_views, len(DEPTH_LAYOUT.blocks)))
+    weights[:, :2] = 0.0
+    return Features(DEPTH_LAYOUT, values, weights)
 
 
 def random_colors(rng):
@@ -61,7 +64,9 @@ def test_people_dressed_alike_are_told_apart_by_their_shape(rng):
     feats, views, truth = frame_of(people, rng)
     labels = constrained_clusters(feats, views)
     assert matching_scores([(truth, labels, views)])["matching.f1"] == 1.0
-    no_shape = Features(DEPTH_LAYOUT, feats.values, feats.weights * (np.arange(len(DEPTH_LAYOUT.blocks)) < len(PARTS)))
+    no_shape = Features(
+        DEPTH_LAYOUT, feats.values, feats.weights * (np.arange(len(DEPTH_LAYOUT.blocks)) < 2 + len(PARTS))
+    )
     d = distance_matrix(no_shape, no_shape)
     same, diff = truth[:, None] == truth[None, :], truth[:, None] != truth[None, :]
     np.fill_diagonal(same, False)
@@ -90,14 +95,14 @@ def test_unseen_blocks_do_not_count():
     a = Features(layout, np.zeros((1, layout.size)), np.zeros((1, len(layout.blocks))))
     assert np.isinf(distance_matrix(a, a)[0, 0])
     w = np.zeros((2, len(layout.blocks)))
-    w[0, 1] = 1.0
-    w[1, 1] = 0.5
+    w[0, 3] = 1.0
+    w[1, 3] = 0.5
     v = np.zeros((2, layout.size))
-    v[1, 6:9] = 12.0  # torso colour differs by one scale unit along L
+    v[1, 70:73] = 12.0  # torso colour differs by one scale unit along L
     f = Features(layout, v, w)
     assert distance_matrix(f, f)[0, 1] == pytest.approx(np.sqrt(3))
     centre = weighted_centres(f, np.array([0, 0]), 1)
-    np.testing.assert_allclose(centre.values[0, 6:9], [4.0, 4.0, 4.0])  # weights 1 and 0.5
+    np.testing.assert_allclose(centre.values[0, 70:73], [4.0, 4.0, 4.0])  # weights 1 and 0.5
 
 
 def test_tracker_keeps_ids_and_retires_lost_tracks(rng):
@@ -149,8 +154,9 @@ def test_3d_descriptors_of_a_simulated_session(office):
     cross = (fd.views[:, None] != fd.views[None, :]) & (t[:, None] >= 0) & (t[None, :] >= 0)
     same, diff = d[cross & (t[:, None] == t[None, :])], d[cross & (t[:, None] != t[None, :])]
     assert np.median(same) < np.median(diff)
-    stature = fd.features.values[:, DEPTH_LAYOUT.blocks[len(PARTS)].start]
-    seen = fd.features.weights[:, len(PARTS)] > 0
+    k = [b.name for b in DEPTH_LAYOUT.blocks].index("stature")
+    stature = fd.features.values[:, DEPTH_LAYOUT.blocks[k].start]
+    seen = fd.features.weights[:, k] > 0
     assert np.all((stature[seen] > 1.0) & (stature[seen] < 2.2))
     rgb = describe_rgb(office.load_keypoints().get("kinect_0", 2), office.color_image("kinect_0", 2))
     np.testing.assert_allclose(rgb.values[rgb.weights[:, 0] > 0, :32].sum(axis=1), 1.0)

@@ -33,7 +33,7 @@ class ClusterConfig:
         iterations: most EM iterations per restart.
     """
 
-    open_cost: float = 2.0
+    open_cost: float = 2.8
     restarts: int = 4
     iterations: int = 10
 

@@ -12,6 +12,8 @@ shape, from RGBD) and the RGB-only baseline (colour histograms of the 2D crop).
   shows hair or face depending on the view.
 - A part without depth readings (out of range, dark clothes) takes its colour from the
   pixels along its 2D bones instead, at half weight.
+- The RGB baseline's two crop histograms ride along at lower weight, so that people beyond
+  the depth range still have a full-weight appearance.
 - Body shape in metres from the lifted skeleton: stature chain, shoulder and hip width,
   upper arm, forearm, thigh and shank (left and right averaged, so a left/right swap of the
   2D detector does not change them).
@@ -33,12 +35,16 @@ PARTS = ("head", "torso", "arms", "thighs", "shanks")
 PART_RADIUS = np.array([0.16, 0.17, 0.10, 0.12, 0.10])  # metres from a segment to its surface points
 MIN_POINTS = 40  # points for a part's full weight
 SPREAD_WEIGHT = 0.5  # the colour spread (texture) counts half as much as the mean colour
+CROP_IMPORTANCE = 0.5  # weight of each 2D-crop histogram block in the 3D descriptor
 IMAGE_TRUST = 0.5  # weight of part colours taken from 2D bones where the part has no depth
 LENGTHS = ("stature", "shoulders", "hips", "upper_arm", "forearm", "thigh", "shank")
 
 
 def _layout_3d() -> Layout:
     blocks, pos = [], 0
+    for name in ("upper_hs", "lower_hs"):  # the 2D crop's histograms, for what depth does not reach
+        blocks.append(Block(name, pos, pos + 32, "hellinger", scale=0.25, importance=CROP_IMPORTANCE))
+        pos += 32
     for name in PARTS:
         importance = 0.3 if name == "head" else 1.0  # hair or face depending on the view
         blocks.append(Block(f"{name}_color", pos, pos + 6, "euclidean", scale=12.0, importance=importance))
@@ -167,8 +173,9 @@ def _lengths(joints: np.ndarray) -> np.ndarray:
 def describe_3d(kps: np.ndarray, color: np.ndarray, depth: np.ndarray, intr: Intrinsics) -> Features:
     """3D descriptors of (N, 17, 3) detections in one view with its colour (H, W, 3) and registered depth (H, W)."""
     lab = cv2.cvtColor(color.astype(np.float32) / 255.0, cv2.COLOR_RGB2Lab)
-    values = np.zeros((len(kps), DEPTH_LAYOUT.size))
-    weights = np.zeros((len(kps), len(DEPTH_LAYOUT.blocks)))
+    crop = describe_rgb(kps, color)  # the first blocks; the rest are filled below
+    values = np.zeros((len(kps), DEPTH_LAYOUT.size - RGB_LAYOUT.size))
+    weights = np.zeros((len(kps), len(DEPTH_LAYOUT.blocks) - len(RGB_LAYOUT.blocks)))
     for n, kp in enumerate(kps):
         joints = lift(kp, depth, intr)
         if (kp[:, 2] >= MIN_SCORE).sum() >= 2:
@@ -186,7 +193,7 @@ def describe_3d(kps: np.ndarray, color: np.ndarray, depth: np.ndarray, intr: Int
         lengths = _lengths(joints)
         values[n, 6 * len(PARTS) :] = np.nan_to_num(lengths)
         weights[n, len(PARTS) :] = np.isfinite(lengths)
-    return Features(DEPTH_LAYOUT, values, weights)
+    return Features(DEPTH_LAYOUT, np.hstack([crop.values, values]), np.hstack([crop.weights, weights]))
 
 
 def _hs_histogram(hsv: np.ndarray) -> np.ndarray:

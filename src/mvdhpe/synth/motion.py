@@ -17,7 +17,7 @@ import numpy as np
 from ..errors import InputError
 from ..skeleton import COCO17
 from .bvh import coco_from_bvh, forward_kinematics, load_bvh, to_z_up
-from .procedural import gait_cycle
+from .procedural import gait_cycle, yaw_matrices
 
 log = logging.getLogger(__name__)
 
@@ -59,11 +59,8 @@ def procedural_clip(seconds: float = 20.0, fps: float = 30.0, speed: float = 0.6
     t = np.arange(int(seconds * fps)) / fps
     local = gait_cycle(2 * np.pi * speed / 0.8 * t, 1.0)
     angle = speed * t / radius
-    heading = angle + np.pi / 2
-    c, s = np.cos(heading), np.sin(heading)
-    zero, one = np.zeros_like(t), np.ones_like(t)
-    rot = np.stack([np.stack([c, -s, zero], -1), np.stack([s, c, zero], -1), np.stack([zero, zero, one], -1)], 1)
-    pos = np.stack([radius * np.cos(angle), radius * np.sin(angle), zero], -1)
+    rot = yaw_matrices(angle + np.pi / 2)
+    pos = np.stack([radius * np.cos(angle), radius * np.sin(angle), np.zeros_like(t)], -1)
     return Clip("procedural-circle", np.einsum("tij,tnj->tni", rot, local) + pos[:, None], fps)
 
 
@@ -150,9 +147,7 @@ def _window(joints: np.ndarray, n_frames: int, rng: np.random.Generator) -> np.n
 
 
 def _rotate_z(points: np.ndarray, angle: float) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    return points @ R.T
+    return points @ yaw_matrices(np.array([angle]))[0].T
 
 
 def _try_place(track: np.ndarray, area: tuple[float, float, float, float], rng: np.random.Generator):

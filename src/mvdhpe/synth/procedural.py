@@ -90,6 +90,13 @@ def gait_cycle(phase: np.ndarray, height: float, amplitude: float = 1.0) -> np.n
     return joints
 
 
+def yaw_matrices(angle: np.ndarray) -> np.ndarray:
+    """Rotations (T, 3, 3) about the vertical z axis by angles (T,) radians."""
+    c, s = np.cos(angle), np.sin(angle)
+    zero, one = np.zeros_like(angle), np.ones_like(angle)
+    return np.stack([np.stack([c, -s, zero], -1), np.stack([s, c, zero], -1), np.stack([zero, zero, one], -1)], 1)
+
+
 def walking_people(
     n_people: int = 3, n_frames: int = 60, fps: float = 30.0, rng: np.random.Generator | None = None
 ) -> Poses3D:
@@ -106,9 +113,7 @@ def walking_people(
         heading = angle + np.sign(speed) * np.pi / 2
         phase = 2 * np.pi * (abs(speed) / (0.8 * height)) * t + rng.uniform(0, 2 * np.pi)
         local = gait_cycle(phase, height)
-        c, s = np.cos(heading), np.sin(heading)
-        zero, one = np.zeros(n_frames), np.ones(n_frames)
-        rot = np.stack([np.stack([c, -s, zero], -1), np.stack([s, c, zero], -1), np.stack([zero, zero, one], -1)], 1)
+        rot = yaw_matrices(heading)
         pos = np.stack([radius * np.cos(angle), radius * np.sin(angle), np.zeros(n_frames)], -1)
         joints[:, k] = np.einsum("tij,tnj->tni", rot, local) + pos[:, None]
     ids = np.tile(np.arange(n_people), (n_frames, 1))

@@ -1,9 +1,10 @@
 """Ray casting of the room and the bodies into one sensor (colour or depth).
 
 Every pixel's ray (through the sensor's intrinsics, lens distortion included) is
-intersected analytically: the room box and furniture once per sensor (they are static),
-then each body primitive only inside its projected bounding box, with a z-buffer.
-Distances are z-depth in the sensor frame (the ray direction has z = 1 in that frame).
+intersected analytically: the room box and furniture once per sensor (they are static);
+the body primitives of a frame all at once, each only at the pixels of its conservatively
+drawn silhouette, with a z-buffer. Distances are z-depth in the sensor frame (the ray
+direction has z = 1 in that frame).
 """
 
 from __future__ import annotations

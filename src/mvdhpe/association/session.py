@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..errors import DataError
 from ..io.session import Session
 from .descriptors import describe_3d, describe_rgb
 from .features import Features
@@ -81,8 +82,6 @@ def score(session: Session, result: AssociationResult) -> dict:
     """Matching precision / recall / F1 and id switches against the session's true detection ids."""
     truth = session.load_gt_detection_ids()
     if truth is None:
-        from ..errors import DataError
-
         raise DataError(f"{session.root} has no gt/detection_ids.json to score association against")
     pairs, tracks = [], []
     for frame in session.frames:

@@ -40,6 +40,10 @@ def test_synth_command_writes_a_session_and_preview(tmp_path, capsys):
     assert "already holds a session" in capsys.readouterr().err
     assert main(["synth", "--preset", "gym", "--out", str(tmp_path / "x")]) == 2
     assert "unknown preset" in capsys.readouterr().err
+    assert main(["bench", "association", "--session", str(out), "--json"]) == 0
+    scores = json.loads(capsys.readouterr().out)
+    assert {"matching.f1", "matching.precision", "matching.recall", "tracking.id_switches"} <= set(scores)
+    assert 0.0 <= scores["matching.f1"] <= 1.0 and scores["rgb.matching.f1"] <= 1.0
 
 
 def test_user_errors_exit_2_with_a_message(tmp_path, capsys):

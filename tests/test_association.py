@@ -51,6 +51,20 @@ def test_clusters_respect_one_detection_per_view(rng):
         assert labels.max() + 1 == len(np.unique(labels))
 
 
+def test_constraint_holds_when_many_clusters_open(rng):
+    from mvdhpe.association.descriptors import RGB_LAYOUT
+
+    for _ in range(100):
+        n = int(rng.integers(1, 25))
+        views = rng.integers(0, 4, n)
+        hist = rng.random((n, 64))
+        hist /= hist.sum(axis=1, keepdims=True)
+        cfg = ClusterConfig(open_cost=float(rng.uniform(0.05, 1.0)))
+        labels = constrained_clusters(Features(RGB_LAYOUT, hist, np.ones((n, 2))), views, cfg, rng=rng)
+        for c in np.unique(labels):
+            assert len(set(views[labels == c])) == np.sum(labels == c)
+
+
 def test_distinct_people_are_recovered(rng):
     people = [(person_features(random_colors(rng), rng.uniform(1.5, 1.9), 4, rng), k) for k in range(5)]
     feats, views, truth = frame_of(people, rng)

@@ -51,18 +51,18 @@ def _assign(
         idx = np.nonzero(views == v)[0]
         if not len(idx):
             continue
-        # columns: existing centres, then clusters opened earlier in this step, then new ones
-        opened = [np.nonzero(labels == n_centres + e)[0][0] for e in range(len(extra))]
-        d_open = (
-            distance_matrix(features.take(idx), features.take(np.array(opened, int)))
-            if opened
-            else np.zeros((len(idx), 0))
-        )
+        # columns: existing centres, clusters opened earlier in this step (by the detections in
+        # ``extra``), then one new cluster per detection
+        if extra:
+            d_open = distance_matrix(features.take(idx), features.take(np.array(extra)))
+        else:
+            d_open = np.zeros((len(idx), 0))
         m = np.concatenate([dist[idx], d_open, np.full((len(idx), len(idx)), open_cost)], axis=1)
         m = np.where(np.isfinite(m), m, BIG)
         rows, cols = linear_sum_assignment(m)
+        n_before = n_centres + len(extra)  # columns past this are new clusters
         for r, c in zip(rows, cols, strict=True):
-            if c < n_centres + len(extra):
+            if c < n_before:
                 labels[idx[r]] = c
             else:
                 labels[idx[r]] = n_centres + len(extra)

@@ -9,6 +9,7 @@ weighted means of their members, block by block (equation 2 of the MVD-HPE paper
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -92,6 +93,7 @@ def _group_distance(kind: str, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.sqrt(np.einsum("ijgk,ijgk->ijg", diff, diff))
 
 
+@functools.lru_cache(maxsize=16)
 def _groups(layout: Layout):
     """Blocks grouped by (kind, width): (kind, block indices, column index (G, d), scales, importances)."""
     groups: dict[tuple[str, int], list[int]] = {}
@@ -119,12 +121,17 @@ def distance_matrix(fa: Features, fb: Features, clip: float = 3.0) -> np.ndarray
         return np.where(weight > 0, total / np.maximum(weight, 1e-12), np.inf)
 
 
+@functools.lru_cache(maxsize=16)
+def _block_of(layout: Layout) -> np.ndarray:
+    """(D,) block index of every vector entry."""
+    return np.concatenate([np.full(b.stop - b.start, k) for k, b in enumerate(layout.blocks)])
+
+
 def weighted_centres(features: Features, labels: np.ndarray, n_clusters: int) -> Features:
     """Per cluster the block-wise weighted mean of its members (clusters without members: weight 0)."""
     layout = features.layout
     member = (labels[None, :] == np.arange(n_clusters)[:, None]).astype(np.float64)  # (K, N)
-    block_of = np.concatenate([np.full(b.stop - b.start, k) for k, b in enumerate(layout.blocks)])
-    wd = features.weights[:, block_of]  # (N, D)
+    wd = features.weights[:, _block_of(layout)]  # (N, D)
     num, den = member @ (wd * features.values), member @ wd
     values = np.where(den > 0, num / np.maximum(den, 1e-12), 0.0)
     weights = (

@@ -2,35 +2,147 @@
 
 from __future__ import annotations
 
+import logging
 import tempfile
+import time
+from dataclasses import replace
 from pathlib import Path
 
 from .association.session import METHODS, associate, score
-from .io.session import load_session
+from .calibration.calibrate import (
+    CalibrationConfig,
+    CalibrationResult,
+    calibrate_observations,
+    refine_with_scene,
+    scene_clouds,
+)
+from .calibration.observations import gather_observations
+from .calibration.sift_baseline import calibrate_sift
+from .errors import CalibrationError
+from .evaluation import evaluate_cameras
+from .io.labels import load_labels
+from .io.session import Session, load_session
 from .synth.generate import synthesize
 from .synth.presets import get_preset
 
+log = logging.getLogger(__name__)
+
+TABLE1_PRESETS = ("office", "garage", "classroom")
+
+
+def _open(preset: str, frames: int, size: str, seed: int, mocap: str | None, session: str | None, tmp: str) -> Session:
+    """An existing session, or ``preset`` simulated into ``tmp``."""
+    if session:
+        return load_session(session)
+    root = Path(tmp) / preset
+    synthesize(get_preset(preset), root, frames, seed, size=size, mocap=mocap)
+    return load_session(root)
+
 
 def bench_association(
-    preset: str = "office",
-    frames: int = 200,
-    size: str = "default",
-    seed: int = 0,
-    mocap: str | None = None,
+    preset: str = "office", frames: int = 200, size: str = "default", seed: int = 0, mocap: str | None = None,
     session: str | None = None,
-) -> dict:
+) -> dict:  # fmt: skip
     """Association scores of the 3D descriptor (top-level keys) and the RGB baseline (``rgb.*``).
 
     Simulates ``preset`` into a temporary folder unless an existing ``session`` is given.
     """
     with tempfile.TemporaryDirectory() as tmp:
-        root = Path(session) if session else Path(tmp) / preset
-        if not session:
-            synthesize(get_preset(preset), root, frames, seed, size=size, mocap=mocap)
-        s = load_session(root)
-        out: dict = {"preset": preset if not session else str(root), "frames": len(s.frames), "cameras": len(s.cameras)}
+        s = _open(preset, frames, size, seed, mocap, session, tmp)
+        out: dict = {"preset": str(s.root) if session else preset, "frames": len(s.frames), "cameras": len(s.cameras)}
         for method in METHODS:
             scores = score(s, associate(s, method, seed=seed))
             prefix = "" if method == "3d" else f"{method}."
             out.update({prefix + k: v for k, v in scores.items()})
     return out
+
+
+# Rows of the paper's Table 1: (name, labels "assoc"/"gt"/None for SIFT, config changes, compared after similarity).
+CALIBRATION_ROWS: tuple[tuple[str, str | None, dict, bool], ...] = (
+    ("SIFT + BFM", None, {"icp": False}, False),
+    ("SIFT + BFM + ICP", None, {"icp": True}, False),
+    ("RGB keypoints (UncaliPose-style), similarity-aligned", "assoc", {"method": "rgb", "icp": False}, True),
+    ("paper estimator (eq. 3)", "assoc", {"method": "paper", "bundle": False, "icp": False}, False),
+    ("paper estimator (eq. 3) + ICP", "assoc", {"method": "paper", "bundle": False, "icp": True}, False),
+    ("ours w/o depth guidance", "assoc", {"depth_guidance": False, "icp": False}, False),
+    ("ours w/o depth guidance + ICP", "assoc", {"depth_guidance": False, "icp": True}, False),
+    ("ours", "assoc", {"icp": False}, False),
+    ("ours + ICP", "assoc", {"icp": True}, False),
+    ("ours + ICP, ideal matches", "gt", {"icp": True}, False),
+)
+
+
+def _row_metrics(res: CalibrationResult, session: Session, similarity: bool, seconds: float) -> dict:
+    e = evaluate_cameras(res.cameras, session.load_gt_cameras()).summary()
+    key = "camera.similarity." if similarity else "camera."
+    return {
+        "camera.rotation_deg_mean": e[f"{key}rotation_deg_mean"],
+        "camera.position_mm_mean": e[f"{key}position_mm_mean"],
+        "camera.similarity.rotation_deg_mean": e["camera.similarity.rotation_deg_mean"],
+        "camera.similarity.position_mm_mean": e["camera.similarity.position_mm_mean"],
+        "aligned": "similarity" if similarity else "camera 0", "seconds": seconds,
+    }  # fmt: skip
+
+
+def _run_row(session, obs, clouds, changes: dict, seed: int) -> CalibrationResult:
+    cfg = replace(CalibrationConfig(seed=seed, floor=False), **changes)
+    if obs is None:
+        res = calibrate_sift(session, seed=seed)
+    else:
+        res = calibrate_observations(obs if cfg.method != "rgb" else obs.without_depth(), cfg)
+    refine_with_scene(res, clouds, cfg)
+    return res
+
+
+def bench_calibration(
+    preset: str = "office", frames: int = 200, size: str = "default", seed: int = 0, mocap: str | None = None,
+    session: str | None = None, labels: str | None = None,
+) -> dict:  # fmt: skip
+    """Camera errors of every Table-1 row on one simulated session (camera-0 gauge, mm and degrees).
+
+    Association labels come from ``labels`` (a file written by ``mvdhpe associate``) or are
+    computed with the 3D descriptor; "ideal matches" use the simulator's true identities.
+    """
+    with tempfile.TemporaryDirectory() as tmp:
+        s = _open(preset, frames, size, seed, mocap, session, tmp)
+        t0 = time.perf_counter()
+        assoc = load_labels(labels) if labels else associate(s, "3d", seed=seed).labels
+        t_assoc = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        obs = {"assoc": gather_observations(s, assoc), "gt": gather_observations(s, s.load_gt_detection_ids())}
+        t_obs = (time.perf_counter() - t0) / 2
+        clouds = scene_clouds(s)
+        rows = {}
+        for name, source, changes, similarity in CALIBRATION_ROWS:
+            t0 = time.perf_counter()
+            try:
+                res = _run_row(s, obs[source] if source else None, clouds, changes, seed)
+            except CalibrationError as exc:
+                rows[name] = {"failed": str(exc)}
+                continue
+            rows[name] = _row_metrics(res, s, similarity, time.perf_counter() - t0)
+            log.info("%s: %s", name, rows[name])
+    out = {"preset": str(s.root) if session else preset, "frames": len(s.frames), "cameras": len(s.cameras),
+           "seconds.association": t_assoc, "seconds.observations": t_obs, "rows": rows}  # fmt: skip
+    out.update({k: v for k, v in rows["ours + ICP"].items() if k.startswith("camera.")})
+    return out
+
+
+def table1_markdown(results: dict[str, dict]) -> str:
+    """Markdown table: rows as in the paper's Table 1, one column per preset plus the mean."""
+    presets = list(results)
+    names = [r[0] for r in CALIBRATION_ROWS]
+    lines = ["| method | " + " | ".join(presets) + " | mean |", "|---" * (len(presets) + 2) + "|"]
+    for name in names:
+        cells, rot, pos = [], [], []
+        for p in presets:
+            row = results[p]["rows"].get(name, {})
+            if "camera.rotation_deg_mean" in row:
+                rot.append(row["camera.rotation_deg_mean"])
+                pos.append(row["camera.position_mm_mean"])
+                cells.append(f"{pos[-1]:.0f} mm, {rot[-1]:.2f}°")
+            else:
+                cells.append("failed")
+        mean = f"{sum(pos) / len(pos):.0f} mm, {sum(rot) / len(rot):.2f}°" if len(pos) == len(presets) else "-"
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {mean} |")
+    return "\n".join(lines) + "\n"

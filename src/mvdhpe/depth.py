@@ -144,3 +144,67 @@ def depth_at(depth: np.ndarray, pixels: np.ndarray, radius: int = 2) -> np.ndarr
     if np.any(has):
         out[has] = np.nanmedian(vals[has], axis=1)
     return out.reshape(px.shape[:-1])
+
+
+SEARCH_DEPTHS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0)  # metres; the range a colour pixel's depth is searched over
+
+
+def depth_at_color_pixels(
+    depth: np.ndarray,
+    depth_intr: Intrinsics,
+    depth_to_color: Pose,
+    color_intr: Intrinsics,
+    pixels: np.ndarray,
+    radius: int = 2,
+    quantile: float = 0.5,
+) -> np.ndarray:
+    """Colour-frame z-depth at (..., 2) colour pixels -> (...) metres, without registering the image.
+
+    The depth pixels that can map near a colour pixel lie on its epipolar segment in the depth
+    image; only those are back-projected, moved into the colour frame and projected. The result
+    is the median z (or another ``quantile``) of those that land in the (2r+1) x (2r+1) window
+    around the pixel, as :func:`depth_at` gives on the registered image, at a small fraction of
+    the cost when only a few hundred keypoints are needed. A low quantile prefers the nearest
+    surface, which for a keypoint on a thin limb is the limb, not the wall behind it. NaN where
+    none lands.
+    """
+    d = _check_image(depth, depth_intr, "depth image")
+    px = np.asarray(pixels, dtype=np.float64)
+    flat = px.reshape(-1, 2)
+    out = np.full(len(flat), np.nan)
+    ok = np.all(np.isfinite(flat), axis=1)
+    if not np.any(ok):
+        return out.reshape(px.shape[:-1])
+    rays = color_intr.rays(flat[ok])  # (M, 3)
+    z = np.asarray(SEARCH_DEPTHS)
+    to_depth = depth_to_color.inverse()
+    seg = depth_intr.project(to_depth.apply(rays[:, None, :] * z[None, :, None]))  # (M, S, 2)
+    pad = radius + 1.5
+    lo = np.floor(np.nanmin(seg, axis=1) - pad)
+    hi = np.ceil(np.nanmax(seg, axis=1) + pad)
+    lo = np.clip(np.nan_to_num(lo, nan=0), 0, [depth_intr.width - 1, depth_intr.height - 1]).astype(np.int64)
+    hi = np.clip(np.nan_to_num(hi, nan=-1), -1, [depth_intr.width - 1, depth_intr.height - 1]).astype(np.int64)
+    span = np.maximum(hi - lo + 1, 0)
+    gx, gy = np.meshgrid(np.arange(max(int(span[:, 0].max()), 1)), np.arange(max(int(span[:, 1].max()), 1)))
+    xs, ys = lo[:, 0, None] + gx.ravel(), lo[:, 1, None] + gy.ravel()  # (M, C)
+    inside = (xs <= hi[:, 0, None]) & (ys <= hi[:, 1, None])
+    owner, cand = np.nonzero(inside)
+    u, v = xs[owner, cand], ys[owner, cand]
+    zd = d[v, u]
+    valid = np.isfinite(zd) & (zd > 0)
+    owner, u, v, zd = owner[valid], u[valid], v[valid], zd[valid]
+    pts = depth_to_color.apply(depth_intr.backproject(np.stack([u, v], axis=-1).astype(np.float64), zd))
+    uv = color_intr.project(pts)
+    near = np.all(np.abs(np.rint(uv) - np.rint(flat[ok][owner])) <= radius, axis=1)
+    owner, zc = owner[near], pts[near, 2]
+    res = np.full(len(rays), np.nan)
+    if len(owner):
+        order = np.lexsort((zc, owner))
+        owner, zc = owner[order], zc[order]
+        starts = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
+        counts = np.diff(np.r_[starts, len(owner)])
+        pos = starts + quantile * (counts - 1)
+        lo_i, hi_i = np.floor(pos).astype(np.int64), np.ceil(pos).astype(np.int64)
+        res[owner[starts]] = zc[lo_i] + (pos - lo_i) * (zc[hi_i] - zc[lo_i])
+    out[ok] = res
+    return out.reshape(px.shape[:-1])

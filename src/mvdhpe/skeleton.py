@@ -54,6 +54,12 @@ JOINT_SETS: dict[str, tuple[str, ...]] = {
 #: Indices into COCO-17 of the paper's 13 evaluated joints (no eyes, no ears).
 COCO13_INDICES = tuple(i for i, n in enumerate(COCO17) if not n.endswith(("_eye", "_ear")))
 
+#: Typical distance in metres from each COCO-17 joint centre to the body surface a camera sees
+#: (face keypoints lie on the surface). Depth measures the surface; adding this along the
+#: viewing ray moves a depth point toward the joint centre. Rounded adult anthropometry.
+SURFACE_TO_JOINT_M = (0.0, 0.0, 0.0, 0.0, 0.0, 0.06, 0.06, 0.04, 0.04, 0.03, 0.03, 0.09, 0.09, 0.05, 0.05, 0.04,
+                      0.04)  # fmt: skip
+
 Recipe = dict[str, float]  # joint name -> weight; the joint is the weighted sum
 
 _MID_SHOULDER: Recipe = {"left_shoulder": 0.5, "right_shoulder": 0.5}

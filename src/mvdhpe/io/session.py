@@ -19,7 +19,6 @@ must have a ``depth/`` folder; frame *i* of every camera was taken at the same t
 
 from __future__ import annotations
 
-import json
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -35,6 +34,7 @@ from ..poses import Poses3D, load_poses, save_poses
 from .atomic import write_bytes, write_text
 from .calibration import dumps_calibration, load_calibration, load_metadata, save_calibration
 from .keypoints2d import Detections2D, load_coco_keypoints, save_coco_keypoints
+from .labels import load_labels, save_labels
 
 log = logging.getLogger(__name__)
 
@@ -162,15 +162,7 @@ class Session:
         ground truth, -1 for a false detection, and ids past the last person for static
         person-shaped objects (a mannequin) that have no 3D ground truth."""
         path = self.root / GT_DETECTION_IDS
-        if not path.is_file():
-            return None
-        try:
-            doc = json.loads(path.read_text())
-            return {
-                (v, int(f)): np.array(ids, dtype=np.int64) for v, frames in doc.items() for f, ids in frames.items()
-            }
-        except (json.JSONDecodeError, AttributeError, ValueError) as exc:
-            raise DataError(f"{path} is not a detection id file: {exc}") from None
+        return load_labels(path) if path.is_file() else None
 
     def load_keypoints_cached(self) -> Detections2D | None:
         """:meth:`load_keypoints`, read once per Session object."""
@@ -321,10 +313,7 @@ class SessionWriter:
         if poses is not None:
             save_poses(self.root / GT_POSES[0], poses)
         if detection_ids is not None:
-            doc: dict[str, dict[str, list[int]]] = {}
-            for (view, frame), ids in sorted(detection_ids.items()):
-                doc.setdefault(view, {})[str(frame)] = [int(i) for i in ids]
-            write_text(self.root / GT_DETECTION_IDS, json.dumps(doc))
+            save_labels(self.root / GT_DETECTION_IDS, detection_ids)
 
     def write_keypoints(self, det: Detections2D) -> None:
         """Store 2D detections per camera as ``<camera>/keypoints2d.json``."""

@@ -1,0 +1,1 @@
+"""Camera calibration from people: keypoint correspondences -> pairwise poses -> one metric frame."""

@@ -1,0 +1,190 @@
+"""``calibrate``: cameras of a session from its labelled person detections.
+
+Stages: gather keypoints (and depth points) -> pairwise relative poses on a view graph ->
+chain into the reference camera's frame -> joint bundle adjustment -> optional ICP on the
+scene point clouds -> optional floor-aligned world frame.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..camera import Camera, Pose
+from ..errors import CalibrationError
+from ..io.labels import Labels
+from ..io.session import Session
+from ..skeleton import COCO17
+from .bundle import BundleConfig, BundleResult, bundle_adjust
+from .floor import cameras_up, fit_floor, floor_frame, to_frame
+from .icp import ICPConfig, refine_with_icp
+from .observations import Observations, gather_observations
+from .pairwise import METHODS, PairConfig
+from .scale import ASSUMED_STATURE_M, scale_from_depth, scale_from_stature
+from .scene_cloud import scene_cloud
+from .view_graph import build_view_graph, cameras_with_poses, chain_poses, register_incrementally
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class CalibrationConfig:
+    """What :func:`calibrate` does; every field has the default the benchmarks use.
+
+    ``method``: pairwise estimator, "ours" (default), "paper" (MVD-HPE equation 3) or "rgb"
+    (no depth anywhere: scale-free, like RGB-only pipelines). ``depth_guidance`` False keeps
+    depth out of the pairwise step and the bundle adjustment but still uses it for metric scale.
+    """
+
+    method: str = "ours"
+    depth_guidance: bool = True
+    surface_correction: bool = True
+    bundle: bool = True
+    icp: bool = True
+    floor: bool = True
+    reference: int = 0
+    seed: int = 0
+    pair: PairConfig = field(default_factory=PairConfig)
+    bundle_config: BundleConfig = field(default_factory=BundleConfig)
+    icp_config: ICPConfig = field(default_factory=ICPConfig)
+
+
+@dataclass
+class CalibrationResult:
+    """Estimated cameras (poses world-to-camera, world = reference camera) and the quality report."""
+
+    cameras: list[Camera]
+    report: dict
+    timings: dict[str, float]
+    order: np.ndarray  # cameras in the view graph's breadth-first order from the reference
+
+
+def _check(session: Session, cfg: CalibrationConfig) -> None:
+    if cfg.method not in METHODS:
+        raise CalibrationError(f"unknown calibration method {cfg.method!r}; choose one of {', '.join(METHODS)}")
+    if len(session.cameras) < 2:
+        raise CalibrationError(f"{session.root} has one camera; calibration needs two or more")
+    if not 0 <= cfg.reference < len(session.cameras):
+        raise CalibrationError(f"reference camera {cfg.reference} does not exist ({len(session.cameras)} cameras)")
+
+
+def _scaled(cams: list[Camera], s: float) -> list[Camera]:
+    return [c.with_pose(Pose(c.pose.R, c.pose.t * s)) for c in cams]
+
+
+def calibrate_observations(obs: Observations, config: CalibrationConfig | None = None) -> CalibrationResult:
+    """Calibrate from gathered observations (see :func:`calibrate`)."""
+    cfg = config or CalibrationConfig()
+    rng = np.random.default_rng(cfg.seed)
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    has_depth = cfg.method != "rgb" and bool(np.isfinite(obs.points).any())
+    guided = obs if cfg.depth_guidance and has_depth else obs.without_depth()
+    graph = build_view_graph(guided, cfg.method if guided is obs else "rgb", cfg.pair, rng, cfg.reference)
+    metric = all(e.metric for e in graph.edges.values())
+    poses = chain_poses(graph, len(obs.cameras)) if metric else register_incrementally(graph, guided)
+    timings["pairwise"] = time.perf_counter() - t0
+    report: dict = {"method": cfg.method, "depth_guidance": cfg.depth_guidance, "pairs": _pair_report(graph, obs)}
+    if cfg.bundle:
+        t0 = time.perf_counter()
+        ba_obs = guided if cfg.bundle_config.use_depth else obs.without_depth()
+        ba: BundleResult = bundle_adjust(ba_obs, poses, cfg.bundle_config, cfg.reference, rng)
+        poses = ba.poses
+        report["bundle"] = {"points": ba.points}
+        report["cameras"] = {
+            c.name: {"reprojection_rms_px": float(ba.reprojection_rms_px[v]), "observations": int(ba.observations[v])}
+            for v, c in enumerate(obs.cameras)
+        }  # fmt: skip
+        timings["bundle adjustment"] = time.perf_counter() - t0
+    cams = cameras_with_poses(obs.cameras, poses)
+    t0 = time.perf_counter()
+    if has_depth and cfg.bundle:
+        s, offsets = scale_from_depth(obs, cams)
+        offset_mm = {COCO17[j]: 1000 * float(o) for j, o in zip(obs.joints, offsets, strict=True)}
+        report["scale"] = {"source": "depth", "factor": s, "surface_offset_mm": offset_mm}
+    elif has_depth:
+        s = 1.0  # the pairwise poses are metric already
+        report["scale"] = {"source": "pairwise depth", "factor": s}
+    else:
+        s = scale_from_stature(obs, cams)
+        report["scale"] = {"source": f"assumed stature {ASSUMED_STATURE_M} m", "factor": s}
+    cams = _scaled(cams, s)
+    timings["scale"] = time.perf_counter() - t0
+    report["metric"] = has_depth
+    return CalibrationResult(cams, report, timings, graph.order)
+
+
+def _pair_report(graph, obs: Observations) -> dict:
+    names = [c.name for c in obs.cameras]
+    return {
+        f"{names[a]}-{names[b]}": {"inliers": e.n_inliers, "sampson_px": e.sampson_px,
+                                   "rotation_gap_deg": e.rotation_gap_deg}
+        for (a, b), e in graph.edges.items()
+    }  # fmt: skip
+
+
+def calibrate(session: Session, labels: Labels, config: CalibrationConfig | None = None) -> CalibrationResult:
+    """Estimate every camera's pose from people seen across views.
+
+    Args:
+        session: the recording (intrinsics, colour, depth, 2D detections).
+        labels: person label of every detection, ``{(camera, frame): (N,)}`` (association output).
+    Raises:
+        CalibrationError: too few matches, or cameras that share no person with the others.
+    """
+    cfg = config or CalibrationConfig()
+    _check(session, cfg)
+    t0 = time.perf_counter()
+    use_depth = cfg.method != "rgb" and any(c.is_rgbd for c in session.cameras)
+    obs = gather_observations(session, labels, use_depth=use_depth, surface_correction=cfg.surface_correction)
+    t_obs = time.perf_counter() - t0
+    res = calibrate_observations(obs, cfg)
+    res.timings = {"observations": t_obs, **res.timings}
+    if use_depth and (cfg.icp or cfg.floor):
+        t0 = time.perf_counter()
+        clouds = scene_clouds(session)
+        res.timings["scene clouds"] = time.perf_counter() - t0
+        refine_with_scene(res, clouds, cfg)
+    return res
+
+
+def scene_clouds(session: Session) -> list[np.ndarray]:
+    """Static-scene cloud (N, 3) of every camera in its colour frame (empty without depth)."""
+    return [scene_cloud(session, c) if c.is_rgbd else np.zeros((0, 3)) for c in session.cameras]
+
+
+def refine_with_scene(res: CalibrationResult, clouds: list[np.ndarray], cfg: CalibrationConfig) -> None:
+    """ICP on the scene clouds and the floor-aligned world frame, as ``cfg.icp`` / ``cfg.floor`` ask."""
+    if cfg.icp:
+        _apply_icp(res, clouds, cfg)
+    if cfg.floor:
+        _apply_floor(res, clouds, cfg)
+
+
+def _apply_icp(res: CalibrationResult, clouds: list[np.ndarray], cfg: CalibrationConfig) -> None:
+    t0 = time.perf_counter()
+    poses, rep = refine_with_icp(clouds, [c.pose for c in res.cameras], res.order, cfg.reference, cfg.icp_config)
+    res.cameras = cameras_with_poses(res.cameras, poses)
+    for v, c in enumerate(res.cameras):
+        res.report.setdefault("cameras", {}).setdefault(c.name, {}).update(
+            {"icp_overlap": float(rep.overlap_after[v]), "icp_residual_mm": float(rep.rms_after_mm[v]),
+             "icp_residual_before_mm": float(rep.rms_before_mm[v]), "icp_accepted": bool(rep.accepted[v])}
+        )  # fmt: skip
+    res.timings["icp"] = time.perf_counter() - t0
+
+
+def _apply_floor(res: CalibrationResult, clouds: list[np.ndarray], cfg: CalibrationConfig) -> None:
+    world = np.concatenate([c.pose.inverse().apply(p) for c, p in zip(res.cameras, clouds, strict=True)])
+    plane = fit_floor(world, cameras_up(res.cameras), np.random.default_rng(cfg.seed))
+    if plane is None:
+        log.warning("no floor plane found in the depth clouds; the world frame stays the reference camera's")
+        res.report["world"] = {"frame": f"camera {res.cameras[cfg.reference].name}"}
+        return
+    n, d, inliers = plane
+    res.cameras = to_frame(res.cameras, floor_frame(n, d, res.cameras[cfg.reference]))
+    res.report["world"] = {"frame": "floor: z up, floor at z = 0, origin under the reference camera",
+                           "floor_inliers": inliers,
+                           "reference_height_m": float(res.cameras[cfg.reference].center[2])}  # fmt: skip

@@ -1,0 +1,171 @@
+"""Keypoints of labelled persons across cameras and frames, lifted to 3D with each camera's depth.
+
+Depth measures the body surface. With ``surface_correction`` every depth point is pushed
+along its viewing ray by the joint's typical surface-to-centre distance
+(:data:`mvdhpe.skeleton.SURFACE_TO_JOINT_M`), so that the same joint seen from two sides
+gives two points near one centre instead of two points on opposite sides of the body.
+"""
+
+from __future__ import annotations
+
+import logging
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..camera import Camera
+from ..depth import depth_at_color_pixels
+from ..errors import DataError
+from ..io.labels import Labels
+from ..io.session import Session
+from ..skeleton import COCO13_INDICES, SURFACE_TO_JOINT_M
+
+log = logging.getLogger(__name__)
+
+MIN_SCORE = 0.3  # keypoints below this confidence are not used
+
+
+@dataclass(frozen=True)
+class PairCorrespondences:
+    """Matched keypoints of cameras a and b (M matches).
+
+    ``xa``, ``xb`` (M, 2) undistorted normalised coordinates; ``weights`` (M,);
+    ``pa``, ``pb`` (M, 3) depth points in each camera's frame (NaN rows where either view lacks
+    depth); ``track`` (M,) index of the (frame, person, joint) point each match comes from.
+    """
+
+    a: int
+    b: int
+    xa: np.ndarray
+    xb: np.ndarray
+    weights: np.ndarray
+    pa: np.ndarray
+    pb: np.ndarray
+    track: np.ndarray
+
+    @property
+    def has_depth(self) -> np.ndarray:
+        """(M,) bool, both views measured depth."""
+        return np.isfinite(self.pa).all(axis=1) & np.isfinite(self.pb).all(axis=1)
+
+    def __len__(self) -> int:
+        return len(self.weights)
+
+
+@dataclass(frozen=True)
+class Observations:
+    """Keypoints of P labelled persons over T frames in V cameras, J joints.
+
+    ``pixels`` (T, P, V, J, 2) colour pixels and ``normalized`` the same undistorted to the
+    z = 1 plane (NaN where unseen); ``weights`` (T, P, V, J) confidence, 0 where unusable;
+    ``points`` (T, P, V, J, 3) camera-frame depth points (NaN without depth);
+    ``frames`` (T,), ``persons`` (P,) labels, ``joints`` (J,) COCO-17 indices.
+    """
+
+    cameras: list[Camera]
+    frames: np.ndarray
+    persons: np.ndarray
+    joints: np.ndarray
+    pixels: np.ndarray
+    normalized: np.ndarray
+    weights: np.ndarray
+    points: np.ndarray
+
+    def flat(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Per track (frame, person, joint), Q = T*P*J.
+
+        Returns normalised (Q, V, 2), pixels (Q, V, 2), weights (Q, V), points (Q, V, 3).
+        """
+        T, P, V, J = self.weights.shape
+        tr = (0, 1, 3, 2)
+        return (
+            self.normalized.transpose(tr + (4,)).reshape(T * P * J, V, 2),
+            self.pixels.transpose(tr + (4,)).reshape(T * P * J, V, 2),
+            self.weights.transpose(tr).reshape(T * P * J, V),
+            self.points.transpose(tr + (4,)).reshape(T * P * J, V, 3),
+        )
+
+    def pair(self, a: int, b: int) -> PairCorrespondences:
+        """All keypoints that cameras a and b both saw (same frame, person and joint)."""
+        x, _, w, p = self.flat()
+        both = (w[:, a] > 0) & (w[:, b] > 0)
+        idx = np.flatnonzero(both)
+        return PairCorrespondences(
+            a, b, x[idx, a], x[idx, b], np.sqrt(w[idx, a] * w[idx, b]), p[idx, a], p[idx, b], idx
+        )
+
+    def without_depth(self) -> Observations:
+        """The same keypoints with every depth point removed (the RGB-only setting)."""
+        return Observations(self.cameras, self.frames, self.persons, self.joints, self.pixels, self.normalized,
+                            self.weights, np.full_like(self.points, np.nan))  # fmt: skip
+
+
+LIFT_RADIUS = 2
+LIFT_QUANTILE = 0.5
+
+
+def _lift(session: Session, cam: Camera, frame: int, px: np.ndarray) -> np.ndarray:
+    """Colour-frame depth points (..., 3) at pixels (..., 2) of one camera and frame."""
+    z = depth_at_color_pixels(session.depth_image(cam.name, frame), cam.depth, cam.depth_to_color, cam.color, px,
+                              LIFT_RADIUS, LIFT_QUANTILE)  # fmt: skip
+    return cam.color.backproject(px, z)
+
+
+def surface_to_centre(points: np.ndarray, joints: np.ndarray) -> np.ndarray:
+    """Move camera-frame surface points (..., J, 3) along their rays by the joints' body radius."""
+    r = np.asarray(SURFACE_TO_JOINT_M)[np.asarray(joints)]
+    dist = np.linalg.norm(points, axis=-1, keepdims=True)
+    return points * (1.0 + r[:, None] / np.where(dist > 0, dist, np.nan))
+
+
+def gather_observations(
+    session: Session,
+    labels: Labels,
+    use_depth: bool = True,
+    surface_correction: bool = True,
+    joints: tuple[int, ...] = COCO13_INDICES,
+    min_score: float = MIN_SCORE,
+    workers: int = 2,
+) -> Observations:
+    """Collect every labelled detection's keypoints (and depth points) of a session.
+
+    Args:
+        labels: ``{(camera, frame): (N,)}`` person label per detection (association output or
+            true ids); negative labels are ignored.
+    Raises:
+        DataError: the session has no 2D detections or no labelled person.
+    """
+    det = session.load_keypoints_cached()
+    if det is None:
+        raise DataError(f"{session.root} has no 2D detections (keypoints2d.json per camera); run detection first")
+    persons = np.unique(np.concatenate([ids[ids >= 0] for ids in labels.values()] or [np.zeros(0, int)]))
+    if len(persons) == 0:
+        raise DataError(f"no labelled person in {session.root}: association found nobody to calibrate from")
+    frames = np.asarray(session.frames)
+    T, P, V, J = len(frames), len(persons), len(session.cameras), len(joints)
+    px = np.full((T, P, V, J, 2), np.nan)
+    w = np.zeros((T, P, V, J))
+    slot = {int(p): i for i, p in enumerate(persons)}
+    for t, frame in enumerate(frames):
+        for v, cam in enumerate(session.cameras):
+            kp, ids = det.get(cam.name, int(frame)), labels.get((cam.name, int(frame)), np.zeros(0, int))
+            for k, person in zip(kp, ids[: len(kp)], strict=False):
+                if person >= 0 and w[t, slot[int(person)], v].sum() == 0:  # first detection per view wins
+                    kj = k[list(joints)]
+                    good = np.isfinite(kj[:, :2]).all(axis=1) & (kj[:, 2] >= min_score)
+                    px[t, slot[int(person)], v] = np.where(good[:, None], kj[:, :2], np.nan)
+                    w[t, slot[int(person)], v] = np.where(good, kj[:, 2], 0.0)
+    norm = np.stack([cam.color.normalize(px[:, :, v]) for v, cam in enumerate(session.cameras)], axis=2)
+    points = np.full((T, P, V, J, 3), np.nan)
+    if use_depth:
+        jobs = [(t, v) for t in range(T) for v, c in enumerate(session.cameras) if c.is_rgbd and w[t, :, v].any()]
+        with ThreadPoolExecutor(max(1, workers)) as pool:
+            cams = session.cameras
+            lifted = pool.map(lambda tv: _lift(session, cams[tv[1]], int(frames[tv[0]]), px[tv[0], :, tv[1]]), jobs)
+            for (t, v), pts in zip(jobs, lifted, strict=True):
+                points[t, :, v] = pts
+        if surface_correction:
+            points = surface_to_centre(points, np.asarray(joints))
+    log.info("observations: %d frames, %d persons, %d cameras, %d keypoints", T, P, V, int((w > 0).sum()))
+    return Observations(list(session.cameras), frames, persons, np.asarray(joints), px, norm, w, points)

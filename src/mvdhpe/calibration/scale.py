@@ -1,0 +1,78 @@
+"""Metric scale of a reconstruction: from depth readings, or from an assumed body height.
+
+Depth sees the body surface, a joint-dependent distance in front of the joint centre that
+the 2D keypoints triangulate to. A robust linear fit of ``depth = s * range - offset_j``
+over all keypoints (range = distance of the triangulated joint along the viewing ray) gives
+the scale ``s`` together with one surface offset per joint type, so neither biases the
+other; the spread of the people's distances to the cameras separates the two.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from ..camera import Camera
+from ..errors import CalibrationError
+from ..skeleton import COCO17
+from ..triangulation import triangulate_dlt
+from .observations import Observations
+
+ASSUMED_STATURE_M = 1.70  # adult average used when no depth exists
+NOSE_TO_ANKLE_PER_STATURE = 0.89  # nose height minus ankle height, as a fraction of stature
+
+
+def _triangulated(obs: Observations, cameras: Sequence[Camera]) -> np.ndarray:
+    x, _, w, _ = obs.flat()
+    P = np.stack([np.hstack([c.pose.R, c.pose.t[:, None]]) for c in cameras])
+    return triangulate_dlt(P, x, w)  # (Q, 3)
+
+
+def scale_from_depth(
+    obs: Observations, cameras: Sequence[Camera], loss_scale_m: float = 0.03
+) -> tuple[float, np.ndarray]:
+    """Scale ``s`` and per-joint surface offsets (J,) metres such that metric = s * current.
+
+    Raises:
+        CalibrationError: fewer than 50 keypoints have both depth and a triangulation.
+    """
+    X = _triangulated(obs, cameras)
+    _, _, w, p = obs.flat()
+    J = len(obs.joints)
+    joint = np.tile(np.arange(J), len(X) // J)
+    rng_tri, rng_dep, jid = [], [], []
+    for v, c in enumerate(cameras):
+        Xc = X @ c.pose.R.T + c.pose.t
+        ok = np.isfinite(Xc).all(axis=1) & np.isfinite(p[:, v]).all(axis=1) & (w[:, v] > 0) & (Xc[:, 2] > 0)
+        rng_tri.append(np.linalg.norm(Xc[ok], axis=1))
+        rng_dep.append(np.linalg.norm(p[ok, v], axis=1))
+        jid.append(joint[ok])
+    r_tri, r_dep, jid = np.concatenate(rng_tri), np.concatenate(rng_dep), np.concatenate(jid)
+    if len(r_tri) < 50:
+        raise CalibrationError(f"only {len(r_tri)} keypoints have depth readings; too few to fix the metric scale")
+    s0 = float(np.median(r_dep / r_tri))
+    keep = np.abs(r_dep - s0 * r_tri) < 0.3  # background hits and flying pixels out
+    r_tri, r_dep, jid = r_tri[keep], r_dep[keep], jid[keep]
+
+    def residual(params):
+        return r_dep - (params[0] * r_tri - params[1:][jid])
+
+    sol = least_squares(residual, np.r_[s0, np.zeros(J)], loss="soft_l1", f_scale=loss_scale_m)
+    return float(sol.x[0]), sol.x[1:] / sol.x[0]
+
+
+def scale_from_stature(obs: Observations, cameras: Sequence[Camera], stature_m: float = ASSUMED_STATURE_M) -> float:
+    """Scale that gives the median nose-to-ankle distance of an adult of ``stature_m``."""
+    names = [COCO17[j] for j in obs.joints]
+    if not {"nose", "left_ankle", "right_ankle"} <= set(names):
+        raise CalibrationError("scale from stature needs the nose and both ankles among the joints")
+    T, P, _, J = obs.weights.shape
+    X = _triangulated(obs, cameras).reshape(T, P, J, 3)
+    ankle = 0.5 * (X[:, :, names.index("left_ankle")] + X[:, :, names.index("right_ankle")])
+    h = np.linalg.norm(X[:, :, names.index("nose")] - ankle, axis=-1)
+    h = h[np.isfinite(h)]
+    if len(h) < 5:
+        raise CalibrationError("too few people with nose and ankles triangulated to fix the scale from their height")
+    return stature_m * NOSE_TO_ANKLE_PER_STATURE / float(np.median(h))

@@ -1,82 +1,179 @@
+"""Calibration from people: estimators, view graph, bundle adjustment, scale, ICP, floor."""
+
 import numpy as np
 import pytest
 
-from mvdhpe.camera import Camera, Intrinsics, Pose
-from mvdhpe.errors import DataError
-from mvdhpe.io.calibration import dumps_calibration, load_calibration, load_metadata, save_calibration
+from mvdhpe.calibration.calibrate import CalibrationConfig, calibrate_observations
+from mvdhpe.calibration.essential import eight_point, recover_pose, sampson_distance
+from mvdhpe.calibration.floor import cameras_up, fit_floor, floor_frame, to_frame
+from mvdhpe.calibration.icp import refine_with_icp
+from mvdhpe.calibration.observations import Observations
+from mvdhpe.calibration.pairwise import PairConfig, relative_pose
+from mvdhpe.calibration.scale import scale_from_depth
+from mvdhpe.camera import Pose
+from mvdhpe.errors import CalibrationError
+from mvdhpe.evaluation import evaluate_cameras
+from mvdhpe.rigid import rotation_angle_deg
+from mvdhpe.skeleton import COCO13_INDICES
+from mvdhpe.synth.procedural import walking_people
 
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib
-
-
-def rgb_camera(rng):
-    K = np.array([[1000.0, 0, 960.5], [0, 1001.0, 540.25], [0, 0, 1]])
-    return Camera("gopro", Intrinsics(K, 1920, 1080, np.array([-0.1, 0.02, 1e-4, -2e-4])),
-                  Pose.from_rvec(rng.normal(size=3), rng.normal(size=3)))  # fmt: skip
-
-
-def test_round_trip_is_exact(tmp_path, rig, rng):
-    cams = [*rig, rgb_camera(rng)]
-    path = save_calibration(tmp_path / "calibration.toml", cams, {"error": 0.42})
-    loaded = load_calibration(path)
-    assert loaded == cams
-    assert dumps_calibration(loaded, {"error": 0.42}) == path.read_text()
-    assert load_metadata(path)["error"] == 0.42
+NO_SCENE = {"icp": False, "floor": False}
 
 
-def test_layout_matches_aniposelib_and_pose2sim(tmp_path, rig):
-    doc = tomllib.loads(dumps_calibration(rig))
-    cam = doc["cam_0"]
-    assert cam["name"] == "kinect_0"
-    assert cam["size"] == [1280, 720]
-    assert np.array(cam["matrix"]).shape == (3, 3)
-    assert len(cam["distortions"]) in (4, 5)
-    assert len(cam["rotation"]) == 3 and len(cam["translation"]) == 3
-    assert cam["fisheye"] is False
-    assert "metadata" in doc and doc["metadata"]["adjusted"] is False
-    # the Rodrigues vector alone reproduces the rotation (what other tools read)
-    R = Pose.from_rvec(cam["rotation"], cam["translation"]).R
-    np.testing.assert_allclose(R, rig[0].pose.R, atol=1e-12)
-    assert cam["depth_size"] == [640, 576] and len(cam["depth_to_color_translation"]) == 3
+def observe(cameras, joints, rng=None, px_noise=0.0, depth=True, see=None) -> Observations:
+    """Exact (or noisy) observations of COCO-17 ``joints`` (T, P, 17, 3) by ``cameras``.
+
+    ``see`` (T, P, V) bool limits which camera sees which person when.
+    """
+    j = np.asarray(COCO13_INDICES)
+    X = joints[:, :, j]
+    T, P, J, _ = X.shape
+    px = np.stack([c.project(X) for c in cameras], axis=2)  # (T, P, V, J, 2)
+    if px_noise:
+        px = px + rng.normal(0, px_noise, px.shape)
+    inside = np.stack([c.color.contains(px[:, :, v]) for v, c in enumerate(cameras)], axis=2)
+    if see is not None:
+        inside &= see[..., None]
+    px = np.where(inside[..., None], px, np.nan)
+    norm = np.stack([c.color.normalize(px[:, :, v]) for v, c in enumerate(cameras)], axis=2)
+    pts = np.stack([c.pose.apply(X) for c in cameras], axis=2)
+    pts = np.where(inside[..., None] & depth, pts, np.nan)
+    unknown = [c.with_pose(Pose()) for c in cameras]
+    return Observations(unknown, np.arange(T), np.arange(P), j, px, norm, inside.astype(float), pts)
 
 
-def test_file_from_another_tool_loads(tmp_path):
-    (tmp_path / "c.toml").write_text(
-        '[cam_0]\nname = "A"\nsize = [ 640, 480,]\nmatrix = [ [ 500.0, 0.0, 320.0,], [ 0.0, 500.0, 240.0,], '
-        "[ 0.0, 0.0, 1.0,],]\ndistortions = [ 0.0, 0.0, 0.0, 0.0,]\nrotation = [ 0.0, 0.1, 0.0,]\n"
-        "translation = [ 1.0, 0.0, 0.0,]\nfisheye = false\n\n[metadata]\nadjusted = false\nerror = 0.0\n"
-    )
-    (cam,) = load_calibration(tmp_path / "c.toml")
-    assert cam.name == "A" and not cam.is_rgbd
-    np.testing.assert_allclose(cam.pose.rvec, [0, 0.1, 0])
+@pytest.fixture
+def people():
+    return walking_people(3, 30, rng=np.random.default_rng(2)).joints
 
 
-def test_edited_rotation_wins_over_stale_matrix(tmp_path, rig):
-    text = dumps_calibration(rig[:1])
-    doc = tomllib.loads(text)
-    edited = text.replace(str(doc["cam_0"]["rotation"][0]), str(doc["cam_0"]["rotation"][0] + 0.1), 1)
-    (tmp_path / "c.toml").write_text(edited)
-    (cam,) = load_calibration(tmp_path / "c.toml")
-    np.testing.assert_allclose(cam.pose.rvec[0], doc["cam_0"]["rotation"][0] + 0.1)
+def errors(pred, gt):
+    return evaluate_cameras(pred, gt).summary()
 
 
-@pytest.mark.parametrize(
-    "content,match",
-    [
-        ("[cam_0]\nname = 'A'\n", "missing key 'size'"),
-        ("not toml = = 1", "not valid TOML"),
-        ("[metadata]\nerror = 0\n", "no camera tables"),
-        ("[cam_0]\nsize=[1,2]\nmatrix=[[1,0]]\ndistortions=[]\n", "shape"),
-    ],
-)
-def test_bad_files_say_what_is_wrong(tmp_path, content, match):
-    (tmp_path / "c.toml").write_text(content)
-    with pytest.raises(DataError, match=match):
-        load_calibration(tmp_path / "c.toml")
+def test_eight_point_recovers_exact_relative_pose(rig, people):
+    obs = observe(rig[:2], people)
+    c = obs.pair(0, 1)
+    E = eight_point(c.xa, c.xb)
+    assert np.max(sampson_distance(E, c.xa, c.xb)) < 1e-9
+    R, t, n_front = recover_pose(E, c.xa, c.xb)
+    rel = rig[1].pose.compose(rig[0].pose.inverse())
+    assert rotation_angle_deg(R, rel.R) < 1e-6
+    np.testing.assert_allclose(t, rel.t / np.linalg.norm(rel.t), atol=1e-8)
+    assert n_front == len(c)
 
 
-def test_missing_file(tmp_path):
-    with pytest.raises(DataError, match="not found"):
-        load_calibration(tmp_path / "nope.toml")
+@pytest.mark.parametrize("method", ["ours", "paper"])
+def test_exact_correspondences_recover_true_poses(rig, people, method):
+    res = calibrate_observations(observe(rig, people), CalibrationConfig(method=method, **NO_SCENE))
+    e = errors(res.cameras, rig)
+    assert e["camera.rotation_deg_mean"] < 1e-6
+    assert e["camera.position_mm_mean"] < 1e-3  # 1e-6 m
+    assert res.report["metric"]
+
+
+def test_paper_estimator_and_default_agree_on_clean_data(rig, people, rng):
+    obs = observe(rig, people, rng, px_noise=0.5)
+    paper = calibrate_observations(obs, CalibrationConfig(method="paper", bundle=False, **NO_SCENE))
+    ours = calibrate_observations(obs, CalibrationConfig(**NO_SCENE))
+    for a, b in zip(paper.cameras, ours.cameras, strict=True):
+        assert rotation_angle_deg(a.pose.R, b.pose.R) < 0.3
+        assert np.linalg.norm(a.center - b.center) < 0.03
+    assert errors(ours.cameras, rig)["camera.rotation_deg_mean"] < 0.05
+
+
+def test_pairwise_rejects_wrong_matches(rig, people, rng):
+    """A third of the matches swapped between people: the depth-guided estimate stays right."""
+    obs = observe(rig[:2], people, rng, px_noise=1.0)
+    wrong = obs.normalized.copy()
+    wrong[::3, :, 1] = wrong[::3, ::-1, 1]  # camera 1 sees the persons in reverse order every third frame
+    bad = Observations(obs.cameras, obs.frames, obs.persons, obs.joints, obs.pixels, wrong, obs.weights, obs.points)
+    rel = relative_pose(bad.pair(0, 1), 600.0, "ours", PairConfig(), np.random.default_rng(0))
+    true = rig[1].pose.compose(rig[0].pose.inverse())
+    assert rotation_angle_deg(rel.pose.R, true.R) < 0.5
+    assert np.linalg.norm(rel.pose.t - true.t) < 0.1
+
+
+def test_run_is_deterministic_under_a_seed(rig, people, rng):
+    obs = observe(rig, people, rng, px_noise=2.0)
+    a = calibrate_observations(obs, CalibrationConfig(seed=3, **NO_SCENE))
+    b = calibrate_observations(obs, CalibrationConfig(seed=3, **NO_SCENE))
+    assert all(np.array_equal(x.pose.matrix, y.pose.matrix) for x, y in zip(a.cameras, b.cameras, strict=True))
+
+
+def test_noisy_keypoints_give_accurate_metric_cameras(rig, people, rng):
+    obs = observe(rig, people, rng, px_noise=2.0)
+    e = errors(calibrate_observations(obs, CalibrationConfig(**NO_SCENE)).cameras, rig)
+    assert e["camera.rotation_deg_mean"] < 0.1
+    assert e["camera.position_mm_mean"] < 15
+
+
+def test_rgb_only_is_right_up_to_similarity(rig, people, rng):
+    obs = observe(rig, people, rng, px_noise=1.0, depth=False)
+    res = calibrate_observations(obs, CalibrationConfig(method="rgb", **NO_SCENE))
+    e = errors(res.cameras, rig)
+    assert e["camera.similarity.rotation_deg_mean"] < 0.1
+    assert e["camera.similarity.position_mm_mean"] < 20
+    assert not res.report["metric"]
+    assert 0.8 < e["camera.similarity.scale"] < 1.25  # from an assumed stature
+
+
+def test_cameras_that_share_no_person_are_named(rig, people):
+    T, P = people.shape[:2]
+    see = np.ones((T, P, 4), bool)
+    see[:, :, 3] = False
+    see[:, 0, :] = False
+    see[:, 0, 3] = True  # only camera 3 ever sees person 0, and it sees nobody else
+    with pytest.raises(CalibrationError, match="kinect_3"):
+        calibrate_observations(observe(rig, people, see=see), CalibrationConfig(**NO_SCENE))
+
+
+def test_scale_from_depth_separates_scale_and_surface_offset(rig, people):
+    obs = observe(rig, people)
+    offset = 0.05
+    pts = obs.points * (1 - offset / np.linalg.norm(obs.points, axis=-1, keepdims=True))  # surface 5 cm nearer
+    obs = Observations(obs.cameras, obs.frames, obs.persons, obs.joints, obs.pixels, obs.normalized, obs.weights, pts)
+    half = [c.with_pose(Pose(c.pose.R, 0.5 * c.pose.t)) for c in rig]  # reconstruction at half size
+    s, offsets = scale_from_depth(obs, half)
+    assert s == pytest.approx(2.0, rel=1e-4)
+    np.testing.assert_allclose(offsets, offset, atol=1e-3)
+
+
+def room_points(rng):
+    """Floor (z = 0), two walls and a table top, (N, 3)."""
+    n = 4000
+    floor = np.c_[rng.uniform(-3, 3, (n, 2)), np.zeros(n)]
+    wall1 = np.c_[np.full(n, -3.0), rng.uniform(-3, 3, n), rng.uniform(0, 2.5, n)]
+    wall2 = np.c_[rng.uniform(-3, 3, n), np.full(n, 3.0), rng.uniform(0, 2.5, n)]
+    table = np.c_[rng.uniform(0.5, 1.5, (n // 4, 2)), np.full(n // 4, 0.75)]
+    box = np.c_[rng.uniform(-2, -1, n // 4), rng.uniform(-2.2, -1.6, n // 4), rng.uniform(0, 1.0, n // 4)]
+    return np.concatenate([floor, wall1, wall2, table, box])
+
+
+def test_floor_frame_puts_the_floor_at_zero(rig, rng):
+    pts = room_points(rng)
+    tilt = Pose.from_rvec([0.3, -0.2, 1.0], [0.4, -1.0, 2.0])  # an arbitrary reference frame
+    cams = to_frame(rig, tilt)
+    n, d, inliers = fit_floor(tilt.apply(pts), cameras_up(cams), np.random.default_rng(0))
+    assert inliers > 3500
+    floored = to_frame(cams, floor_frame(n, d, cams[0]))
+    heights = [c.center[2] for c in floored]
+    np.testing.assert_allclose(heights, [c.center[2] for c in rig], atol=0.01)
+    np.testing.assert_allclose(floored[0].center[:2], 0.0, atol=1e-9)
+
+
+def test_icp_repairs_a_perturbed_camera(rig, rng):
+    pts = room_points(rng)
+    clouds = [c.pose.apply(pts) for c in rig]  # each camera sees the whole room (ideal overlap)
+    wrong = rig[1].pose.compose(Pose.from_rvec(np.radians([0.5, -0.3, 0.4]), [0.04, -0.03, 0.02]))
+    poses = [c.pose for c in rig]
+    poses[1] = wrong
+    refined, report = refine_with_icp(clouds, poses, np.array([0, 1, 2, 3]))
+    assert report.accepted[1]
+    assert rotation_angle_deg(refined[1].R, rig[1].pose.R) < 0.1
+    assert np.linalg.norm(refined[1].center - rig[1].center) < 0.01
+    assert not report.accepted[2]  # exact poses are left alone
+    assert refined[2] == poses[2]
+    poses[1] = rig[1].pose.compose(Pose.from_rvec(np.radians([3.0, 0.0, 0.0]), [0.0, 0.0, 0.0]))
+    _, report = refine_with_icp(clouds, poses, np.array([0, 1, 2, 3]))
+    assert not report.accepted[1]  # more than a refinement: refused

@@ -14,13 +14,13 @@ EVAL_KEYS = {"camera.rotation_deg_mean", "camera.position_mm_mean", "pcp.average
 def test_demo_writes_results_and_scores_well(tmp_path, capsys):
     assert main(["demo", "--out", str(tmp_path / "d"), "--frames", "6"]) == 0
     out = capsys.readouterr().out
-    assert "PCP" in out and "MPJPE" in out and "depth point to joint" in out
+    assert "PCP" in out and "MPJPE" in out and "camera rotation error" in out
     poses = load_poses(tmp_path / "d" / "poses3d.npz")
     assert poses.num_frames == 6 and len(load_calibration(tmp_path / "d" / "calibration.toml")) == 4
     assert main(["eval", str(tmp_path / "d"), str(tmp_path / "d" / "session"), "--json"]) == 0
     metrics = json.loads(capsys.readouterr().out)
     assert metrics["pcp.average"] > 90.0 and 5.0 < metrics["mpjpe_mm"] < 60.0
-    assert metrics["camera.rotation_deg_mean"] == pytest.approx(0.0, abs=1e-9)
+    assert metrics["camera.rotation_deg_mean"] < 1.0 and metrics["camera.position_mm_mean"] < 60  # 0.46, 24 measured
 
 
 def test_demo_is_deterministic(tmp_path):
@@ -80,7 +80,7 @@ def test_info_and_eval_on_shelf(capsys):
     assert main(["eval", str(root), str(root), "--json"]) == 0
     metrics = json.loads(capsys.readouterr().out)
     assert EVAL_KEYS <= set(metrics)
-    assert metrics["pcp.average"] == 100.0 and metrics["mpjpe_mm"] == 0.0
+    assert metrics["pcp.average"] == 100.0 and metrics["mpjpe_mm"] == pytest.approx(0.0, abs=1e-9)
     assert metrics["camera.rotation_deg_mean"] == pytest.approx(0.0, abs=1e-9)
 
 
@@ -89,3 +89,41 @@ def test_info_on_panoptic_lists_kinect_cameras(capsys):
     out = capsys.readouterr().out
     assert "10 kinect-color" in out and all(f"50_{i:02d}" in out for i in range(1, 11))
     assert "frames:  20" in out
+
+
+@pytest.fixture(scope="module")
+def office_small(tmp_path_factory):
+    root = tmp_path_factory.mktemp("cal") / "office"
+    assert main(["-q", "synth", "--preset", "office", "--frames", "24", "--size", "small", "--out", str(root)]) == 0
+    return root
+
+
+def test_calibrate_command_recovers_the_simulated_cameras(office_small, tmp_path, capsys):
+    out = tmp_path / "c"
+    labels = office_small / "gt" / "detection_ids.json"
+    assert main(["calibrate", str(office_small), "--out", str(out), "--labels", str(labels)]) == 0
+    printed = capsys.readouterr().out
+    assert "reproj. RMS px" in printed and "vs ground truth" in printed
+    cams = load_calibration(out / "calibration.toml")
+    assert [c.name for c in cams] == ["kinect_0", "kinect_1", "kinect_2", "kinect_3"]
+    report = json.loads((out / "calibration_report.json").read_text())
+    assert report["ground_truth"]["camera.rotation_deg_mean"] < 0.3  # measured 0.11
+    assert report["ground_truth"]["camera.position_mm_mean"] < 40  # measured 13
+    assert set(report["cameras"]["kinect_1"]) >= {"observations", "reprojection_rms_px", "depth_residual_mm"}
+    assert report["world"]["frame"].startswith("floor")
+    gt_height = load_calibration(office_small / "gt" / "calibration.toml")[0].center[2]
+    assert cams[0].center[2] == pytest.approx(gt_height, abs=0.05)  # z up, floor at 0
+    np.testing.assert_allclose(cams[0].center[:2], 0.0, atol=1e-9)  # origin under camera 0
+
+
+def test_calibrate_command_errors(office_small, tmp_path, capsys):
+    out = str(tmp_path / "c")
+    assert main(["calibrate", str(office_small), "--out", out, "--labels", str(tmp_path / "none.json")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    (tmp_path / "bad.json").write_text("[1, 2")
+    assert main(["calibrate", str(office_small), "--out", out, "--labels", str(tmp_path / "bad.json")]) == 2
+    assert "not a detection label file" in capsys.readouterr().err
+    (tmp_path / "nobody.json").write_text(json.dumps({"kinect_0": {"0": [-1]}}))
+    assert main(["calibrate", str(office_small), "--out", out, "--labels", str(tmp_path / "nobody.json")]) == 2
+    assert "no labelled person" in capsys.readouterr().err
+    assert not (tmp_path / "c" / "calibration.toml").exists()  # nothing half-written

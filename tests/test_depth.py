@@ -84,3 +84,20 @@ def test_millimetre_conversion_round_trip():
     assert depth_to_mm(np.array([[np.nan, -1.0, 70.0]])).tolist() == [[0, 0, 0]]
     with pytest.raises(InputError, match="uint16"):
         depth_from_mm(mm.astype(np.float32))
+
+
+def test_keypoint_depth_without_registration_matches_the_registered_image(rng):
+    from mvdhpe.depth import depth_at_color_pixels
+
+    d = plane_depth(KINECT_DEPTH, 2.5, 0.3)
+    d[200:260, 300:340] = 1.2  # a box in front of the plane
+    d[rng.random(d.shape) < 0.05] = 0.0  # missing readings
+    reg = register_depth_to_color(d, KINECT_DEPTH, KINECT_DEPTH_TO_COLOR, KINECT_COLOR)
+    px = np.c_[rng.uniform(100, 1180, 300), rng.uniform(60, 660, 300)]
+    expected = depth_at(reg, px)
+    got = depth_at_color_pixels(d, KINECT_DEPTH, KINECT_DEPTH_TO_COLOR, KINECT_COLOR, px)
+    both = np.isfinite(expected) & np.isfinite(got)
+    assert np.mean(np.isfinite(expected) == np.isfinite(got)) > 0.97  # the same pixels have a reading
+    assert both.sum() > 100
+    assert np.median(np.abs(got[both] - expected[both])) < 0.002
+    assert np.isnan(depth_at_color_pixels(d, KINECT_DEPTH, KINECT_DEPTH_TO_COLOR, KINECT_COLOR, [[-50.0, 10.0]]))[0]

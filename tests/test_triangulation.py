@@ -55,3 +55,20 @@ def test_shape_errors(rig):
         triangulate(rig, np.zeros((5, 3, 2)))
     with pytest.raises(InputError):
         triangulate_dlt(np.zeros((2, 3, 4)), np.zeros((5, 2, 2)), -np.ones((5, 2)))
+
+
+def test_consensus_triangulation_drops_a_wrong_view(rig, rng):
+    from mvdhpe.triangulation import triangulate_consensus
+
+    pts = rng.normal(scale=0.5, size=(30, 3)) + [0, 0, 1]
+    P = np.stack([c.projection_matrix for c in rig])
+    px = np.stack([c.project(pts) for c in rig], axis=1) + rng.normal(0, 0.5, (30, len(rig), 2))
+    px[:10, 2] += 150.0  # another person's keypoint matched into view 2
+    w = np.ones((30, len(rig)))
+    w[20:, 1:] = 0.0  # seen by one view only
+    X, inl = triangulate_consensus(P, px, w, threshold=10.0)
+    assert not inl[:10, 2].any() and inl[:10, [0, 1, 3]].all() and inl[10:20].all()
+    np.testing.assert_allclose(X[:20], pts[:20], atol=0.01)
+    assert np.isnan(X[20:]).all() and not inl[20:].any()
+    naive = triangulate_dlt(P, px[:10], w[:10])
+    assert np.linalg.norm(naive - pts[:10], axis=1).min() > 0.02

@@ -90,7 +90,7 @@ def _run_row(session, obs, clouds, changes: dict, seed: int) -> CalibrationResul
         res = calibrate_sift(session, seed=seed)
     else:
         res = calibrate_observations(obs if cfg.method != "rgb" else obs.without_depth(), cfg)
-    refine_with_scene(res, clouds, cfg)
+    refine_with_scene(res, clouds, cfg, obs)
     return res
 
 

@@ -14,6 +14,8 @@ from .errors import MvdhpeError
 
 log = logging.getLogger("mvdhpe")
 
+ASSOCIATIONS_FILE = "associations.json"
+
 
 def _print_info(info) -> None:
     types = ", ".join(f"{n} {t}" for t, n in sorted(info.camera_types().items()))
@@ -56,7 +58,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
-    from .evaluation import evaluate_cameras, evaluate_poses
+    from .evaluation import evaluate_cameras, evaluate_poses, gauge_transform
     from .io.datasets import load_reference
 
     pred_cams, pred_poses = load_reference(args.pred)
@@ -65,6 +67,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     if pred_cams and gt_cams:
         out.update(evaluate_cameras(pred_cams, gt_cams, args.reference).summary())
     if pred_poses is not None and gt_poses is not None:
+        if pred_cams and gt_cams:  # compare poses in the reference camera's gauge, as the cameras
+            pred_poses = pred_poses.transformed(gauge_transform(pred_cams, gt_cams, args.reference))
         actors = [int(a) for a in args.actors.split(",")] if args.actors else None
         out.update(evaluate_poses(pred_poses, gt_poses, actors, args.alpha).summary())
     if not out:
@@ -84,10 +88,11 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     res = run_demo(args.out, n_frames=args.frames, seed=args.seed, size=args.size)
     m = res.metrics
     print(f"mvdhpe demo: simulated office, {res.persons} people, {res.cameras} RGBD cameras, {res.frames} frames")
-    print("  2D: simulated detector; association: simulator identities; cameras: true ones (calibration comes later)")
+    print("  2D: simulated detector; association, cameras and 3D poses: estimated (no ground truth used)")
+    print(f"  {'camera rotation error (mean)':34s} {m['camera.rotation_deg_mean']:7.3f} deg")
+    print(f"  {'camera position error (mean)':34s} {m['camera.position_mm_mean']:7.1f} mm")
     print(f"  {'PCP (13-joint protocol)':34s} {m['pcp.average']:7.1f} %")
     print(f"  {'MPJPE, triangulated':34s} {m['mpjpe_mm']:7.1f} mm")
-    print(f"  {'depth point to joint (median)':34s} {res.depth_offset_mm:7.1f} mm")
     for stage, seconds in res.timings.items():
         print(f"  {'time ' + stage:34s} {seconds:7.2f} s")
     print(f"  results: {Path(res.out_dir).resolve()}")
@@ -111,6 +116,76 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_associate(args: argparse.Namespace) -> int:
+    from .association.session import associate
+    from .io.labels import save_labels
+    from .io.session import load_session
+
+    session = load_session(args.session)
+    res = associate(session, args.method, seed=args.seed)
+    path = save_labels(Path(args.out) / ASSOCIATIONS_FILE, res.labels)
+    tracks = {int(i) for ids in res.labels.values() for i in ids if i >= 0}
+    print(f"mvdhpe associate: {len(session.frames)} frames, {len(tracks)} tracks "
+          f"(describe {res.describe_seconds:.1f} s, associate {res.associate_seconds:.1f} s) -> {path}")  # fmt: skip
+    return 0
+
+
+def _labels_for(session, args: argparse.Namespace):
+    """Association labels: --labels, else OUT/associations.json, else computed now (and saved)."""
+    from .association.session import associate
+    from .io.labels import load_labels, save_labels
+
+    given = Path(args.labels) if args.labels else Path(args.out) / ASSOCIATIONS_FILE
+    if given.is_file():
+        return load_labels(given)
+    if args.labels:
+        raise MvdhpeError(f"label file {given} does not exist")
+    log.warning("no association labels given; associating %s first", session.root)
+    labels = associate(session, "3d", seed=args.seed).labels
+    save_labels(given, labels)
+    return labels
+
+
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from .calibration.calibrate import CalibrationConfig, calibrate
+    from .io.atomic import write_text
+    from .io.calibration import save_calibration
+    from .io.session import load_session
+
+    session = load_session(args.session)
+    cfg = CalibrationConfig(method=args.method, icp=not args.no_icp, floor=not args.no_floor, seed=args.seed)
+    res = calibrate(session, _labels_for(session, args), cfg)
+    out = Path(args.out)
+    report = {**res.report, "timings_s": res.timings}
+    gt = session.load_gt_cameras()
+    if gt:
+        from .evaluation import evaluate_cameras
+
+        report["ground_truth"] = evaluate_cameras(res.cameras, gt).summary()
+    write_text(out / "calibration_report.json", json.dumps(report, indent=2))
+    save_calibration(out / "calibration.toml", res.cameras, {"source": f"mvdhpe calibrate ({args.method})",
+                     "world": report.get("world", {}).get("frame", "reference camera")})  # fmt: skip
+    _print_calibration(report, res, out)
+    return 0
+
+
+def _print_calibration(report: dict, res, out: Path) -> None:
+    print(f"mvdhpe calibrate: {len(res.cameras)} cameras, method {report['method']}")
+    print(f"  {'camera':12s} {'observations':>12s} {'reproj. RMS px':>14s} {'depth res. mm':>13s} {'ICP':>8s}")
+    for cam in res.cameras:
+        r = report.get("cameras", {}).get(cam.name, {})
+        icp = "kept" if r.get("icp_accepted") else ("-" if "icp_accepted" not in r else "rejected")
+        icp = "ref." if cam.name == report.get("reference") else icp
+        rms, dz = r.get("reprojection_rms_px", float("nan")), r.get("depth_residual_mm", float("nan"))
+        print(f"  {cam.name:12s} {r.get('observations', 0):12d} {rms:14.2f} {dz:13.1f} {icp:>8s}")
+    if "ground_truth" in report:
+        g = report["ground_truth"]
+        print(f"  vs ground truth: rotation {g['camera.rotation_deg_mean']:.3f} deg, "
+              f"position {g['camera.position_mm_mean']:.1f} mm (camera-0 gauge)")  # fmt: skip
+    print("  time " + ", ".join(f"{k} {v:.1f} s" for k, v in res.timings.items()))
+    print(f"  results: {out.resolve() / 'calibration.toml'}")
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from .bench import bench_association
 
@@ -123,6 +198,47 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     for key in ("matching.precision", "matching.recall", "matching.f1", "tracking.id_switches", "speed.associate_fps"):
         print(f"  {key:24s} {out[key]:14.3f} {out['rgb.' + key]:14.3f}")
     return 0
+
+
+def _cmd_bench_calibration(args: argparse.Namespace) -> int:
+    from .bench import bench_calibration, table1_markdown
+
+    out = bench_calibration(args.preset, args.frames, args.size, args.seed, args.mocap, args.session, args.labels)
+    if args.json:
+        print(json.dumps(out, indent=2))
+    else:
+        print(table1_markdown({out["preset"]: out}), end="")
+    return 0
+
+
+def _cmd_bench_table1(args: argparse.Namespace) -> int:
+    from .bench import TABLE1_PRESETS, bench_calibration, table1_markdown
+    from .io.atomic import write_text
+
+    results = {}
+    for preset in TABLE1_PRESETS:
+        root = Path(args.sessions) / preset if args.sessions else None
+        labels = root / ASSOCIATIONS_FILE if root is not None and (root / ASSOCIATIONS_FILE).is_file() else None
+        session = str(root) if root is not None and root.is_dir() else None
+        results[preset] = bench_calibration(preset, args.frames, args.size, args.seed, args.mocap, session,
+                                            str(labels) if labels else None)  # fmt: skip
+    out = Path(args.out)
+    md = table1_markdown(results)
+    write_text(out / "table1.md", md)
+    write_text(out / "table1.json", json.dumps(results, indent=2))
+    print(md, end="")
+    print(f"written: {out.resolve() / 'table1.md'}, {out.resolve() / 'table1.json'}")
+    return 0
+
+
+def _bench_session_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--preset", default="office", help="simulated preset to score")
+    p.add_argument("--session", help="score this existing simulated session instead")
+    p.add_argument("--frames", type=int, default=200)
+    p.add_argument("--size", default="default", help="default or small")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--mocap", help="folder of BVH files for the simulation")
+    p.add_argument("--json", action="store_true", help="print JSON")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -165,14 +281,39 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="benchmarks that print figures")
     bench_sub = bench.add_subparsers(dest="benchmark", required=True)
     assoc = bench_sub.add_parser("association", help="cross-view matching and tracking against true identities")
-    assoc.add_argument("--preset", default="office", help="simulated preset to score")
-    assoc.add_argument("--session", help="score this existing simulated session instead")
-    assoc.add_argument("--frames", type=int, default=200)
-    assoc.add_argument("--size", default="default", help="default or small")
-    assoc.add_argument("--seed", type=int, default=0)
-    assoc.add_argument("--mocap", help="folder of BVH files for the simulation")
-    assoc.add_argument("--json", action="store_true", help="print JSON")
+    _bench_session_args(assoc)
     assoc.set_defaults(func=_cmd_bench)
+
+    cal = bench_sub.add_parser("calibration", help="camera errors of every Table-1 method on one simulated preset")
+    _bench_session_args(cal)
+    cal.add_argument("--labels", help="association labels of --session (default: associate now)")
+    cal.set_defaults(func=_cmd_bench_calibration)
+
+    t1 = bench_sub.add_parser("paper-table1", help="the paper's Table 1 on office, garage and classroom")
+    t1.add_argument("--sessions", help="folder with office/, garage/, classroom/ sessions to reuse "
+                    "(each may hold associations.json)")  # fmt: skip
+    t1.add_argument("--out", default="table1", help="folder for table1.md and table1.json")
+    for flag, kw in (("--frames", {"type": int, "default": 200}), ("--size", {"default": "default"}),
+                     ("--seed", {"type": int, "default": 0}), ("--mocap", {})):  # fmt: skip
+        t1.add_argument(flag, **kw)
+    t1.set_defaults(func=_cmd_bench_table1)
+
+    aso = sub.add_parser("associate", help="match people across views and track them; writes associations.json")
+    aso.add_argument("session")
+    aso.add_argument("--out", required=True, help="output folder")
+    aso.add_argument("--method", default="3d", choices=["3d", "rgb"], help="appearance descriptor")
+    aso.add_argument("--seed", type=int, default=0)
+    aso.set_defaults(func=_cmd_associate)
+
+    calib = sub.add_parser("calibrate", help="estimate every camera's pose from the people in a session")
+    calib.add_argument("session")
+    calib.add_argument("--out", required=True, help="output folder for calibration.toml and calibration_report.json")
+    calib.add_argument("--labels", help="association labels (default: OUT/associations.json, else associate now)")
+    calib.add_argument("--method", default="ours", choices=["ours", "paper", "rgb"], help="pairwise estimator")
+    calib.add_argument("--no-icp", action="store_true", help="skip the scene ICP refinement")
+    calib.add_argument("--no-floor", action="store_true", help="keep the reference camera as the world frame")
+    calib.add_argument("--seed", type=int, default=0)
+    calib.set_defaults(func=_cmd_calibrate)
 
     demo = sub.add_parser("demo", help="run what exists of the pipeline on a built-in simulated office")
     demo.add_argument("--out", default="mvdhpe-demo", help="output folder (default: ./mvdhpe-demo)")

@@ -104,6 +104,10 @@ class Poses3D:
             return self
         return Poses3D(self.frames, self.ids, convert(self.joints, self.skeleton, skeleton), skeleton)
 
+    def transformed(self, pose) -> Poses3D:
+        """The same persons with every joint mapped by a rigid ``pose`` (:class:`mvdhpe.camera.Pose`)."""
+        return Poses3D(self.frames, self.ids, pose.apply(self.joints), self.skeleton, self.confidence, self.views)
+
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Poses3D):
             return NotImplemented

@@ -70,3 +70,48 @@ def reprojection_error(cameras: Sequence[Camera], points3d: np.ndarray, pixels: 
     """Pixel distance between (..., V, 2) observations and projected (..., 3) points -> (..., V)."""
     proj = np.stack([cam.project(points3d) for cam in cameras], axis=-2)
     return np.linalg.norm(proj - np.asarray(pixels, dtype=np.float64), axis=-1)
+
+
+def triangulate_consensus(
+    projections: np.ndarray, points2d: np.ndarray, weights: np.ndarray, threshold: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Outlier-robust triangulation: the pair of views whose point most other views agree with.
+
+    For every pair of views that both see a point, the two-view DLT point is reprojected into
+    all views; the pair with the most views within ``threshold`` (units of ``points2d``) wins
+    and the point is re-triangulated from those views. A view that sees a different person
+    (a wrong cross-view match) or a misplaced keypoint drops out.
+
+    Args:
+        projections: (V, 3, 4); points2d: (Q, V, 2); weights: (Q, V), 0 = unseen.
+    Returns:
+        points (Q, 3), NaN where no two views agree, and the inlier views (Q, V) bool.
+    """
+    x = np.asarray(points2d, float)
+    w = np.asarray(weights, float)
+    Q, V = w.shape
+    best_n = np.zeros(Q, int)
+    best_in = np.zeros((Q, V), bool)
+    for a in range(V):
+        for b in range(a + 1, V):
+            both = (w[:, a] > 0) & (w[:, b] > 0)
+            if not both.any():
+                continue
+            idx = np.flatnonzero(both)
+            pw = np.zeros((len(idx), V))
+            pw[:, [a, b]] = 1.0
+            X = triangulate_dlt(projections, x[idx], pw)
+            h = np.einsum("vij,qj->qvi", projections, np.c_[X, np.ones(len(X))])
+            with np.errstate(divide="ignore", invalid="ignore"):
+                err = np.linalg.norm(h[..., :2] / h[..., 2:] - x[idx], axis=-1)
+            inl = (err < threshold) & (w[idx] > 0) & (h[..., 2] > 0)
+            n = inl.sum(axis=1)
+            better = n > best_n[idx]
+            best_n[idx[better]] = n[better]
+            best_in[idx[better]] = inl[better]
+    ok = best_n >= 2
+    out = np.full((Q, 3), np.nan)
+    if ok.any():
+        out[ok] = triangulate_dlt(projections, x[ok], np.where(best_in[ok], w[ok], 0.0))
+    best_in[~ok] = False
+    return out, best_in

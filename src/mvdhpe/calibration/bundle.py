@@ -1,11 +1,13 @@
 """Joint bundle adjustment of all cameras and the triangulated keypoints (SciPy ``least_squares``).
 
-Residuals per observation: the reprojection error in pixels and, where the camera measured
-depth, the difference between the point's z in that camera and the (surface-corrected)
-depth reading, converted to pixel units by ``depth_px_per_m``. The reference camera is held
-fixed (the gauge); depth fixes the scale, and without depth one soft residual keeps the
-first baseline's length. The loss is robust (soft L1); after a first solve, observations
-with reprojection error above ``outlier_px`` are dropped, depth readings farther than
+Residuals per observation: the reprojection error in pixels and, optionally, where the
+camera measured depth, the difference between the point's z in that camera and the
+(surface-corrected) depth reading, converted to pixel units by ``depth_px_per_m``. The
+reference camera is held fixed (the gauge); depth fixes the scale, and without depth one
+soft residual keeps the longest baseline's length. Initial points come from a consensus
+triangulation with the initial cameras, which drops the views of wrong cross-view matches
+before the solve. The loss is robust (soft L1); after each solve, observations with
+reprojection error above ``outlier_px`` are dropped, depth readings farther than
 ``outlier_depth_m`` from their point are ignored, and the problem is solved again.
 """
 
@@ -21,7 +23,7 @@ from scipy.spatial.transform import Rotation
 
 from ..camera import Pose
 from ..errors import CalibrationError
-from ..triangulation import triangulate_dlt
+from ..triangulation import triangulate_consensus
 from .observations import Observations
 
 log = logging.getLogger(__name__)
@@ -34,10 +36,13 @@ class BundleConfig:
     max_points: int = 3000  # keypoint tracks (frame, person, joint) used, chosen seeded
     use_depth: bool = False  # depth residuals too; off: their surface bias bent the geometry in our benchmarks
     depth_px_per_m: float = 100.0  # 1 cm of depth disagreement weighs as 1 px of reprojection
+    loss: str = "soft_l1"  # SciPy robust loss
     loss_scale_px: float = 2.0
+    rounds: int = 2  # solves, each followed by dropping the outliers
     outlier_px: float = 12.0
+    consensus_px: float = 25.0  # initial points: views farther than this from the best two-view point drop out
     outlier_depth_m: float = 0.2  # depth readings this far from the solved point are dropped after the first solve
-    max_nfev: int = 60
+    max_nfev: int = 100
 
 
 @dataclass(frozen=True)
@@ -127,7 +132,9 @@ def _sparsity(prob: _Problem) -> coo_matrix:
 def _build(obs: Observations, poses: list[Pose], cfg: BundleConfig, reference: int, rng) -> tuple[_Problem, np.ndarray]:
     x, _, w, p = obs.flat()
     P = np.stack([np.hstack([q.R, q.t[:, None]]) for q in poses])
-    X = triangulate_dlt(P, x, w)
+    f = np.median([c.color.K[0, 0] for c in obs.cameras])
+    X, inliers = triangulate_consensus(P, x, w, cfg.consensus_px / f)
+    w = np.where(inliers, w, 0.0)
     tracks = _select_tracks(w, X, cfg.max_points, rng)
     if len(tracks) < 10:
         raise CalibrationError(f"only {len(tracks)} keypoints are seen by two or more cameras; too few to calibrate")
@@ -168,10 +175,11 @@ def bundle_adjust(
     rng = rng if rng is not None else np.random.default_rng(0)
     prob, x0 = _build(obs, poses, cfg, reference, rng)
     params = x0
-    for _ in range(2):
-        sol = least_squares(_residuals, params, jac_sparsity=_sparsity(prob), loss="soft_l1", f_scale=cfg.loss_scale_px,
+    for _ in range(cfg.rounds):
+        sol = least_squares(_residuals, params, jac_sparsity=_sparsity(prob), loss=cfg.loss, f_scale=cfg.loss_scale_px,
                             x_scale="jac", max_nfev=cfg.max_nfev, args=(prob, poses, cfg))  # fmt: skip
         params = sol.x
+        log.info("bundle adjustment: %d evaluations, status %d, cost %.4g", sol.nfev, sol.status, sol.cost)
         err = _reprojection_px(params, prob, poses)
         keep = err < cfg.outlier_px
         far = np.abs(_camera_coords(params, prob, poses)[:, 2] - prob.z) > cfg.outlier_depth_m

@@ -23,7 +23,7 @@ from .floor import cameras_up, fit_floor, floor_frame, to_frame
 from .icp import ICPConfig, refine_with_icp
 from .observations import Observations, gather_observations
 from .pairwise import METHODS, PairConfig
-from .scale import ASSUMED_STATURE_M, scale_from_depth, scale_from_stature
+from .scale import ASSUMED_STATURE_M, depth_residual_mm, keypoint_error_px, scale_from_depth, scale_from_stature
 from .scene_cloud import scene_cloud
 from .view_graph import build_view_graph, cameras_with_poses, chain_poses, register_incrementally
 
@@ -87,7 +87,8 @@ def calibrate_observations(obs: Observations, config: CalibrationConfig | None =
     metric = all(e.metric for e in graph.edges.values())
     poses = chain_poses(graph, len(obs.cameras)) if metric else register_incrementally(graph, guided)
     timings["pairwise"] = time.perf_counter() - t0
-    report: dict = {"method": cfg.method, "depth_guidance": cfg.depth_guidance, "pairs": _pair_report(graph, obs)}
+    report: dict = {"method": cfg.method, "depth_guidance": cfg.depth_guidance, "pairs": _pair_report(graph, obs),
+                    "reference": obs.cameras[cfg.reference].name}  # fmt: skip
     if cfg.bundle:
         t0 = time.perf_counter()
         ba_obs = guided if cfg.bundle_config.use_depth else obs.without_depth()
@@ -112,6 +113,9 @@ def calibrate_observations(obs: Observations, config: CalibrationConfig | None =
         s = scale_from_stature(obs, cams)
         report["scale"] = {"source": f"assumed stature {ASSUMED_STATURE_M} m", "factor": s}
     cams = _scaled(cams, s)
+    if has_depth and cfg.bundle:
+        for v, dz in enumerate(depth_residual_mm(obs, cams, offsets)):
+            report["cameras"][obs.cameras[v].name]["depth_residual_mm"] = float(dz)
     timings["scale"] = time.perf_counter() - t0
     report["metric"] = has_depth
     return CalibrationResult(cams, report, timings, graph.order)
@@ -147,7 +151,7 @@ def calibrate(session: Session, labels: Labels, config: CalibrationConfig | None
         t0 = time.perf_counter()
         clouds = scene_clouds(session)
         res.timings["scene clouds"] = time.perf_counter() - t0
-        refine_with_scene(res, clouds, cfg)
+        refine_with_scene(res, clouds, cfg, obs)
     return res
 
 
@@ -156,17 +160,36 @@ def scene_clouds(session: Session) -> list[np.ndarray]:
     return [scene_cloud(session, c) if c.is_rgbd else np.zeros((0, 3)) for c in session.cameras]
 
 
-def refine_with_scene(res: CalibrationResult, clouds: list[np.ndarray], cfg: CalibrationConfig) -> None:
-    """ICP on the scene clouds and the floor-aligned world frame, as ``cfg.icp`` / ``cfg.floor`` ask."""
+def refine_with_scene(
+    res: CalibrationResult, clouds: list[np.ndarray], cfg: CalibrationConfig, obs: Observations | None = None
+) -> None:
+    """ICP on the scene clouds and the floor-aligned world frame, as ``cfg.icp`` / ``cfg.floor`` ask.
+
+    With ``obs``, an ICP pose is kept only if the person keypoints agree with it as well as before.
+    """
     if cfg.icp:
-        _apply_icp(res, clouds, cfg)
+        _apply_icp(res, clouds, cfg, obs)
     if cfg.floor:
         _apply_floor(res, clouds, cfg)
 
 
-def _apply_icp(res: CalibrationResult, clouds: list[np.ndarray], cfg: CalibrationConfig) -> None:
+def _keypoint_check(obs: Observations | None, cams: list[Camera]):
+    """Veto for ICP: camera v's median keypoint reprojection error may grow by at most 5 % (+0.1 px)."""
+    if obs is None:
+        return None
+    before = keypoint_error_px(obs, cams)
+
+    def keep(v: int, pose: Pose) -> bool:
+        trial = [c.with_pose(pose) if i == v else c for i, c in enumerate(cams)]
+        return bool(keypoint_error_px(obs, trial)[v] <= 1.05 * before[v] + 0.1)
+
+    return keep
+
+
+def _apply_icp(res: CalibrationResult, clouds: list[np.ndarray], cfg: CalibrationConfig, obs) -> None:
     t0 = time.perf_counter()
-    poses, rep = refine_with_icp(clouds, [c.pose for c in res.cameras], res.order, cfg.reference, cfg.icp_config)
+    poses, rep = refine_with_icp(clouds, [c.pose for c in res.cameras], res.order, cfg.reference, cfg.icp_config,
+                                 _keypoint_check(obs, res.cameras))  # fmt: skip
     res.cameras = cameras_with_poses(res.cameras, poses)
     for v, c in enumerate(res.cameras):
         res.report.setdefault("cameras", {}).setdefault(c.name, {}).update(

@@ -4,19 +4,23 @@ Each camera in turn (reference excluded) is registered to the union of the other
 clouds, starting from its estimated pose. The registration is trimmed by the maximum
 correspondence distance; the new pose is kept only when it lowers the overlap residual
 (RMS distance of the points that have a neighbour within ``max_distance_m``) by at least
-``min_gain`` without shrinking the overlap. Depth noise sets a floor to that residual, so a
-pose that keypoint geometry already fixed better than the noise is left alone.
+``min_gain`` without shrinking the overlap, moves the camera less than ``max_rotation_deg``
+and ``max_translation_m`` (scenes dominated by a floor and far walls let ICP slide: started
+from the true poses of the simulated garage it drifts by up to 4 degrees), and passes the
+caller's check (calibration requires that the person keypoints still agree).
 """
 
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from ..camera import Pose
+from ..rigid import rotation_angle_deg
 
 log = logging.getLogger(__name__)
 
@@ -27,6 +31,8 @@ class ICPConfig:
 
     max_distance_m: float = 0.10  # trimming: farther pairs are not correspondences
     min_gain: float = 0.03  # relative drop of the overlap residual needed to keep the ICP pose
+    max_rotation_deg: float = 1.0  # a refinement moves a camera less; more means a degenerate scene
+    max_translation_m: float = 0.10
     downsample_m: float = 0.04
     iterations: int = 40
     registration: str = "GICP"  # small_gicp: ICP, PLANE_ICP, GICP or VGICP
@@ -53,12 +59,14 @@ def overlap_residual(source_world: np.ndarray, tree: cKDTree, max_distance: floa
 
 
 def refine_with_icp(
-    clouds: list[np.ndarray], poses: list[Pose], order: np.ndarray, reference: int = 0, config: ICPConfig | None = None
-) -> tuple[list[Pose], ICPReport]:
+    clouds: list[np.ndarray], poses: list[Pose], order: np.ndarray, reference: int = 0, config: ICPConfig | None = None,
+    check: Callable[[int, Pose], bool] | None = None,
+) -> tuple[list[Pose], ICPReport]:  # fmt: skip
     """Refine world-to-camera ``poses`` (V,) from camera-frame ``clouds`` (V, each (N, 3)).
 
     Args:
         order: cameras in the order to refine (the view graph's breadth-first order).
+        check: optional veto ``check(camera, new_pose) -> keep?`` (e.g. the keypoints must still agree).
     """
     import small_gicp
 
@@ -79,7 +87,14 @@ def refine_with_icp(
                                max_iterations=cfg.iterations)  # fmt: skip
         candidate = Pose.from_matrix(res.T_target_source).inverse()
         after[:, v] = overlap_residual(candidate.inverse().apply(clouds[v]), tree, cfg.max_distance_m)
-        accepted[v] = after[1, v] < (1 - cfg.min_gain) * before[1, v] and after[0, v] >= before[0, v] - 0.01
+        moved = rotation_angle_deg(candidate.R, poses[v].R), np.linalg.norm(candidate.center - poses[v].center)
+        accepted[v] = (
+            after[1, v] < (1 - cfg.min_gain) * before[1, v]
+            and after[0, v] >= before[0, v] - 0.01
+            and moved[0] <= cfg.max_rotation_deg
+            and moved[1] <= cfg.max_translation_m
+            and (check is None or check(v, candidate))
+        )
         if accepted[v]:
             poses[v] = candidate
         else:

@@ -22,12 +22,59 @@ from .observations import Observations
 
 ASSUMED_STATURE_M = 1.70  # adult average used when no depth exists
 NOSE_TO_ANKLE_PER_STATURE = 0.89  # nose height minus ankle height, as a fraction of stature
+CONSISTENT_PX = 10.0
 
 
 def _triangulated(obs: Observations, cameras: Sequence[Camera]) -> np.ndarray:
     x, _, w, _ = obs.flat()
     P = np.stack([np.hstack([c.pose.R, c.pose.t[:, None]]) for c in cameras])
     return triangulate_dlt(P, x, w)  # (Q, 3)
+
+
+def _reprojection_px(obs: Observations, cameras: Sequence[Camera], X: np.ndarray) -> np.ndarray:
+    """(Q, V) pixel error of triangulated tracks X (Q, 3) in every view that saw them (NaN elsewhere)."""
+    x, _, w, _ = obs.flat()
+    err = np.full(w.shape, np.nan)
+    for v, c in enumerate(cameras):
+        Xc = X @ c.pose.R.T + c.pose.t
+        ok = (w[:, v] > 0) & np.isfinite(Xc).all(axis=1) & (Xc[:, 2] > 0)
+        err[ok, v] = np.linalg.norm(Xc[ok, :2] / Xc[ok, 2:] - x[ok, v], axis=1) * c.color.K[0, 0]
+    return err
+
+
+def keypoint_error_px(obs: Observations, cameras: Sequence[Camera]) -> np.ndarray:
+    """(V,) median reprojection error in pixels of the keypoints triangulated from all cameras."""
+    err = _reprojection_px(obs, cameras, _triangulated(obs, cameras))
+    return np.array([np.nanmedian(e) if np.isfinite(e).any() else np.nan for e in err.T])
+
+
+def _ranges(obs: Observations, cameras: Sequence[Camera]) -> tuple[np.ndarray, ...]:
+    """Per keypoint with depth (K,): triangulated and measured distance from the camera, joint, camera.
+
+    Only tracks that reproject within ``CONSISTENT_PX`` in every view count: a wrong cross-view
+    match triangulates to a point that no view agrees with.
+    """
+    X = _triangulated(obs, cameras)
+    _, _, w, p = obs.flat()
+    with np.errstate(invalid="ignore"):
+        consistent = ~(np.nan_to_num(_reprojection_px(obs, cameras, X), nan=0.0) > CONSISTENT_PX).any(axis=1)
+    joint = np.tile(np.arange(len(obs.joints)), len(X) // len(obs.joints))
+    out: list[list[np.ndarray]] = [[], [], [], []]
+    for v, c in enumerate(cameras):
+        Xc = X @ c.pose.R.T + c.pose.t
+        ok = np.isfinite(Xc).all(axis=1) & np.isfinite(p[:, v]).all(axis=1) & (w[:, v] > 0) & (Xc[:, 2] > 0)
+        ok &= consistent
+        for lst, val in zip(out, (np.linalg.norm(Xc[ok], axis=1), np.linalg.norm(p[ok, v], axis=1), joint[ok],
+                                  np.full(int(ok.sum()), v)), strict=True):  # fmt: skip
+            lst.append(val)
+    return tuple(np.concatenate(lst) for lst in out)
+
+
+def depth_residual_mm(obs: Observations, cameras: Sequence[Camera], offsets: np.ndarray) -> np.ndarray:
+    """(V,) median |measured - triangulated distance + surface offset| per camera, millimetres."""
+    r_tri, r_dep, jid, view = _ranges(obs, cameras)
+    res = np.abs(r_dep - (r_tri - offsets[jid])) * 1000
+    return np.array([np.median(res[view == v]) if np.any(view == v) else np.nan for v in range(len(cameras))])
 
 
 def scale_from_depth(
@@ -38,18 +85,8 @@ def scale_from_depth(
     Raises:
         CalibrationError: fewer than 50 keypoints have both depth and a triangulation.
     """
-    X = _triangulated(obs, cameras)
-    _, _, w, p = obs.flat()
+    r_tri, r_dep, jid, _ = _ranges(obs, cameras)
     J = len(obs.joints)
-    joint = np.tile(np.arange(J), len(X) // J)
-    rng_tri, rng_dep, jid = [], [], []
-    for v, c in enumerate(cameras):
-        Xc = X @ c.pose.R.T + c.pose.t
-        ok = np.isfinite(Xc).all(axis=1) & np.isfinite(p[:, v]).all(axis=1) & (w[:, v] > 0) & (Xc[:, 2] > 0)
-        rng_tri.append(np.linalg.norm(Xc[ok], axis=1))
-        rng_dep.append(np.linalg.norm(p[ok, v], axis=1))
-        jid.append(joint[ok])
-    r_tri, r_dep, jid = np.concatenate(rng_tri), np.concatenate(rng_dep), np.concatenate(jid)
     if len(r_tri) < 50:
         raise CalibrationError(f"only {len(r_tri)} keypoints have depth readings; too few to fix the metric scale")
     s0 = float(np.median(r_dep / r_tri))
@@ -60,7 +97,7 @@ def scale_from_depth(
         return r_dep - (params[0] * r_tri - params[1:][jid])
 
     sol = least_squares(residual, np.r_[s0, np.zeros(J)], loss="soft_l1", f_scale=loss_scale_m)
-    return float(sol.x[0]), sol.x[1:] / sol.x[0]
+    return float(sol.x[0]), sol.x[1:]
 
 
 def scale_from_stature(obs: Observations, cameras: Sequence[Camera], stature_m: float = ASSUMED_STATURE_M) -> float:

@@ -1,6 +1,14 @@
 """Evaluation of estimated cameras and 3D poses against ground truth."""
 
-from .camera_metrics import CameraErrors, evaluate_cameras
+from .camera_metrics import CameraErrors, evaluate_cameras, gauge_transform
 from .pose_metrics import PoseScores, evaluate_poses, match_persons, pcp_correct
 
-__all__ = ["CameraErrors", "PoseScores", "evaluate_cameras", "evaluate_poses", "match_persons", "pcp_correct"]
+__all__ = [
+    "CameraErrors",
+    "PoseScores",
+    "evaluate_cameras",
+    "evaluate_poses",
+    "gauge_transform",
+    "match_persons",
+    "pcp_correct",
+]

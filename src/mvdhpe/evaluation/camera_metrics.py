@@ -24,7 +24,7 @@ from itertools import combinations
 
 import numpy as np
 
-from ..camera import Camera
+from ..camera import Camera, Pose
 from ..errors import InputError
 from ..rigid import rotation_angle_deg, similarity_transform
 
@@ -121,3 +121,18 @@ def evaluate_cameras(pred: Sequence[Camera], gt: Sequence[Camera], reference: st
         scale,
         np.array(pairwise, dtype=np.float64),
     )
+
+
+def gauge_transform(pred: Sequence[Camera], gt: Sequence[Camera], reference: str | None = None) -> Pose:
+    """Transform from the estimate's world to the true world through the reference camera.
+
+    Estimated poses live in the estimate's own world frame (for instance floor-aligned); mapped
+    with this transform they are compared in the same camera-0 gauge as the camera errors.
+    """
+    pairs = _pair(pred, gt)
+    names = [g.name for _, g in pairs]
+    ref = reference or names[0]
+    if ref not in names:
+        raise InputError(f"reference camera {ref!r} is not among {names}")
+    p_ref, g_ref = pairs[names.index(ref)]
+    return g_ref.pose.inverse().compose(p_ref.pose)

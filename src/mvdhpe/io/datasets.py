@@ -72,11 +72,11 @@ def _kind(root: Path) -> str:
         return "session"
     if shelf.is_shelf(root):
         return "shelf"
+    if (root / RESULT_CALIBRATION).is_file() or _results_poses(root):
+        return "results"  # before Panoptic: our calibration_report.json matches its calibration_*.json
     calib = panoptic.find_calibration(root)
     if calib is not None:
         return "panoptic" if (root / "hdPose3d_stage1_coco19").is_dir() else "panoptic-images"
-    if (root / RESULT_CALIBRATION).is_file() or _results_poses(root):
-        return "results"
     raise DataError(
         f"{root} is not a session (cameras.toml), Shelf (calibration.json + gt.txt), "
         f"Panoptic (calibration_*.json) or results folder (calibration.toml / poses3d.npz)"

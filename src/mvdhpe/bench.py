@@ -8,6 +8,8 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+
 from .association.session import METHODS, associate, score
 from .calibration.calibrate import (
     CalibrationConfig,
@@ -18,6 +20,7 @@ from .calibration.calibrate import (
 )
 from .calibration.observations import gather_observations
 from .calibration.sift_baseline import calibrate_sift
+from .camera import Pose
 from .errors import CalibrationError
 from .evaluation import evaluate_cameras
 from .io.labels import load_labels
@@ -146,3 +149,55 @@ def table1_markdown(results: dict[str, dict]) -> str:
         mean = f"{sum(pos) / len(pos):.0f} mm, {sum(rot) / len(rot):.2f}°" if len(pos) == len(presets) else "-"
         lines.append(f"| {name} | " + " | ".join(cells) + f" | {mean} |")
     return "\n".join(lines) + "\n"
+
+
+SHELF_MATCH_PX = 40.0  # mean joint distance within which a detection is the true person it fits
+
+
+def shelf_labels(cameras, truth, det) -> dict:
+    """True person of every Shelf detection: Hungarian matching of detections to projected true
+    persons by mean keypoint distance (COCO-13 joints), gated at ``SHELF_MATCH_PX``."""
+    from scipy.optimize import linear_sum_assignment
+
+    from .skeleton import COCO13_INDICES, convert
+
+    j = list(COCO13_INDICES)
+    coco = det.to_skeleton("coco17")
+    labels = {}
+    for cam in cameras:
+        for frame in truth.frames:
+            kp = coco.get(cam.name, int(frame))[:, j, :2]
+            ids, joints = truth.frame(int(frame))
+            uv = cam.project(convert(joints, truth.skeleton, "coco17")[:, j])
+            d = np.linalg.norm(kp[:, None] - uv[None], axis=-1)  # (N, K, J)
+            seen = np.isfinite(d)
+            cost = np.where(seen.any(-1), np.where(seen, d, 0).sum(-1) / np.maximum(seen.sum(-1), 1), 1e9)
+            out = np.full(len(kp), -1)
+            if cost.size:
+                r, c = linear_sum_assignment(cost)
+                keep = cost[r, c] < SHELF_MATCH_PX
+                out[r[keep]] = ids[c[keep]]
+            labels[(cam.name, int(frame))] = out
+    return labels
+
+
+def bench_calibration_shelf(root: str | Path, seed: int = 0) -> dict:
+    """RGB-only calibration of the five Shelf cameras from its grouped OpenPose detections,
+    matched to true identities; errors after similarity alignment (Shelf has no depth)."""
+    from .calibration.observations import observations_from_detections
+    from .io.shelf import load_shelf_cameras, load_shelf_detections, load_shelf_gt
+
+    gt_cams, truth = load_shelf_cameras(root), load_shelf_gt(root)
+    t0 = time.perf_counter()
+    det = load_shelf_detections(root, gt_cams)
+    labels = shelf_labels(gt_cams, truth, det)
+    unknown = [c.with_pose(Pose()) for c in gt_cams]
+    obs = observations_from_detections(unknown, truth.frames, det, labels)
+    t_obs = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    res = calibrate_observations(obs, CalibrationConfig(method="rgb", icp=False, floor=False, seed=seed))
+    e = evaluate_cameras(res.cameras, gt_cams).summary()
+    labelled = int(sum((v >= 0).sum() for v in labels.values()))
+    return {"dataset": "shelf", "cameras": len(gt_cams), "frames": len(truth.frames), "labelled_detections": labelled,
+            **e, "seconds.observations": t_obs, "seconds.calibration": time.perf_counter() - t0,
+            "scale": res.report["scale"]}  # fmt: skip

@@ -201,8 +201,14 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench_calibration(args: argparse.Namespace) -> int:
-    from .bench import bench_calibration, table1_markdown
+    from .bench import bench_calibration, bench_calibration_shelf, table1_markdown
 
+    if args.dataset:
+        out = bench_calibration_shelf(args.dataset, args.seed)
+        rot, pos = out["camera.similarity.rotation_deg_mean"], out["camera.similarity.position_mm_mean"]
+        print(json.dumps(out, indent=2) if args.json else f"Shelf, RGB-only from grouped OpenPose detections: "
+              f"rotation {rot:.2f} deg, position {pos:.0f} mm (similarity-aligned)")  # fmt: skip
+        return 0
     out = bench_calibration(args.preset, args.frames, args.size, args.seed, args.mocap, args.session, args.labels)
     if args.json:
         print(json.dumps(out, indent=2))
@@ -287,6 +293,7 @@ def build_parser() -> argparse.ArgumentParser:
     cal = bench_sub.add_parser("calibration", help="camera errors of every Table-1 method on one simulated preset")
     _bench_session_args(cal)
     cal.add_argument("--labels", help="association labels of --session (default: associate now)")
+    cal.add_argument("--dataset", metavar="SHELF", help="the Shelf folder: RGB-only calibration of its five cameras")
     cal.set_defaults(func=_cmd_bench_calibration)
 
     t1 = bench_sub.add_parser("paper-table1", help="the paper's Table 1 on office, garage and classroom")

@@ -1,8 +1,9 @@
 """``calibrate``: cameras of a session from its labelled person detections.
 
 Stages: gather keypoints (and depth points) -> pairwise relative poses on a view graph ->
-chain into the reference camera's frame -> joint bundle adjustment -> optional ICP on the
-scene point clouds -> optional floor-aligned world frame.
+all cameras in the reference camera's frame (PnP registration; the paper's chain of pairwise
+poses for ``method="paper"``) -> joint bundle adjustment -> metric scale from depth -> optional
+ICP on the scene point clouds -> optional floor-aligned world frame.
 """
 
 from __future__ import annotations
@@ -84,8 +85,8 @@ def calibrate_observations(obs: Observations, config: CalibrationConfig | None =
     has_depth = cfg.method != "rgb" and bool(np.isfinite(obs.points).any())
     guided = obs if cfg.depth_guidance and has_depth else obs.without_depth()
     graph = build_view_graph(guided, cfg.method if guided is obs else "rgb", cfg.pair, rng, cfg.reference)
-    metric = all(e.metric for e in graph.edges.values())
-    poses = chain_poses(graph, len(obs.cameras)) if metric else register_incrementally(graph, guided)
+    paper_chain = cfg.method == "paper" and guided is obs
+    poses = chain_poses(graph, len(obs.cameras)) if paper_chain else register_incrementally(graph, guided)
     timings["pairwise"] = time.perf_counter() - t0
     report: dict = {"method": cfg.method, "depth_guidance": cfg.depth_guidance, "pairs": _pair_report(graph, obs),
                     "reference": obs.cameras[cfg.reference].name}  # fmt: skip

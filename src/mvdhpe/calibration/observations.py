@@ -17,6 +17,7 @@ import numpy as np
 from ..camera import Camera
 from ..depth import depth_at_color_pixels
 from ..errors import DataError
+from ..io.keypoints2d import Detections2D
 from ..io.labels import Labels
 from ..io.session import Session
 from ..skeleton import COCO13_INDICES, SURFACE_TO_JOINT_M
@@ -119,6 +120,41 @@ def surface_to_centre(points: np.ndarray, joints: np.ndarray) -> np.ndarray:
     return points * (1.0 + r[:, None] / np.where(dist > 0, dist, np.nan))
 
 
+def observations_from_detections(
+    cameras: list[Camera],
+    frames: np.ndarray,
+    det: Detections2D,
+    labels: Labels,
+    joints: tuple[int, ...] = COCO13_INDICES,
+    min_score: float = MIN_SCORE,
+) -> Observations:
+    """Keypoints of every labelled detection, without depth (see :func:`gather_observations`).
+
+    Raises:
+        DataError: no labelled person.
+    """
+    det = det.to_skeleton("coco17")
+    persons = np.unique(np.concatenate([ids[ids >= 0] for ids in labels.values()] or [np.zeros(0, int)]))
+    if len(persons) == 0:
+        raise DataError("no labelled person: association found nobody to calibrate from")
+    T, P, V, J = len(frames), len(persons), len(cameras), len(joints)
+    px = np.full((T, P, V, J, 2), np.nan)
+    w = np.zeros((T, P, V, J))
+    slot = {int(p): i for i, p in enumerate(persons)}
+    for t, frame in enumerate(frames):
+        for v, cam in enumerate(cameras):
+            kp, ids = det.get(cam.name, int(frame)), labels.get((cam.name, int(frame)), np.zeros(0, int))
+            for k, person in zip(kp, ids[: len(kp)], strict=False):
+                if person >= 0 and w[t, slot[int(person)], v].sum() == 0:  # first detection per view wins
+                    kj = k[list(joints)]
+                    good = np.isfinite(kj[:, :2]).all(axis=1) & (kj[:, 2] >= min_score)
+                    px[t, slot[int(person)], v] = np.where(good[:, None], kj[:, :2], np.nan)
+                    w[t, slot[int(person)], v] = np.where(good, kj[:, 2], 0.0)
+    norm = np.stack([cam.color.normalize(px[:, :, v]) for v, cam in enumerate(cameras)], axis=2)
+    points = np.full((T, P, V, J, 3), np.nan)
+    return Observations(list(cameras), np.asarray(frames), persons, np.asarray(joints), px, norm, w, points)
+
+
 def gather_observations(
     session: Session,
     labels: Labels,
@@ -139,33 +175,21 @@ def gather_observations(
     det = session.load_keypoints_cached()
     if det is None:
         raise DataError(f"{session.root} has no 2D detections (keypoints2d.json per camera); run detection first")
-    persons = np.unique(np.concatenate([ids[ids >= 0] for ids in labels.values()] or [np.zeros(0, int)]))
-    if len(persons) == 0:
-        raise DataError(f"no labelled person in {session.root}: association found nobody to calibrate from")
-    frames = np.asarray(session.frames)
-    T, P, V, J = len(frames), len(persons), len(session.cameras), len(joints)
-    px = np.full((T, P, V, J, 2), np.nan)
-    w = np.zeros((T, P, V, J))
-    slot = {int(p): i for i, p in enumerate(persons)}
-    for t, frame in enumerate(frames):
-        for v, cam in enumerate(session.cameras):
-            kp, ids = det.get(cam.name, int(frame)), labels.get((cam.name, int(frame)), np.zeros(0, int))
-            for k, person in zip(kp, ids[: len(kp)], strict=False):
-                if person >= 0 and w[t, slot[int(person)], v].sum() == 0:  # first detection per view wins
-                    kj = k[list(joints)]
-                    good = np.isfinite(kj[:, :2]).all(axis=1) & (kj[:, 2] >= min_score)
-                    px[t, slot[int(person)], v] = np.where(good[:, None], kj[:, :2], np.nan)
-                    w[t, slot[int(person)], v] = np.where(good, kj[:, 2], 0.0)
-    norm = np.stack([cam.color.normalize(px[:, :, v]) for v, cam in enumerate(session.cameras)], axis=2)
-    points = np.full((T, P, V, J, 3), np.nan)
+    try:
+        obs = observations_from_detections(list(session.cameras), np.asarray(session.frames), det, labels, joints,
+                                           min_score)  # fmt: skip
+    except DataError as exc:
+        raise DataError(f"{session.root}: {exc}") from None
     if use_depth:
-        jobs = [(t, v) for t in range(T) for v, c in enumerate(session.cameras) if c.is_rgbd and w[t, :, v].any()]
+        jobs = [(t, v) for t in range(len(obs.frames)) for v, c in enumerate(obs.cameras)
+                if c.is_rgbd and obs.weights[t, :, v].any()]  # fmt: skip
+        cams, frames, px = obs.cameras, obs.frames, obs.pixels
         with ThreadPoolExecutor(max(1, workers)) as pool:
-            cams = session.cameras
             lifted = pool.map(lambda tv: _lift(session, cams[tv[1]], int(frames[tv[0]]), px[tv[0], :, tv[1]]), jobs)
             for (t, v), pts in zip(jobs, lifted, strict=True):
-                points[t, :, v] = pts
+                obs.points[t, :, v] = pts
         if surface_correction:
-            points = surface_to_centre(points, np.asarray(joints))
-    log.info("observations: %d frames, %d persons, %d cameras, %d keypoints", T, P, V, int((w > 0).sum()))
-    return Observations(list(session.cameras), frames, persons, np.asarray(joints), px, norm, w, points)
+            obs.points[:] = surface_to_centre(obs.points, obs.joints)
+    log.info("observations: %d frames, %d persons, %d cameras, %d keypoints", *obs.weights.shape[:3],
+             int((obs.weights > 0).sum()))  # fmt: skip
+    return obs

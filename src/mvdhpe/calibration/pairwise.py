@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..camera import Pose
-from ..errors import CalibrationError
+from ..errors import CalibrationError, InputError
 from ..rigid import rigid_transform, rotation_angle_deg
 from .essential import algebraic_residual, eight_point, ransac_essential, recover_pose, sampson_distance
 from .observations import PairCorrespondences
@@ -156,26 +156,37 @@ def _essential_ransac(corr: PairCorrespondences, f: float, cfg: PairConfig, rng)
     return R, t_dir
 
 
+def _kabsch_batch(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rigid transforms of S point samples a, b (S, n, 3): R (S, 3, 3), t (S, 3) with b ≈ R a + t."""
+    ca, cb = a.mean(axis=1, keepdims=True), b.mean(axis=1, keepdims=True)
+    u, _, vt = np.linalg.svd(np.einsum("sni,snj->sij", a - ca, b - cb))
+    d = np.sign(np.linalg.det(np.einsum("sji,skj->sik", vt, u)))
+    fix = np.ones((len(a), 3))
+    fix[:, 2] = d
+    R = np.einsum("sji,sj,skj->sik", vt, fix, u)
+    return R, cb[:, 0] - np.einsum("sij,sj->si", R, ca[:, 0])
+
+
 def _rigid_ransac(corr: PairCorrespondences, cfg: PairConfig, rng) -> Pose | None:
-    """RANSAC rigid transform of the depth points (3-point Kabsch samples)."""
+    """RANSAC rigid transform of the depth points (3-point Kabsch samples, scored together)."""
     idx = np.flatnonzero(corr.has_depth)
     if len(idx) < 3:
         return None
     pa, pb = corr.pa[idx], corr.pb[idx]
-    best, best_n = None, 2
-    for _ in range(cfg.samples):
-        s = rng.choice(len(idx), 3, replace=False)
-        try:
-            pose = rigid_transform(pa[s], pb[s])
-        except Exception:  # collinear sample
-            continue
-        n = int((np.linalg.norm(pb - pose.apply(pa), axis=1) < cfg.inlier_m).sum())
-        if n > best_n:
-            best, best_n = pose, n
-    if best is None:
+    samples = np.stack([rng.choice(len(idx), 3, replace=False) for _ in range(cfg.samples)])
+    R, t = _kabsch_batch(pa[samples], pb[samples])
+    counts = np.zeros(len(samples), int)
+    for s in range(0, len(samples), 50):  # chunks bound the (S, N) distance table
+        d = np.linalg.norm(pb[None] - (np.einsum("sij,nj->sni", R[s : s + 50], pa) + t[s : s + 50, None]), axis=-1)
+        counts[s : s + 50] = (d < cfg.inlier_m).sum(axis=1)
+    best = int(np.argmax(counts))
+    if counts[best] < 3:
         return None
-    inl = np.linalg.norm(pb - best.apply(pa), axis=1) < cfg.inlier_m
-    return rigid_transform(pa[inl], pb[inl], corr.weights[idx][inl])
+    inl = np.linalg.norm(pb - (pa @ R[best].T + t[best]), axis=1) < cfg.inlier_m
+    try:
+        return rigid_transform(pa[inl], pb[inl], corr.weights[idx][inl])
+    except InputError:  # the inliers are collinear
+        return None
 
 
 def _ours(corr: PairCorrespondences, f: float, cfg: PairConfig, rng: np.random.Generator) -> RelativePose:

@@ -2,9 +2,11 @@
 
 Every camera pair that shares enough matches gets a relative pose; the edge weight is its
 inlier count. A maximum spanning tree (SciPy) rooted at the reference camera gives each camera
-the chain of most reliable pairs to the reference. Metric pairwise poses are composed along
-the chain; scale-free ones (RGB only) are resolved by registering each camera in turn with PnP
-(OpenCV) against points triangulated from the cameras placed before it.
+the chain of most reliable pairs to the reference. Either the pairwise poses are composed
+along the chain (:func:`chain_poses`, the paper's way), or only the tree's first edge is used
+and every further camera is registered with PnP (OpenCV) against the points triangulated from
+the cameras placed before it (:func:`register_incrementally`): one consistent scale and
+errors that do not add up along the chain.
 """
 
 from __future__ import annotations
@@ -106,7 +108,7 @@ def chain_poses(graph: ViewGraph, n_cameras: int) -> list[Pose]:
 
 
 def register_incrementally(graph: ViewGraph, obs: Observations) -> list[Pose]:
-    """Scale-free chaining: the first tree edge fixes the scale (unit baseline), later cameras by PnP."""
+    """The first tree edge places one camera (its length fixes the scale), later cameras come from PnP."""
     x, _, w, _ = obs.flat()
     V = len(obs.cameras)
     poses: list[Pose | None] = [None] * V

@@ -184,3 +184,57 @@ def test_session_association_scores(office):
     assert scores["matching.f1"] > 0.8 and scores["tracking.id_switches"] <= 3
     assert set(scores) >= {"matching.f1", "matching.precision", "matching.recall", "tracking.id_switches"}
     assert ClusterConfig().open_cost > 0
+
+
+def _views_of(cams, joints, rng, noise=2.0):
+    """Per camera the (N, 17, 3) keypoints of the persons it sees, shuffled, and their true ids."""
+    kps, ids = [], []
+    for cam in cams:
+        uv = cam.project(joints) + rng.normal(0, noise, joints.shape[:-1] + (2,))
+        seen = [p for p in range(len(joints)) if cam.color.contains(uv[p]).mean() > 0.8]
+        order = rng.permutation(seen)
+        kps.append(np.concatenate([uv[order], np.full((len(order), 17, 1), 0.9)], axis=-1).reshape(-1, 17, 3))
+        ids.append(np.asarray(order, int))
+    return kps, ids
+
+
+def test_geometric_association_with_known_cameras(rig, rng):
+    from mvdhpe.association.geometric import associate_geometric
+    from mvdhpe.synth.procedural import walking_people
+
+    joints = walking_people(4, 5, rng=np.random.default_rng(3)).joints
+    for t in range(5):
+        kps, ids = _views_of(rig, joints[t], rng)
+        labels = associate_geometric(rig, kps)
+        lab, tru = np.concatenate(labels), np.concatenate(ids)
+        views = np.concatenate([np.full(len(k), v) for v, k in enumerate(kps)])
+        for g in np.unique(lab):  # one detection per view per person, one person per label
+            assert len(set(views[lab == g])) == (lab == g).sum()
+            assert len(set(tru[lab == g])) == 1
+        assert len(np.unique(lab)) == len(np.unique(tru))
+
+
+def test_geometric_association_edge_cases(rig, rng):
+    from mvdhpe.association.geometric import associate_geometric
+    from mvdhpe.synth.procedural import walking_people
+
+    empty = [np.zeros((0, 17, 3)) for _ in rig]
+    assert [len(x) for x in associate_geometric(rig, empty)] == [0] * len(rig)
+    joints = walking_people(2, 1, rng=np.random.default_rng(3)).joints[0]
+    kps, _ = _views_of(rig, joints, rng)
+    only = [kps[0]] + [np.zeros((0, 17, 3)) for _ in rig[1:]]  # one view: every detection alone
+    labels = associate_geometric(rig, only)
+    assert len(np.unique(labels[0])) == len(kps[0])
+    stranger = [k.copy() for k in kps]
+    stranger[1] = np.concatenate([stranger[1], kps[1][:1] + [400.0, 0.0, 0.0]])  # seen by one camera only
+    labels = associate_geometric(rig, stranger)
+    assert np.sum(np.concatenate(labels) == labels[1][-1]) == 1
+
+
+def test_shelf_geometric_association_reaches_the_target():
+    from conftest import shared
+    from mvdhpe.bench import bench_association_shelf
+
+    out = bench_association_shelf(shared("shelf"))
+    assert out["matching.f1"] >= 0.97  # measured 0.984
+    assert out["matching.precision"] > 0.99

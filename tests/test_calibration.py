@@ -177,3 +177,14 @@ def test_icp_repairs_a_perturbed_camera(rig, rng):
     poses[1] = rig[1].pose.compose(Pose.from_rvec(np.radians([3.0, 0.0, 0.0]), [0.0, 0.0, 0.0]))
     _, report = refine_with_icp(clouds, poses, np.array([0, 1, 2, 3]))
     assert not report.accepted[1]  # more than a refinement: refused
+
+
+def test_shelf_cameras_from_real_openpose_detections_without_depth():
+    from conftest import shared
+    from mvdhpe.bench import bench_calibration_shelf
+
+    out = bench_calibration_shelf(shared("shelf"))
+    assert out["cameras"] == 5 and out["labelled_detections"] > 2000
+    assert out["camera.similarity.rotation_deg_mean"] < 1.5  # measured 0.89
+    assert out["camera.similarity.position_mm_mean"] < 80  # measured 40
+    assert 0.9 < out["camera.similarity.scale"] < 1.1  # from the assumed stature; measured 1.01

@@ -201,3 +201,33 @@ def bench_calibration_shelf(root: str | Path, seed: int = 0) -> dict:
     return {"dataset": "shelf", "cameras": len(gt_cams), "frames": len(truth.frames), "labelled_detections": labelled,
             **e, "seconds.observations": t_obs, "seconds.calibration": time.perf_counter() - t0,
             "scale": res.report["scale"]}  # fmt: skip
+
+
+def bench_association_shelf(root: str | Path) -> dict:
+    """Geometric association of Shelf's grouped OpenPose detections with its true cameras.
+
+    Reference: each detection's true person from :func:`shelf_labels`; detections that fit no
+    annotated person (Shelf leaves some people unannotated) are left out of the scores.
+    """
+    from .association.geometric import associate_geometric
+    from .association.metrics import matching_scores
+    from .io.shelf import load_shelf_cameras, load_shelf_detections, load_shelf_gt
+
+    cams, truth = load_shelf_cameras(root), load_shelf_gt(root)
+    det = load_shelf_detections(root, cams)
+    ref = shelf_labels(cams, truth, det)
+    coco = det.to_skeleton("coco17")
+    frames, seconds = [], 0.0
+    for frame in truth.frames:
+        kps = [coco.get(c.name, int(frame)) for c in cams]
+        t0 = time.perf_counter()
+        pred = associate_geometric(cams, kps)
+        seconds += time.perf_counter() - t0
+        t = np.concatenate([ref[(c.name, int(frame))] for c in cams])
+        p = np.concatenate(pred)
+        v = np.concatenate([np.full(len(k), i) for i, k in enumerate(kps)])
+        keep = t >= 0
+        frames.append((t[keep], p[keep], v[keep]))
+    out = {"dataset": "shelf", "frames": len(truth.frames), "cameras": len(cams), **matching_scores(frames)}
+    out["speed.associate_fps"] = len(truth.frames) / seconds if seconds else float("inf")
+    return out

@@ -187,8 +187,14 @@ def _print_calibration(report: dict, res, out: Path) -> None:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from .bench import bench_association
+    from .bench import bench_association, bench_association_shelf
 
+    if args.dataset:
+        out = bench_association_shelf(args.dataset)
+        print(json.dumps(out, indent=2) if args.json else f"Shelf, geometric association with the true cameras: "
+              f"F1 {out['matching.f1']:.3f} (precision {out['matching.precision']:.3f}, "
+              f"recall {out['matching.recall']:.3f}), {out['speed.associate_fps']:.0f} frames/s")  # fmt: skip
+        return 0
     out = bench_association(args.preset, args.frames, args.size, args.seed, args.mocap, args.session)
     if args.json:
         print(json.dumps(out, indent=2))
@@ -288,6 +294,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench_sub = bench.add_subparsers(dest="benchmark", required=True)
     assoc = bench_sub.add_parser("association", help="cross-view matching and tracking against true identities")
     _bench_session_args(assoc)
+    assoc.add_argument("--dataset", metavar="SHELF", help="the Shelf folder: geometric association with its cameras")
     assoc.set_defaults(func=_cmd_bench)
 
     cal = bench_sub.add_parser("calibration", help="camera errors of every Table-1 method on one simulated preset")

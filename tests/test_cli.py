@@ -127,3 +127,13 @@ def test_calibrate_command_errors(office_small, tmp_path, capsys):
     assert main(["calibrate", str(office_small), "--out", out, "--labels", str(tmp_path / "nobody.json")]) == 2
     assert "no labelled person" in capsys.readouterr().err
     assert not (tmp_path / "c" / "calibration.toml").exists()  # nothing half-written
+
+
+def test_calibrate_second_round_reports_both_rounds(office_small, tmp_path):
+    labels = office_small / "gt" / "detection_ids.json"
+    out = tmp_path / "r"
+    assert main(["-q", "calibrate", str(office_small), "--out", str(out), "--labels", str(labels), "--reassociate",
+                 "--no-icp"]) == 0  # fmt: skip
+    report = json.loads((out / "calibration_report.json").read_text())
+    assert report["rounds"]["kept"] in (1, 2) and len(report["rounds"]["keypoint_error_px"]) == 2
+    assert report["ground_truth"]["camera.rotation_deg_mean"] < 0.3

@@ -17,8 +17,9 @@ from .calibration.calibrate import (
     calibrate_observations,
     refine_with_scene,
     scene_clouds,
+    second_round,
 )
-from .calibration.observations import gather_observations
+from .calibration.observations import gather_observations, lift_detections
 from .calibration.sift_baseline import calibrate_sift
 from .camera import Pose
 from .errors import CalibrationError
@@ -72,6 +73,7 @@ CALIBRATION_ROWS: tuple[tuple[str, str | None, dict, bool], ...] = (
     ("ours", "assoc", {"icp": False}, False),
     ("ours + ICP", "assoc", {"icp": True}, False),
     ("ours + ICP, ideal matches", "gt", {"icp": True}, False),
+    ("ours, re-associated with geometry + ICP", "assoc", {"icp": True, "reassociate": True}, False),
 )
 
 
@@ -87,12 +89,14 @@ def _row_metrics(res: CalibrationResult, session: Session, similarity: bool, sec
     }  # fmt: skip
 
 
-def _run_row(session, obs, clouds, changes: dict, seed: int) -> CalibrationResult:
+def _run_row(session, obs, clouds, lifted, changes: dict, seed: int) -> CalibrationResult:
     cfg = replace(CalibrationConfig(seed=seed, floor=False), **changes)
     if obs is None:
         res = calibrate_sift(session, seed=seed)
     else:
         res = calibrate_observations(obs if cfg.method != "rgb" else obs.without_depth(), cfg)
+        if cfg.reassociate:
+            res, obs = second_round(session, res, obs, lifted, cfg)
     refine_with_scene(res, clouds, cfg, obs)
     return res
 
@@ -112,14 +116,16 @@ def bench_calibration(
         assoc = load_labels(labels) if labels else associate(s, "3d", seed=seed).labels
         t_assoc = time.perf_counter() - t0
         t0 = time.perf_counter()
-        obs = {"assoc": gather_observations(s, assoc), "gt": gather_observations(s, s.load_gt_detection_ids())}
-        t_obs = (time.perf_counter() - t0) / 2
+        lifted = lift_detections(s)
+        obs = {"assoc": gather_observations(s, assoc, lifted=lifted),
+               "gt": gather_observations(s, s.load_gt_detection_ids(), lifted=lifted)}  # fmt: skip
+        t_obs = time.perf_counter() - t0
         clouds = scene_clouds(s)
         rows = {}
         for name, source, changes, similarity in CALIBRATION_ROWS:
             t0 = time.perf_counter()
             try:
-                res = _run_row(s, obs[source] if source else None, clouds, changes, seed)
+                res = _run_row(s, obs[source] if source else None, clouds, lifted, changes, seed)
             except CalibrationError as exc:
                 rows[name] = {"failed": str(exc)}
                 continue

@@ -153,7 +153,8 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     from .io.session import load_session
 
     session = load_session(args.session)
-    cfg = CalibrationConfig(method=args.method, icp=not args.no_icp, floor=not args.no_floor, seed=args.seed)
+    cfg = CalibrationConfig(method=args.method, icp=not args.no_icp, floor=not args.no_floor, seed=args.seed,
+                            reassociate=args.reassociate)  # fmt: skip
     res = calibrate(session, _labels_for(session, args), cfg)
     out = Path(args.out)
     report = {**res.report, "timings_s": res.timings}
@@ -326,6 +327,8 @@ def build_parser() -> argparse.ArgumentParser:
     calib.add_argument("--method", default="ours", choices=["ours", "paper", "rgb"], help="pairwise estimator")
     calib.add_argument("--no-icp", action="store_true", help="skip the scene ICP refinement")
     calib.add_argument("--no-floor", action="store_true", help="keep the reference camera as the world frame")
+    calib.add_argument("--reassociate", action="store_true", help="second round: re-associate with geometry "
+                       "and the first cameras; kept if it fits better")  # fmt: skip
     calib.add_argument("--seed", type=int, default=0)
     calib.set_defaults(func=_cmd_calibrate)
 

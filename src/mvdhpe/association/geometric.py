@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..camera import Camera
+from ..io.keypoints2d import Detections2D
 from ..skeleton import COCO13_INDICES
 from ..triangulation import triangulate_dlt
 
@@ -158,3 +159,15 @@ def _grow(cameras, P, norm, conf, pixels, views, label, members: list[int], cfg)
         if err[best] > cfg.max_error_px:
             return
         members.append(int(free[best]))
+
+
+def label_frames(
+    det: Detections2D, cameras: Sequence[Camera], frames: Sequence[int], config: GeometricConfig | None = None
+) -> dict[tuple[str, int], np.ndarray]:
+    """:func:`associate_geometric` for every frame: ``{(camera, frame): (N,)}`` labels, unique per frame."""
+    coco = det.to_skeleton("coco17")
+    out = {}
+    for frame in frames:
+        labels = associate_geometric(cameras, [coco.get(c.name, int(frame)) for c in cameras], config)
+        out.update({(c.name, int(frame)): lab for c, lab in zip(cameras, labels, strict=True)})
+    return out

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..association.geometric import label_frames
 from ..camera import Camera, Pose
 from ..errors import CalibrationError
 from ..io.labels import Labels
@@ -22,13 +23,15 @@ from ..skeleton import COCO17
 from .bundle import BundleConfig, BundleResult, bundle_adjust
 from .floor import cameras_up, fit_floor, floor_frame, to_frame
 from .icp import ICPConfig, refine_with_icp
-from .observations import Observations, gather_observations
+from .observations import Observations, gather_observations, lift_detections
 from .pairwise import METHODS, PairConfig
 from .scale import ASSUMED_STATURE_M, depth_residual_mm, keypoint_error_px, scale_from_depth, scale_from_stature
 from .scene_cloud import scene_cloud
 from .view_graph import build_view_graph, cameras_with_poses, chain_poses, register_incrementally
 
 log = logging.getLogger(__name__)
+
+ROUND_TWO_GAIN = 0.02  # the second round must lower the keypoint error by this fraction to be kept
 
 
 @dataclass(frozen=True)
@@ -46,6 +49,7 @@ class CalibrationConfig:
     bundle: bool = True
     icp: bool = True
     floor: bool = True
+    reassociate: bool = False  # second round: labels from geometry with the first cameras, kept if it fits better
     reference: int = 0
     seed: int = 0
     pair: PairConfig = field(default_factory=PairConfig)
@@ -144,16 +148,39 @@ def calibrate(session: Session, labels: Labels, config: CalibrationConfig | None
     _check(session, cfg)
     t0 = time.perf_counter()
     use_depth = cfg.method != "rgb" and any(c.is_rgbd for c in session.cameras)
-    obs = gather_observations(session, labels, use_depth=use_depth, surface_correction=cfg.surface_correction)
+    lifted = lift_detections(session, cfg.surface_correction) if use_depth else None
+    obs = gather_observations(session, labels, use_depth, cfg.surface_correction, lifted)
     t_obs = time.perf_counter() - t0
     res = calibrate_observations(obs, cfg)
     res.timings = {"observations": t_obs, **res.timings}
+    if cfg.reassociate:
+        res, obs = second_round(session, res, obs, lifted, cfg)
     if use_depth and (cfg.icp or cfg.floor):
         t0 = time.perf_counter()
         clouds = scene_clouds(session)
         res.timings["scene clouds"] = time.perf_counter() - t0
         refine_with_scene(res, clouds, cfg, obs)
     return res
+
+
+def second_round(session: Session, first: CalibrationResult, obs: Observations, lifted, cfg: CalibrationConfig):
+    """Re-associate every frame geometrically with the first cameras and calibrate again.
+
+    Both rounds are scored by the median keypoint reprojection error on the re-associated
+    (geometrically consistent) observations; the second round, which was fitted to them, is
+    kept only when it lowers that error by ``ROUND_TWO_GAIN``.
+    """
+    t0 = time.perf_counter()
+    labels = label_frames(session.load_keypoints_cached(), first.cameras, session.frames)
+    obs2 = gather_observations(session, labels, lifted is not None, cfg.surface_correction, lifted)
+    second = calibrate_observations(obs2, cfg)
+    err = [float(np.nanmean(keypoint_error_px(obs2, r.cameras))) for r in (first, second)]
+    keep = second if err[1] < (1 - ROUND_TWO_GAIN) * err[0] else first
+    keep.timings = {**first.timings, "second round": time.perf_counter() - t0}
+    keep.report["rounds"] = {"keypoint_error_px": err, "kept": 2 if keep is second else 1}
+    log.info("second round: median keypoint error %.2f -> %.2f px, round %d kept", err[0], err[1],
+             keep.report["rounds"]["kept"])  # fmt: skip
+    return keep, (obs2 if keep is second else obs)
 
 
 def scene_clouds(session: Session) -> list[np.ndarray]:

@@ -120,15 +120,19 @@ def surface_to_centre(points: np.ndarray, joints: np.ndarray) -> np.ndarray:
     return points * (1.0 + r[:, None] / np.where(dist > 0, dist, np.nan))
 
 
+Lifted = dict[tuple[str, int], np.ndarray]  # (camera, frame) -> (N, J, 3) colour-frame depth points per detection
+
+
 def observations_from_detections(
     cameras: list[Camera],
     frames: np.ndarray,
     det: Detections2D,
     labels: Labels,
+    lifted: Lifted | None = None,
     joints: tuple[int, ...] = COCO13_INDICES,
     min_score: float = MIN_SCORE,
 ) -> Observations:
-    """Keypoints of every labelled detection, without depth (see :func:`gather_observations`).
+    """Keypoints (and, with ``lifted``, depth points) of every labelled detection.
 
     Raises:
         DataError: no labelled person.
@@ -140,19 +144,39 @@ def observations_from_detections(
     T, P, V, J = len(frames), len(persons), len(cameras), len(joints)
     px = np.full((T, P, V, J, 2), np.nan)
     w = np.zeros((T, P, V, J))
+    points = np.full((T, P, V, J, 3), np.nan)
     slot = {int(p): i for i, p in enumerate(persons)}
     for t, frame in enumerate(frames):
         for v, cam in enumerate(cameras):
-            kp, ids = det.get(cam.name, int(frame)), labels.get((cam.name, int(frame)), np.zeros(0, int))
-            for k, person in zip(kp, ids[: len(kp)], strict=False):
-                if person >= 0 and w[t, slot[int(person)], v].sum() == 0:  # first detection per view wins
-                    kj = k[list(joints)]
-                    good = np.isfinite(kj[:, :2]).all(axis=1) & (kj[:, 2] >= min_score)
-                    px[t, slot[int(person)], v] = np.where(good[:, None], kj[:, :2], np.nan)
-                    w[t, slot[int(person)], v] = np.where(good, kj[:, 2], 0.0)
+            key = (cam.name, int(frame))
+            kp, ids = det.get(*key), labels.get(key, np.zeros(0, int))
+            for n, (k, person) in enumerate(zip(kp, ids[: len(kp)], strict=False)):
+                if person < 0 or w[t, slot[int(person)], v].sum() > 0:  # first detection per view wins
+                    continue
+                kj = k[list(joints)]
+                good = np.isfinite(kj[:, :2]).all(axis=1) & (kj[:, 2] >= min_score)
+                px[t, slot[int(person)], v] = np.where(good[:, None], kj[:, :2], np.nan)
+                w[t, slot[int(person)], v] = np.where(good, kj[:, 2], 0.0)
+                if lifted is not None and key in lifted:
+                    points[t, slot[int(person)], v] = np.where(good[:, None], lifted[key][n], np.nan)
     norm = np.stack([cam.color.normalize(px[:, :, v]) for v, cam in enumerate(cameras)], axis=2)
-    points = np.full((T, P, V, J, 3), np.nan)
     return Observations(list(cameras), np.asarray(frames), persons, np.asarray(joints), px, norm, w, points)
+
+
+def lift_detections(
+    session: Session, surface_correction: bool = True, joints: tuple[int, ...] = COCO13_INDICES, workers: int = 2
+) -> Lifted:
+    """Depth points of every detection's joints in every RGBD camera and frame (read once, reused)."""
+    det = session.load_keypoints_cached().to_skeleton("coco17")
+    jobs = [(c, int(f)) for f in session.frames for c in session.cameras if c.is_rgbd and len(det.get(c.name, int(f)))]
+
+    def lift(job):
+        cam, frame = job
+        pts = _lift(session, cam, frame, det.get(cam.name, frame)[:, list(joints), :2])
+        return surface_to_centre(pts, np.asarray(joints)) if surface_correction else pts
+
+    with ThreadPoolExecutor(max(1, workers)) as pool:
+        return {(c.name, f): pts for (c, f), pts in zip(jobs, pool.map(lift, jobs), strict=True)}
 
 
 def gather_observations(
@@ -160,36 +184,29 @@ def gather_observations(
     labels: Labels,
     use_depth: bool = True,
     surface_correction: bool = True,
+    lifted: Lifted | None = None,
     joints: tuple[int, ...] = COCO13_INDICES,
     min_score: float = MIN_SCORE,
-    workers: int = 2,
 ) -> Observations:
     """Collect every labelled detection's keypoints (and depth points) of a session.
 
     Args:
         labels: ``{(camera, frame): (N,)}`` person label per detection (association output or
             true ids); negative labels are ignored.
+        lifted: depth points from :func:`lift_detections` to reuse (computed when needed).
     Raises:
         DataError: the session has no 2D detections or no labelled person.
     """
     det = session.load_keypoints_cached()
     if det is None:
         raise DataError(f"{session.root} has no 2D detections (keypoints2d.json per camera); run detection first")
+    if use_depth and lifted is None:
+        lifted = lift_detections(session, surface_correction, joints)
     try:
-        obs = observations_from_detections(list(session.cameras), np.asarray(session.frames), det, labels, joints,
-                                           min_score)  # fmt: skip
+        obs = observations_from_detections(list(session.cameras), np.asarray(session.frames), det, labels,
+                                           lifted if use_depth else None, joints, min_score)  # fmt: skip
     except DataError as exc:
         raise DataError(f"{session.root}: {exc}") from None
-    if use_depth:
-        jobs = [(t, v) for t in range(len(obs.frames)) for v, c in enumerate(obs.cameras)
-                if c.is_rgbd and obs.weights[t, :, v].any()]  # fmt: skip
-        cams, frames, px = obs.cameras, obs.frames, obs.pixels
-        with ThreadPoolExecutor(max(1, workers)) as pool:
-            lifted = pool.map(lambda tv: _lift(session, cams[tv[1]], int(frames[tv[0]]), px[tv[0], :, tv[1]]), jobs)
-            for (t, v), pts in zip(jobs, lifted, strict=True):
-                obs.points[t, :, v] = pts
-        if surface_correction:
-            obs.points[:] = surface_to_centre(obs.points, obs.joints)
     log.info("observations: %d frames, %d persons, %d cameras, %d keypoints", *obs.weights.shape[:3],
              int((obs.weights > 0).sum()))  # fmt: skip
     return obs

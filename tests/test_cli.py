@@ -137,3 +137,18 @@ def test_calibrate_second_round_reports_both_rounds(office_small, tmp_path):
     report = json.loads((out / "calibration_report.json").read_text())
     assert report["rounds"]["kept"] in (1, 2) and len(report["rounds"]["keypoint_error_px"]) == 2
     assert report["ground_truth"]["camera.rotation_deg_mean"] < 0.3
+
+
+def test_associate_with_known_cameras_tracks_people(office_small, tmp_path, capsys):
+    from mvdhpe.association.session import AssociationResult, score
+    from mvdhpe.io.labels import load_labels
+    from mvdhpe.io.session import load_session
+
+    out = tmp_path / "a"
+    calib = office_small / "gt" / "calibration.toml"
+    assert main(["associate", str(office_small), "--out", str(out), "--calibration", str(calib)]) == 0
+    assert "tracks" in capsys.readouterr().out
+    labels = load_labels(out / "associations.json")
+    scores = score(load_session(office_small), AssociationResult(labels, 1.0, 1.0))
+    assert scores["matching.f1"] > 0.95 and scores["matching.precision"] > 0.97  # measured 0.989 / 0.989
+    assert scores["tracking.id_switches"] <= 2

@@ -45,12 +45,16 @@ def _open(preset: str, frames: int, size: str, seed: int, mocap: str | None, ses
 
 def bench_association(
     preset: str = "office", frames: int = 200, size: str = "default", seed: int = 0, mocap: str | None = None,
-    session: str | None = None,
+    session: str | None = None, calibration: str | None = None,
 ) -> dict:  # fmt: skip
-    """Association scores of the 3D descriptor (top-level keys) and the RGB baseline (``rgb.*``).
+    """Association scores of the 3D descriptor (top-level keys) and the RGB baseline (``rgb.*``),
+    and with a ``calibration`` file of the geometric association (``geometric.*``).
 
     Simulates ``preset`` into a temporary folder unless an existing ``session`` is given.
     """
+    from .association.session import associate_with_cameras
+    from .io.calibration import load_calibration
+
     with tempfile.TemporaryDirectory() as tmp:
         s = _open(preset, frames, size, seed, mocap, session, tmp)
         out: dict = {"preset": str(s.root) if session else preset, "frames": len(s.frames), "cameras": len(s.cameras)}
@@ -58,6 +62,9 @@ def bench_association(
             scores = score(s, associate(s, method, seed=seed))
             prefix = "" if method == "3d" else f"{method}."
             out.update({prefix + k: v for k, v in scores.items()})
+        if calibration:
+            scores = score(s, associate_with_cameras(s, load_calibration(calibration)))
+            out.update({"geometric." + k: v for k, v in scores.items() if not k.startswith("speed.describe")})
     return out
 
 

@@ -122,7 +122,13 @@ def _cmd_associate(args: argparse.Namespace) -> int:
     from .io.session import load_session
 
     session = load_session(args.session)
-    res = associate(session, args.method, seed=args.seed)
+    if args.calibration:
+        from .association.session import associate_with_cameras
+        from .io.calibration import load_calibration
+
+        res = associate_with_cameras(session, load_calibration(args.calibration))
+    else:
+        res = associate(session, args.method, seed=args.seed)
     path = save_labels(Path(args.out) / ASSOCIATIONS_FILE, res.labels)
     tracks = {int(i) for ids in res.labels.values() for i in ids if i >= 0}
     print(f"mvdhpe associate: {len(session.frames)} frames, {len(tracks)} tracks "
@@ -196,14 +202,17 @@ def _cmd_bench(args: argparse.Namespace) -> int:
               f"F1 {out['matching.f1']:.3f} (precision {out['matching.precision']:.3f}, "
               f"recall {out['matching.recall']:.3f}), {out['speed.associate_fps']:.0f} frames/s")  # fmt: skip
         return 0
-    out = bench_association(args.preset, args.frames, args.size, args.seed, args.mocap, args.session)
+    out = bench_association(args.preset, args.frames, args.size, args.seed, args.mocap, args.session,
+                            args.calibration)  # fmt: skip
     if args.json:
         print(json.dumps(out, indent=2))
         return 0
     print(f"association on {out['preset']}: {out['frames']} frames, {out['cameras']} cameras")
-    print(f"  {'':24s} {'3D descriptor':>14s} {'RGB baseline':>14s}")
+    geo = "geometric.matching.f1" in out
+    print(f"  {'':24s} {'3D descriptor':>14s} {'RGB baseline':>14s}" + (f" {'geometric':>14s}" if geo else ""))
     for key in ("matching.precision", "matching.recall", "matching.f1", "tracking.id_switches", "speed.associate_fps"):
-        print(f"  {key:24s} {out[key]:14.3f} {out['rgb.' + key]:14.3f}")
+        row = f"  {key:24s} {out[key]:14.3f} {out['rgb.' + key]:14.3f}"
+        print(row + (f" {out['geometric.' + key]:14.3f}" if geo else ""))
     return 0
 
 
@@ -296,6 +305,7 @@ def build_parser() -> argparse.ArgumentParser:
     assoc = bench_sub.add_parser("association", help="cross-view matching and tracking against true identities")
     _bench_session_args(assoc)
     assoc.add_argument("--dataset", metavar="SHELF", help="the Shelf folder: geometric association with its cameras")
+    assoc.add_argument("--calibration", help="also score the geometric association with these cameras")
     assoc.set_defaults(func=_cmd_bench)
 
     cal = bench_sub.add_parser("calibration", help="camera errors of every Table-1 method on one simulated preset")
@@ -317,6 +327,7 @@ def build_parser() -> argparse.ArgumentParser:
     aso.add_argument("session")
     aso.add_argument("--out", required=True, help="output folder")
     aso.add_argument("--method", default="3d", choices=["3d", "rgb"], help="appearance descriptor")
+    aso.add_argument("--calibration", help="calibration.toml: associate by geometry and track in 3D instead")
     aso.add_argument("--seed", type=int, default=0)
     aso.set_defaults(func=_cmd_associate)
 

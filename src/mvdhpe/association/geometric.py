@@ -171,3 +171,67 @@ def label_frames(
         labels = associate_geometric(cameras, [coco.get(c.name, int(frame)) for c in cameras], config)
         out.update({(c.name, int(frame)): lab for c, lab in zip(cameras, labels, strict=True)})
     return out
+
+
+@dataclass(frozen=True)
+class TrackConfig:
+    """Linking per-frame persons into tracks by their triangulated 3D position."""
+
+    max_step_m: float = 0.5  # largest move of a person's centre between two frames it is seen in
+    max_gap: int = 15  # frames a track may go unseen before it ends
+
+
+def _centres(
+    cameras, P, det_kps: list[np.ndarray], labels: list[np.ndarray], cfg: GeometricConfig
+) -> dict[int, np.ndarray]:
+    """Triangulated centre (3,) (median of the joints) of every label seen by two or more views."""
+    views, norm, conf, _ = _prepare(cameras, det_kps, cfg)
+    lab = np.concatenate(labels) if labels else np.zeros(0, int)
+    out = {}
+    for g in np.unique(lab):
+        members = np.flatnonzero(lab == g).tolist()
+        if len(members) < 2:
+            continue
+        X = _triangulate(P, norm, conf, views, members)
+        if np.isfinite(X).all(axis=1).sum() >= 3:
+            out[int(g)] = np.nanmedian(X, axis=0)
+    return out
+
+
+def track_frames(
+    det: Detections2D, cameras: Sequence[Camera], frames: Sequence[int], config: GeometricConfig | None = None,
+    track: TrackConfig | None = None,
+) -> dict[tuple[str, int], np.ndarray]:  # fmt: skip
+    """Geometric association of every frame, linked over time into stable track ids.
+
+    Each frame's persons seen by two or more views are matched to the live tracks by the
+    distance of their triangulated centres (Hungarian, gated at ``max_step_m``); unmatched
+    persons start tracks. Detections seen by one view only get -1 (no 3D position to follow).
+    """
+    from scipy.optimize import linear_sum_assignment
+
+    tcfg = track or TrackConfig()
+    coco = det.to_skeleton("coco17")
+    P = np.stack([np.hstack([c.pose.R, c.pose.t[:, None]]) for c in cameras])
+    live: dict[int, tuple[np.ndarray, int]] = {}  # track -> (last centre, last frame index)
+    out, next_id = {}, 0
+    for t, frame in enumerate(frames):
+        kps = [coco.get(c.name, int(frame)) for c in cameras]
+        labels = associate_geometric(cameras, kps, config)
+        centres = _centres(cameras, P, kps, labels, config or GeometricConfig())
+        live = {k: v for k, v in live.items() if t - v[1] <= tcfg.max_gap}
+        keys, tracks = list(centres), list(live)
+        assign: dict[int, int] = {}
+        if keys and tracks:
+            now, last = np.stack([centres[k] for k in keys]), np.stack([live[k][0] for k in tracks])
+            cost = np.linalg.norm(now[:, None] - last[None], axis=-1)
+            for r, c in zip(*linear_sum_assignment(cost), strict=True):
+                if cost[r, c] < tcfg.max_step_m:
+                    assign[keys[r]] = tracks[c]
+        for k in keys:
+            if k not in assign:
+                assign[k], next_id = next_id, next_id + 1
+            live[assign[k]] = (centres[k], t)
+        for c, lab in zip(cameras, labels, strict=True):
+            out[(c.name, int(frame))] = np.array([assign.get(int(g), -1) for g in lab], dtype=np.int64)
+    return out

@@ -6,7 +6,7 @@
   recall and F1 are over all frames' pairs.
 - Id switches: for each true person, the label most of its detections got in a frame; a
   switch is counted when that label differs from the person's label in the previous frame
-  it was seen (CLEAR-MOT style, per person).
+  it was labelled in (CLEAR-MOT style, per person); negative labels mean "no label".
 """
 
 from __future__ import annotations
@@ -44,7 +44,10 @@ def id_switches(frames: list[tuple[np.ndarray, np.ndarray]]) -> int:
     switches = 0
     for truth, pred in frames:
         for person in np.unique(truth[truth >= 0]):
-            label = Counter(pred[truth == person].tolist()).most_common(1)[0][0]
+            given = pred[(truth == person) & (pred >= 0)]
+            if len(given) == 0:  # not labelled in this frame (for instance seen by one view only)
+                continue
+            label = Counter(given.tolist()).most_common(1)[0][0]
             if person in last and last[person] != label:
                 switches += 1
             last[person] = label

@@ -78,6 +78,22 @@ def associate(
     return AssociationResult(labels, t_desc, t_assoc)
 
 
+def associate_with_cameras(session: Session, cameras) -> AssociationResult:
+    """Geometric association and 3D tracking with known cameras (see :mod:`.geometric`)."""
+    from .geometric import track_frames
+
+    det = session.load_keypoints_cached()
+    if det is None:
+        raise DataError(f"{session.root} has no 2D detections (keypoints2d.json per camera)")
+    by_name = {c.name: c for c in cameras}
+    missing = [c.name for c in session.cameras if c.name not in by_name]
+    if missing:
+        raise DataError(f"the calibration has no camera named {', '.join(missing)} of {session.root}")
+    t0 = time.perf_counter()
+    labels = track_frames(det, [by_name[c.name] for c in session.cameras], session.frames)
+    return AssociationResult(labels, 0.0, time.perf_counter() - t0)
+
+
 def score(session: Session, result: AssociationResult) -> dict:
     """Matching precision / recall / F1 and id switches against the session's true detection ids."""
     truth = session.load_gt_detection_ids()
@@ -88,7 +104,7 @@ def score(session: Session, result: AssociationResult) -> dict:
         t = np.concatenate([truth[(c.name, frame)] for c in session.cameras])
         p = np.concatenate([result.labels[(c.name, frame)] for c in session.cameras])
         v = np.concatenate([np.full(len(truth[(c.name, frame)]), i) for i, c in enumerate(session.cameras)])
-        pairs.append((t, p, v))
+        pairs.append((t, np.where(p >= 0, p, -2 - np.arange(len(p))), v))  # unlabelled ones match nothing
         tracks.append((t, p))
     out = matching_scores(pairs)
     out["tracking.id_switches"] = id_switches(tracks)

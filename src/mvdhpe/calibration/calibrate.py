@@ -105,25 +105,29 @@ def calibrate_observations(obs: Observations, config: CalibrationConfig | None =
             for v, c in enumerate(obs.cameras)
         }  # fmt: skip
         timings["bundle adjustment"] = time.perf_counter() - t0
-    cams = cameras_with_poses(obs.cameras, poses)
     t0 = time.perf_counter()
-    if has_depth and cfg.bundle:
-        s, offsets = scale_from_depth(obs, cams)
-        offset_mm = {COCO17[j]: 1000 * float(o) for j, o in zip(obs.joints, offsets, strict=True)}
-        report["scale"] = {"source": "depth", "factor": s, "surface_offset_mm": offset_mm}
-    elif has_depth:
-        s = 1.0  # the pairwise poses are metric already
-        report["scale"] = {"source": "pairwise depth", "factor": s}
-    else:
-        s = scale_from_stature(obs, cams)
-        report["scale"] = {"source": f"assumed stature {ASSUMED_STATURE_M} m", "factor": s}
-    cams = _scaled(cams, s)
-    if has_depth and cfg.bundle:
-        for v, dz in enumerate(depth_residual_mm(obs, cams, offsets)):
-            report["cameras"][obs.cameras[v].name]["depth_residual_mm"] = float(dz)
+    cams = _make_metric(obs, cameras_with_poses(obs.cameras, poses), report, has_depth, paper_chain and not cfg.bundle)
     timings["scale"] = time.perf_counter() - t0
     report["metric"] = has_depth
     return CalibrationResult(cams, report, timings, graph.order)
+
+
+def _make_metric(obs: Observations, cams: list[Camera], report: dict, has_depth: bool, chained: bool) -> list[Camera]:
+    """Scale the cameras to metres: from depth, or kept (a chain of metric pairs), or from stature."""
+    if has_depth and not chained:
+        s, offsets = scale_from_depth(obs, cams)
+        offset_mm = {COCO17[j]: 1000 * float(o) for j, o in zip(obs.joints, offsets, strict=True)}
+        report["scale"] = {"source": "depth", "factor": s, "surface_offset_mm": offset_mm}
+        cams = _scaled(cams, s)
+        for v, dz in enumerate(depth_residual_mm(obs, cams, offsets)):
+            report.setdefault("cameras", {}).setdefault(obs.cameras[v].name, {})["depth_residual_mm"] = float(dz)
+        return cams
+    if has_depth:
+        report["scale"] = {"source": "pairwise depth", "factor": 1.0}
+        return cams
+    s = scale_from_stature(obs, cams)
+    report["scale"] = {"source": f"assumed stature {ASSUMED_STATURE_M} m", "factor": s}
+    return _scaled(cams, s)
 
 
 def _pair_report(graph, obs: Observations) -> dict:

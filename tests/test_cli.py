@@ -152,3 +152,17 @@ def test_associate_with_known_cameras_tracks_people(office_small, tmp_path, caps
     scores = score(load_session(office_small), AssociationResult(labels, 1.0, 1.0))
     assert scores["matching.f1"] > 0.95 and scores["matching.precision"] > 0.97  # measured 0.989 / 0.989
     assert scores["tracking.id_switches"] <= 2
+
+
+def test_reconstruct_command_writes_poses(office_small, tmp_path, capsys):
+    out = tmp_path / "p"
+    gt = office_small / "gt"
+    assert main(["reconstruct", str(office_small), "--calibration", str(gt / "calibration.toml"), "--out", str(out),
+                 "--labels", str(gt / "detection_ids.json")]) == 0  # fmt: skip
+    printed = capsys.readouterr().out
+    assert "PCP" in printed
+    poses = load_poses(out / "poses3d.npz")
+    assert poses.num_frames == 24 and poses.views is not None
+    assert main(["eval", str(out / "poses3d.npz"), str(office_small), "--json"]) == 0
+    metrics = json.loads(capsys.readouterr().out)
+    assert metrics["pcp.average"] > 95 and metrics["mpjpe_mm"] < 60

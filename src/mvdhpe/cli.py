@@ -193,6 +193,31 @@ def _print_calibration(report: dict, res, out: Path) -> None:
     print(f"  results: {out.resolve() / 'calibration.toml'}")
 
 
+def _cmd_reconstruct(args: argparse.Namespace) -> int:
+    from .io.calibration import load_calibration
+    from .io.session import load_session
+    from .poses import save_poses
+    from .reconstruction.session import mode_config, reconstruct
+
+    session = load_session(args.session)
+    cameras = load_calibration(args.calibration)
+    poses = reconstruct(session, _labels_for(session, args), cameras, mode_config(args.mode))
+    out = Path(args.out)
+    save_poses(out / "poses3d.npz", poses)
+    save_poses(out / "poses3d.jsonl", poses)
+    people = len(poses.person_ids())
+    single = int(((poses.views == 1) & (poses.ids[..., None] >= 0)).sum())
+    print(f"mvdhpe reconstruct: {poses.num_frames} frames, {people} persons, {single} joints from one view's depth "
+          f"-> {out.resolve() / 'poses3d.npz'}")  # fmt: skip
+    gt = session.load_gt_poses()
+    if gt is not None and session.load_gt_cameras():
+        from .evaluation import evaluate_poses, gauge_transform
+
+        m = evaluate_poses(poses.transformed(gauge_transform(cameras, session.load_gt_cameras())), gt).summary()
+        print(f"  vs ground truth: PCP {m['pcp.average']:.1f} %, MPJPE {m['mpjpe_mm']:.1f} mm")
+    return 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from .bench import bench_association, bench_association_shelf
 
@@ -342,6 +367,16 @@ def build_parser() -> argparse.ArgumentParser:
                        "and the first cameras; kept if it fits better")  # fmt: skip
     calib.add_argument("--seed", type=int, default=0)
     calib.set_defaults(func=_cmd_calibrate)
+
+    rec = sub.add_parser("reconstruct", help="3D poses of every person from calibrated cameras")
+    rec.add_argument("session")
+    rec.add_argument("--calibration", required=True, help="calibration.toml (from mvdhpe calibrate)")
+    rec.add_argument("--out", required=True, help="output folder for poses3d.npz and poses3d.jsonl")
+    rec.add_argument("--labels", help="association labels (default: OUT/associations.json, else associate now)")
+    rec.add_argument("--mode", default="selected", choices=["selected", "all_depth", "naive"],
+                     help="depth constraint: selected depth points (default), every depth point, or none")  # fmt: skip
+    rec.add_argument("--seed", type=int, default=0)
+    rec.set_defaults(func=_cmd_reconstruct)
 
     demo = sub.add_parser("demo", help="run what exists of the pipeline on a built-in simulated office")
     demo.add_argument("--out", default="mvdhpe-demo", help="output folder (default: ./mvdhpe-demo)")

@@ -1,0 +1,1 @@
+"""3D poses from calibrated views: depth-constrained triangulation."""

@@ -1,0 +1,135 @@
+"""Depth-constrained triangulation (MVD-HPE section 3.4, equation 4), batched over joints.
+
+For every pair of views that see a joint, a candidate is triangulated (two-view DLT); a
+candidate behind a camera or reprojecting worse than ``max_reprojection_px`` is discarded.
+The depth points of the pair (moved to the world with the extrinsics, surface-corrected)
+are averaged into ``P_depth``; in ``mode="selected"`` (the paper's selection w) it is used
+only when it lies within ``depth_threshold_m`` of the triangulated candidate, in
+``mode="all_depth"`` whenever it exists, in ``mode="naive"`` never. With depth, the candidate
+solves the joint objective ``sum |A X - b|^2 + lambda |X - P_depth|^2`` (inhomogeneous DLT
+rows, whose residuals are lateral errors in metres, plus the depth term) in closed form.
+The candidates of all pairs within ``candidate_spread_m`` of their median are averaged (a
+pair with a wrongly matched or occluded view disagrees with the others). A joint that no pair triangulates but one view
+measured by depth takes that depth point (marked single-view).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..camera import Camera
+from ..errors import InputError
+
+MODES = ("selected", "all_depth", "naive")
+
+
+@dataclass(frozen=True)
+class ReconstructionConfig:
+    """Settings of the depth-constrained triangulation."""
+
+    mode: str = "selected"
+    depth_threshold_m: float = 0.10  # the paper's threshold of 10 (centimetres)
+    depth_weight: float = 1.0  # lambda: weight of the depth term against the DLT rows (both metres)
+    max_reprojection_px: float = 25.0
+    candidate_spread_m: float = 0.10  # pair candidates farther than this from their median are left out
+    single_view_depth: bool = True
+
+
+def _rows(P: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Inhomogeneous DLT rows of one view: A (Q, 2, 3), b (Q, 2) with A X = b."""
+    r = np.stack([x[:, 0:1] * P[2] - P[0], x[:, 1:2] * P[2] - P[1]], axis=1)  # (Q, 2, 4)
+    return r[..., :3], -r[..., 3]
+
+
+def _solve(A: np.ndarray, b: np.ndarray, prior: np.ndarray | None, lam: np.ndarray | None) -> np.ndarray:
+    """Least squares X (Q, 3) of stacked rows A (Q, R, 3), b (Q, R) plus lam |X - prior|^2."""
+    N = np.einsum("qri,qrj->qij", A, A)
+    y = np.einsum("qri,qr->qi", A, b)
+    if prior is not None:
+        N = N + lam[:, None, None] * np.eye(3)
+        y = y + lam[:, None] * prior
+    return np.linalg.solve(N + 1e-12 * np.eye(3), y[..., None])[..., 0]
+
+
+def _reprojection_px(cam: Camera, X: np.ndarray, x_norm: np.ndarray) -> np.ndarray:
+    Xc = X @ cam.pose.R.T + cam.pose.t
+    with np.errstate(divide="ignore", invalid="ignore"):
+        err = np.linalg.norm(Xc[:, :2] / Xc[:, 2:3] - x_norm, axis=1) * cam.color.K[0, 0]
+    return np.where(Xc[:, 2] > 0, err, np.inf)
+
+
+def triangulate_with_depth(
+    cameras: Sequence[Camera], normalized: np.ndarray, weights: np.ndarray, depth_world: np.ndarray,
+    config: ReconstructionConfig | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """Joints (Q, 3) from undistorted normalised points (Q, V, 2), weights (Q, V) and world depth points (Q, V, 3).
+
+    Returns the joints (NaN where nothing supports them), the number of views used (Q,) and
+    a (Q,) flag for joints estimated from one view's depth alone.
+    """
+    cfg = config or ReconstructionConfig()
+    if cfg.mode not in MODES:
+        raise InputError(f"unknown reconstruction mode {cfg.mode!r}; choose one of {', '.join(MODES)}")
+    Q, V = weights.shape
+    P = np.stack([np.hstack([c.pose.R, c.pose.t[:, None]]) for c in cameras])
+    pairs = [(a, b) for a in range(V) for b in range(a + 1, V)]
+    cand = np.full((len(pairs), Q, 3), np.nan)
+    has_d = np.isfinite(depth_world).all(axis=-1) & (weights > 0)
+    for k, (a, b) in enumerate(pairs):
+        idx = np.flatnonzero((weights[:, a] > 0) & (weights[:, b] > 0))
+        if len(idx) == 0:
+            continue
+        (Aa, ya), (Ab, yb) = _rows(P[a], normalized[idx, a]), _rows(P[b], normalized[idx, b])
+        A, y = np.concatenate([Aa, Ab], axis=1), np.concatenate([ya, yb], axis=1)
+        X = _solve(A, y, None, None)
+        if cfg.mode != "naive":
+            X = _with_depth(X, A, y, depth_world[idx][:, [a, b]], has_d[idx][:, [a, b]], cfg)
+        ok = (_reprojection_px(cameras[a], X, normalized[idx, a]) < cfg.max_reprojection_px) & (
+            _reprojection_px(cameras[b], X, normalized[idx, b]) < cfg.max_reprojection_px
+        )
+        cand[k, idx[ok]] = X[ok]
+    out, agree = _combine(cand, cfg.candidate_spread_m)
+    pair_views = np.zeros((len(pairs), V), bool)
+    for k, (a, b) in enumerate(pairs):
+        pair_views[k, [a, b]] = True
+    used = np.einsum("kq,kv->qv", agree.astype(int), pair_views.astype(int)) > 0
+    single = np.zeros(Q, bool)
+    if cfg.single_view_depth:
+        lone = ~np.isfinite(out).all(axis=1) & has_d.any(axis=1)
+        first = np.argmax(has_d, axis=1)
+        out[lone] = depth_world[lone, first[lone]]
+        single[lone] = True
+        used[lone, first[lone]] = True
+    return out, used.sum(axis=1), single
+
+
+def _combine(cand: np.ndarray, spread: float) -> tuple[np.ndarray, np.ndarray]:
+    """Mean of the pair candidates (K, Q, 3) within ``spread`` of their median -> (Q, 3) and which agreed (K, Q)."""
+    finite = np.isfinite(cand).all(axis=-1)
+    out = np.full(cand.shape[1:], np.nan)
+    any_ = finite.any(axis=0)
+    if not any_.any():
+        return out, finite
+    med = np.full(cand.shape[1:], np.nan)
+    med[any_] = np.nanmedian(cand[:, any_], axis=0)
+    agree = finite & (np.linalg.norm(cand - med[None], axis=-1) < spread)
+    n = agree.sum(axis=0)
+    out[n > 0] = np.where(agree[..., None], cand, 0).sum(axis=0)[n > 0] / n[n > 0, None]
+    return out, agree
+
+
+def _with_depth(X, A, y, depth: np.ndarray, has: np.ndarray, cfg: ReconstructionConfig) -> np.ndarray:
+    """Re-solve pair candidates X (M, 3) with the mean of their views' depth points (M, 2, 3)."""
+    n = has.sum(axis=1)
+    mean = np.where(n[:, None] > 0, np.where(has[..., None], depth, 0).sum(axis=1) / np.maximum(n, 1)[:, None], np.nan)
+    use = n > 0
+    if cfg.mode == "selected":
+        use &= np.linalg.norm(mean - X, axis=1) < cfg.depth_threshold_m
+    if not use.any():
+        return X
+    X = X.copy()
+    X[use] = _solve(A[use], y[use], mean[use], np.full(int(use.sum()), cfg.depth_weight))
+    return X

@@ -1,0 +1,68 @@
+"""Reconstruction of a whole session: every labelled person in every frame."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import replace
+
+import numpy as np
+
+from ..calibration.observations import Lifted, lift_detections, observations_from_detections
+from ..camera import Camera
+from ..errors import DataError
+from ..io.labels import Labels
+from ..io.session import Session
+from ..poses import Poses3D
+from .depth_constrained import ReconstructionConfig, triangulate_with_depth
+
+log = logging.getLogger(__name__)
+
+ALL_JOINTS = tuple(range(17))
+
+
+def with_calibration(session: Session, calibrated: Sequence[Camera]) -> list[Camera]:
+    """The session's cameras (intrinsics, depth sensors) with the extrinsics of ``calibrated`` (by name)."""
+    by_name = {c.name: c for c in calibrated}
+    missing = [c.name for c in session.cameras if c.name not in by_name]
+    if missing:
+        raise DataError(f"the calibration has no camera named {', '.join(missing)} of {session.root}")
+    return [c.with_pose(by_name[c.name].pose) for c in session.cameras]
+
+
+def reconstruct(
+    session: Session, labels: Labels, cameras: Sequence[Camera], config: ReconstructionConfig | None = None,
+    lifted: Lifted | None = None,
+) -> Poses3D:  # fmt: skip
+    """COCO-17 poses (metres, in the cameras' world) of every labelled person of every frame.
+
+    ``views`` of the result counts the views behind each joint (1: from one view's depth).
+    """
+    cfg = config or ReconstructionConfig()
+    det = session.load_keypoints_cached()
+    if det is None:
+        raise DataError(f"{session.root} has no 2D detections (keypoints2d.json per camera)")
+    cams = with_calibration(session, cameras)
+    use_depth = cfg.mode != "naive" or cfg.single_view_depth
+    if use_depth and lifted is None and any(c.is_rgbd for c in cams):
+        lifted = lift_detections(session, joints=ALL_JOINTS)
+    obs = observations_from_detections(cams, np.asarray(session.frames), det, labels, lifted, ALL_JOINTS)
+    T, K, V, J = obs.weights.shape
+    world = np.full_like(obs.points, np.nan)
+    for v, c in enumerate(cams):
+        world[:, :, v] = c.pose.inverse().apply(obs.points[:, :, v])
+    tr = (0, 1, 3, 2)
+    x = obs.normalized.transpose(tr + (4,)).reshape(-1, V, 2)
+    w = obs.weights.transpose(tr).reshape(-1, V)
+    d = world.transpose(tr + (4,)).reshape(-1, V, 3)
+    joints, views, _ = triangulate_with_depth(cams, x, w, d, cfg)
+    joints = joints.reshape(T, K, J, 3)
+    seen = np.isfinite(joints).all(axis=-1).any(axis=-1)
+    ids = np.where(seen, obs.persons[None, :], -1)
+    log.info("reconstructed %d person-frames over %d frames", int(seen.sum()), T)
+    conf = np.where(np.isfinite(joints).all(-1), obs.weights.max(axis=2), 0.0)
+    return Poses3D(obs.frames, ids, joints, "coco17", confidence=conf, views=views.reshape(T, K, J))
+
+
+def mode_config(mode: str) -> ReconstructionConfig:
+    return replace(ReconstructionConfig(), mode=mode)

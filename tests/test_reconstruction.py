@@ -1,0 +1,58 @@
+"""Depth-constrained triangulation."""
+
+import numpy as np
+import pytest
+
+from mvdhpe.errors import InputError
+from mvdhpe.reconstruction.depth_constrained import ReconstructionConfig, triangulate_with_depth
+
+
+def views_of(cams, X):
+    """Exact normalised observations (Q, V, 2), weights (Q, V) and world depth points (Q, V, 3) of X (Q, 3)."""
+    x = np.stack([c.color.normalize(c.project(X)) for c in cams], axis=1)
+    return x, np.ones(x.shape[:2]), np.repeat(X[:, None], len(cams), axis=1).copy()
+
+
+@pytest.fixture
+def joints(rng):
+    return rng.normal(scale=0.4, size=(50, 3)) + [0.0, 0.0, 1.0]
+
+
+@pytest.mark.parametrize("mode", ["selected", "all_depth", "naive"])
+def test_exact_inputs_reproduce_the_joints(rig, joints, mode):
+    x, w, d = views_of(rig, joints)
+    X, views, single = triangulate_with_depth(rig, x, w, d, ReconstructionConfig(mode=mode))
+    np.testing.assert_allclose(X, joints, atol=1e-9)
+    assert (views == len(rig)).all() and not single.any()
+
+
+def test_a_depth_outlier_is_rejected_by_the_selection_not_by_using_every_depth_point(rig, joints):
+    x, w, d = views_of(rig, joints)
+    ray = joints - rig[1].center
+    d[:, 1] += 0.30 * ray / np.linalg.norm(ray, axis=1, keepdims=True)  # camera 1's depth 30 cm too far
+    selected, _, _ = triangulate_with_depth(rig, x, w, d, ReconstructionConfig(mode="selected"))
+    every, _, _ = triangulate_with_depth(rig, x, w, d, ReconstructionConfig(mode="all_depth"))
+    assert np.linalg.norm(selected - joints, axis=1).max() < 1e-6
+    assert np.linalg.norm(every - joints, axis=1).min() > 0.02  # every joint pulled (measured >= 3 cm)
+
+
+def test_depth_within_the_threshold_pulls_the_joint(rig, joints, rng):
+    x, w, d = views_of(rig, joints)
+    x_noisy = x + rng.normal(0, 3.0 / 600, x.shape)  # 3 px of keypoint noise
+    naive, _, _ = triangulate_with_depth(rig, x_noisy, w, d, ReconstructionConfig(mode="naive"))
+    guided, _, _ = triangulate_with_depth(rig, x_noisy, w, d, ReconstructionConfig(mode="selected"))
+    err = [np.linalg.norm(e - joints, axis=1).mean() for e in (naive, guided)]
+    assert err[1] < 0.8 * err[0]  # exact depth within 10 cm helps
+
+
+def test_a_joint_seen_by_one_view_gets_its_depth_point(rig, joints):
+    x, w, d = views_of(rig, joints)
+    w[:10, 1:] = 0.0  # only camera 0 sees the first ten joints
+    d[10:20] = np.nan  # and these have no depth anywhere
+    w[10:20, 1:] = 0.0
+    X, views, single = triangulate_with_depth(rig, x, w, d)
+    np.testing.assert_allclose(X[:10], joints[:10], atol=1e-12)
+    assert single[:10].all() and (views[:10] == 1).all()
+    assert np.isnan(X[10:20]).all() and not single[10:].any()
+    with pytest.raises(InputError, match="mode"):
+        triangulate_with_depth(rig, x, w, d, ReconstructionConfig(mode="magic"))

@@ -1,11 +1,12 @@
 """``mvdhpe demo``: the whole chain that exists so far, on the built-in simulated office.
 
 The simulator renders a small ``office`` session (four Kinect-like RGBD cameras, four
-people, simulated 2D detections). The demo then associates the detections across views
-(3D descriptor, constrained clustering, tracking), calibrates the cameras from the people
-(no ground truth used), triangulates every track with the estimated cameras, scores
-cameras and poses against the simulator's ground truth and writes the results in the
-project's file formats.
+people, simulated 2D detections). The demo then associates the detections across views by
+appearance (3D descriptor, constrained clustering, tracking), calibrates the cameras from
+the people (no ground truth used), re-associates by geometry with those cameras (tracked in
+3D), reconstructs every person with depth-constrained triangulation, scores cameras and
+poses against the simulator's ground truth and writes the results in the project's file
+formats.
 """
 
 from __future__ import annotations
@@ -16,25 +17,19 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
-from .association.session import associate
+from .association.session import associate, associate_with_cameras
 from .calibration.calibrate import CalibrationConfig, calibrate
-from .camera import Camera
 from .evaluation import evaluate_cameras, evaluate_poses, gauge_transform
 from .io.atomic import write_text
 from .io.calibration import save_calibration
-from .io.labels import Labels, save_labels
-from .io.session import Session, load_session
-from .poses import Poses3D, save_poses
+from .io.labels import save_labels
+from .io.session import load_session
+from .poses import save_poses
+from .reconstruction.session import reconstruct
 from .synth.generate import synthesize
 from .synth.presets import get_preset
-from .triangulation import triangulate_consensus
 
 log = logging.getLogger(__name__)
-
-MIN_SCORE = 0.3  # keypoints below this confidence are not used
-CONSENSUS_PX = 25.0  # views of a track farther than this from the agreed point are left out
 
 
 @dataclass
@@ -49,36 +44,6 @@ class DemoResult:
     timings: dict[str, float] = field(default_factory=dict)
 
 
-def gather_tracks(session: Session, labels: Labels) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per frame, track and camera the 2D keypoints of that track.
-
-    Returns track ids (K,), pixels (T, K, J, V, 2) (NaN where unseen) and weights (T, K, J, V).
-    """
-    det = session.load_keypoints()
-    tracks = np.unique(np.concatenate([ids[ids >= 0] for ids in labels.values()]))
-    slot = {int(k): i for i, k in enumerate(tracks)}
-    T, V = len(session.frames), len(session.cameras)
-    px = np.full((T, len(tracks), 17, V, 2), np.nan)
-    w = np.zeros((T, len(tracks), 17, V))
-    for t, frame in enumerate(session.frames):
-        for v, cam in enumerate(session.cameras):
-            for kp, k in zip(det.get(cam.name, frame), labels.get((cam.name, frame), []), strict=False):
-                if k >= 0:
-                    px[t, slot[int(k)], :, v] = kp[:, :2]
-                    w[t, slot[int(k)], :, v] = np.where(kp[:, 2] >= MIN_SCORE, kp[:, 2], 0.0)
-    return tracks, px, w
-
-
-def triangulate_tracks(cameras: list[Camera], px: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Consensus triangulation of (T, K, J, V, 2) pixels -> joints (T, K, J, 3) and views used (T, K, J)."""
-    norm = np.stack([c.color.normalize(px[..., v, :]) for v, c in enumerate(cameras)], axis=-2)
-    P = np.stack([np.hstack([c.pose.R, c.pose.t[:, None]]) for c in cameras])
-    f = np.median([c.color.K[0, 0] for c in cameras])
-    shape = w.shape
-    X, inl = triangulate_consensus(P, norm.reshape(-1, shape[-1], 2), w.reshape(-1, shape[-1]), CONSENSUS_PX / f)
-    return X.reshape(shape[:-1] + (3,)), inl.sum(axis=-1).reshape(shape[:-1])
-
-
 def run_demo(out_dir: str | Path = "mvdhpe-demo", n_frames: int = 60, seed: int = 0, size: str = "small") -> DemoResult:
     """Simulate, associate, calibrate, triangulate, evaluate and write the results."""
     out = Path(out_dir)
@@ -91,7 +56,6 @@ def run_demo(out_dir: str | Path = "mvdhpe-demo", n_frames: int = 60, seed: int 
 
     t0 = time.perf_counter()
     labels = associate(session, "3d", seed=seed).labels
-    save_labels(out / "associations.json", labels)
     timings["associate"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -99,11 +63,13 @@ def run_demo(out_dir: str | Path = "mvdhpe-demo", n_frames: int = 60, seed: int 
     timings["calibrate"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    tracks, px, w = gather_tracks(session, labels)
-    joints, views = triangulate_tracks(calib.cameras, px, w)
-    ids = np.where(np.isfinite(joints).any(axis=(-1, -2)), tracks[None, :], -1)
-    estimate = Poses3D(np.asarray(session.frames), ids, joints, "coco17", views=views)
-    timings["triangulate"] = time.perf_counter() - t0
+    labels = associate_with_cameras(session, calib.cameras).labels  # geometry, now that cameras exist
+    save_labels(out / "associations.json", labels)
+    timings["re-associate"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    estimate = reconstruct(session, labels, calib.cameras)
+    timings["reconstruct"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     aligned = estimate.transformed(gauge_transform(calib.cameras, gt_cameras))  # camera-0 gauge

@@ -63,7 +63,8 @@ def test_match_persons_hungarian():
 def test_shelf_protocol_on_converted_estimates(truth):
     gt = truth.to_skeleton("shelf15")
     s = evaluate_poses(truth, gt)  # COCO estimates are converted to SHELF15
-    assert s.protocol == "shelf10" and s.pcp_average == 100.0 and s.mpjpe_mm == pytest.approx(0.0, abs=1e-9)
+    assert s.protocol == "shelf10" and s.pcp_average == 100.0
+    assert 0.0 < s.mpjpe_mm < 15.0  # only neck and head top follow the published Shelf head convention
     assert len(SHELF15) == 15
 
 
@@ -89,3 +90,16 @@ def test_camera_rotation_error_of_one_camera(rig):
     e = evaluate_cameras(bad, rig)
     np.testing.assert_allclose(e.rotation_deg, [0, 2.0, 0, 0], atol=1e-9)
     assert np.isclose(e.pairwise_rotation_deg, 2.0).sum() == 3  # the three pairs with camera 1
+
+
+def test_shelf_head_convention_of_published_results(truth):
+    from mvdhpe.evaluation.pose_metrics import shelf_from_coco
+    from mvdhpe.skeleton import COCO17, SHELF15
+
+    shelf = shelf_from_coco(truth)
+    j = truth.joints
+    m = (j[..., COCO17.index("left_shoulder"), :] + j[..., COCO17.index("right_shoulder"), :]) / 2
+    n = j[..., COCO17.index("nose"), :]
+    np.testing.assert_allclose(shelf.joints[..., SHELF15.index("neck"), :], (m + n) / 2)
+    np.testing.assert_allclose(shelf.joints[..., SHELF15.index("head_top"), 2], m[..., 2] + 1.5 * (n - m)[..., 2])
+    np.testing.assert_allclose(shelf.joints[..., SHELF15.index("left_knee"), :], j[..., COCO17.index("left_knee"), :])

@@ -56,3 +56,12 @@ def test_a_joint_seen_by_one_view_gets_its_depth_point(rig, joints):
     assert np.isnan(X[10:20]).all() and not single[10:].any()
     with pytest.raises(InputError, match="mode"):
         triangulate_with_depth(rig, x, w, d, ReconstructionConfig(mode="magic"))
+
+
+def test_shelf_pcp_with_true_cameras():
+    from conftest import shared
+    from mvdhpe.bench import bench_reconstruction_shelf
+
+    out = bench_reconstruction_shelf(shared("shelf"))
+    assert out["pcp.protocol"] == "shelf10"
+    assert out["pcp.average"] > 93.0  # measured 94.9 (actors 1-3; published mvpose 96.9)

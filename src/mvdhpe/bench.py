@@ -244,3 +244,22 @@ def bench_association_shelf(root: str | Path) -> dict:
     out = {"dataset": "shelf", "frames": len(truth.frames), "cameras": len(cams), **matching_scores(frames)}
     out["speed.associate_fps"] = len(truth.frames) / seconds if seconds else float("inf")
     return out
+
+
+def bench_reconstruction_shelf(root: str | Path, mode: str = "naive") -> dict:
+    """Shelf PCP (actors 1-3, frames 300-600) of the grouped OpenPose detections, associated by
+    geometry and triangulated with Shelf's true cameras (no depth: ``naive`` triangulation)."""
+    from .association.geometric import label_frames
+    from .evaluation import evaluate_poses
+    from .io.shelf import load_shelf_cameras, load_shelf_detections, load_shelf_gt
+    from .reconstruction.session import mode_config, reconstruct_detections
+
+    cams, truth = load_shelf_cameras(root), load_shelf_gt(root)
+    det = load_shelf_detections(root, cams)
+    labels = label_frames(det, cams, truth.frames)
+    t0 = time.perf_counter()
+    est = reconstruct_detections(cams, truth.frames, det, labels, mode_config(mode))
+    seconds = time.perf_counter() - t0
+    out = {"dataset": "shelf", "frames": len(truth.frames), **evaluate_poses(est, truth, actors=[0, 1, 2]).summary()}
+    out["speed.reconstruct_fps"] = len(truth.frames) / seconds if seconds else float("inf")
+    return out

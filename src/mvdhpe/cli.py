@@ -218,6 +218,16 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_reconstruction(args: argparse.Namespace) -> int:
+    from .bench import bench_reconstruction_shelf
+
+    out = bench_reconstruction_shelf(args.dataset)
+    per_actor = ", ".join(f"actor {int(k) + 1} {v:.1f}" for k, v in out["pcp.per_actor"].items())
+    print(json.dumps(out, indent=2) if args.json else f"Shelf PCP {out['pcp.average']:.1f} % ({per_actor}), "
+          f"MPJPE {out['mpjpe_mm']:.1f} mm, {out['speed.reconstruct_fps']:.0f} frames/s")  # fmt: skip
+    return 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from .bench import bench_association, bench_association_shelf
 
@@ -377,6 +387,11 @@ def build_parser() -> argparse.ArgumentParser:
                      help="depth constraint: selected depth points (default), every depth point, or none")  # fmt: skip
     rec.add_argument("--seed", type=int, default=0)
     rec.set_defaults(func=_cmd_reconstruct)
+
+    rb = bench_sub.add_parser("reconstruction", help="Shelf PCP with its true cameras")
+    rb.add_argument("--dataset", metavar="SHELF", required=True, help="the Shelf folder")
+    rb.add_argument("--json", action="store_true", help="print JSON")
+    rb.set_defaults(func=_cmd_bench_reconstruction)
 
     demo = sub.add_parser("demo", help="run what exists of the pipeline on a built-in simulated office")
     demo.add_argument("--out", default="mvdhpe-demo", help="output folder (default: ./mvdhpe-demo)")

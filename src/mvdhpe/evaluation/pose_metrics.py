@@ -3,7 +3,8 @@
 Protocol, as computed here:
 
 - Joint sets: ground truth in SHELF15 is scored with the ten Shelf parts
-  (:data:`mvdhpe.skeleton.SHELF_PCP`), estimates converted to SHELF15 first; any other
+  (:data:`mvdhpe.skeleton.SHELF_PCP`), estimates converted to SHELF15 first (COCO-17 ones
+  with the head convention of published Shelf results, :func:`shelf_from_coco`); any other
   ground truth is converted to COCO-17 and scored with the paper's 13-joint protocol
   (:data:`mvdhpe.skeleton.COCO13_PCP`: eight limbs, head, torso).
 - Matching: in every ground-truth frame, estimated and true persons are paired one to
@@ -26,7 +27,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from ..poses import Poses3D
-from ..skeleton import COCO13_INDICES, COCO13_PCP, SHELF_PCP, PCPProtocol
+from ..skeleton import COCO13_INDICES, COCO13_PCP, COCO17, SHELF15, SHELF_PCP, PCPProtocol
 
 _NO_OVERLAP = 1e9
 
@@ -106,9 +107,28 @@ class PoseScores:
         }
 
 
+# Shelf's head from COCO-17 as the published Shelf results compute it (mvpose, VoxelPose): from
+# the mid-shoulder m toward the nose n, neck = m + (n - m) / 2 and head top = m + (n - m) * this, per
+# world axis (Shelf's world has z up).
+SHELF_HEAD_TOP_FROM_NOSE = np.array([0.75, 0.75, 1.5])
+
+
+def shelf_from_coco(pred: Poses3D) -> Poses3D:
+    """COCO-17 estimates as SHELF15 with the head convention of published Shelf evaluations."""
+    shelf = pred.to_skeleton("shelf15")
+    coco = pred.joints
+    m = 0.5 * (coco[..., COCO17.index("left_shoulder"), :] + coco[..., COCO17.index("right_shoulder"), :])
+    n = coco[..., COCO17.index("nose"), :]
+    joints = shelf.joints.copy()
+    joints[..., SHELF15.index("neck"), :] = m + 0.5 * (n - m)
+    joints[..., SHELF15.index("head_top"), :] = m + (n - m) * SHELF_HEAD_TOP_FROM_NOSE
+    return Poses3D(shelf.frames, shelf.ids, joints, "shelf15")
+
+
 def _prepare(pred: Poses3D, gt: Poses3D) -> tuple[Poses3D, Poses3D, PCPProtocol, tuple[int, ...]]:
     if gt.skeleton == "shelf15":
-        return pred.to_skeleton("shelf15"), gt, SHELF_PCP, tuple(range(15))
+        shelf = shelf_from_coco(pred) if pred.skeleton == "coco17" else pred.to_skeleton("shelf15")
+        return shelf, gt, SHELF_PCP, tuple(range(15))
     return pred.to_skeleton("coco17"), gt.to_skeleton("coco17"), COCO13_PCP, COCO13_INDICES
 
 

@@ -11,6 +11,7 @@ import numpy as np
 from ..calibration.observations import Lifted, lift_detections, observations_from_detections
 from ..camera import Camera
 from ..errors import DataError
+from ..io.keypoints2d import Detections2D
 from ..io.labels import Labels
 from ..io.session import Session
 from ..poses import Poses3D
@@ -46,7 +47,17 @@ def reconstruct(
     use_depth = cfg.mode != "naive" or cfg.single_view_depth
     if use_depth and lifted is None and any(c.is_rgbd for c in cams):
         lifted = lift_detections(session, joints=ALL_JOINTS)
-    obs = observations_from_detections(cams, np.asarray(session.frames), det, labels, lifted, ALL_JOINTS)
+    return reconstruct_detections(cams, np.asarray(session.frames), det, labels, cfg, lifted)
+
+
+def reconstruct_detections(
+    cameras: Sequence[Camera], frames: np.ndarray, det: Detections2D, labels: Labels,
+    config: ReconstructionConfig | None = None, lifted: Lifted | None = None,
+) -> Poses3D:  # fmt: skip
+    """:func:`reconstruct` from calibrated cameras, 2D detections and their labels (depth optional)."""
+    cfg = config or ReconstructionConfig()
+    cams = list(cameras)
+    obs = observations_from_detections(cams, frames, det, labels, lifted, ALL_JOINTS)
     T, K, V, J = obs.weights.shape
     world = np.full_like(obs.points, np.nan)
     for v, c in enumerate(cams):

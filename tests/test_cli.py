@@ -166,3 +166,25 @@ def test_reconstruct_command_writes_poses(office_small, tmp_path, capsys):
     assert main(["eval", str(out / "poses3d.npz"), str(office_small), "--json"]) == 0
     metrics = json.loads(capsys.readouterr().out)
     assert metrics["pcp.average"] > 95 and metrics["mpjpe_mm"] < 60
+
+
+def test_run_resumes_and_reruns_what_changed(office_small, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["run", str(office_small), "--out", str(out)]) == 0
+    first = capsys.readouterr().out
+    assert "skipped" not in first and "PCP" in first
+    for name in ("associations.json", "calibration.toml", "poses3d.npz", "metrics.json", "stages.json"):
+        assert (out / name).is_file()
+    calib = (out / "calibration.toml").read_bytes()
+    assert main(["run", str(office_small), "--out", str(out)]) == 0
+    assert capsys.readouterr().out.count("up to date, skipped") == 5
+    assert main(["run", str(office_small), "--out", str(out), "--from", "reconstruct"]) == 0
+    again = capsys.readouterr().out
+    assert again.count("up to date, skipped") == 3 and (out / "calibration.toml").read_bytes() == calib
+    (out / "associations.json").unlink()  # a lost result is recomputed; identical, so nothing after reruns
+    assert main(["run", str(office_small), "--out", str(out)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert sum("up to date, skipped" in line for line in lines) == 4
+    assert not any(line.strip().startswith("reassociate") and "skipped" in line for line in lines)
+    assert main(["run", str(office_small), "--out", str(out), "--from", "nowhere"]) == 2
+    assert "unknown stage" in capsys.readouterr().err

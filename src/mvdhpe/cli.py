@@ -218,6 +218,21 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_run(args: argparse.Namespace) -> int:
+    from .pipeline import run
+
+    res = run(args.session, args.out, args.from_stage, args.seed)
+    print(f"mvdhpe run: {Path(args.session)} -> {Path(args.out).resolve()}")
+    for stage, info in res.stages.items():
+        print(f"  {stage:12s} " + ("up to date, skipped" if info["skipped"] else f"{info['seconds']:7.1f} s"))
+    m = res.metrics
+    if m:
+        rot, pos = m["camera.rotation_deg_mean"], m["camera.position_mm_mean"]
+        print(f"  cameras: rotation {rot:.3f} deg, position {pos:.1f} mm; "
+              f"poses: PCP {m['pcp.average']:.1f} %, MPJPE {m['mpjpe_mm']:.1f} mm")  # fmt: skip
+    return 0
+
+
 def _cmd_bench_reconstruction(args: argparse.Namespace) -> int:
     from .bench import bench_reconstruction_shelf
 
@@ -377,6 +392,14 @@ def build_parser() -> argparse.ArgumentParser:
                        "and the first cameras; kept if it fits better")  # fmt: skip
     calib.add_argument("--seed", type=int, default=0)
     calib.set_defaults(func=_cmd_calibrate)
+
+    runp = sub.add_parser("run", help="every stage on a session, resuming what is still valid")
+    runp.add_argument("session")
+    runp.add_argument("--out", required=True, help="output folder")
+    runp.add_argument("--from", dest="from_stage", metavar="STAGE", help="force this stage and all after it: "
+                      "associate, calibrate, reassociate, reconstruct or evaluate")  # fmt: skip
+    runp.add_argument("--seed", type=int, default=0)
+    runp.set_defaults(func=_cmd_run)
 
     rec = sub.add_parser("reconstruct", help="3D poses of every person from calibrated cameras")
     rec.add_argument("session")

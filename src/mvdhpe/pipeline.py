@@ -1,0 +1,152 @@
+"""``mvdhpe run``: every stage on one session, each result stored and reused while still valid.
+
+Stages and what they write in the output folder:
+
+- ``associate``: appearance association and tracking -> ``associations_appearance.json``
+- ``calibrate``: cameras from the people -> ``calibration.toml``, ``calibration_report.json``
+- ``reassociate``: geometric association with those cameras, tracked in 3D -> ``associations.json``
+- ``reconstruct``: depth-constrained triangulation -> ``poses3d.npz``, ``poses3d.jsonl``
+- ``evaluate`` (only when the session has ground truth) -> ``metrics.json``
+
+``stages.json`` records, per stage, a digest of everything it read (the session's camera
+file and detections, the upstream results, its own settings). A rerun skips a stage whose
+digest is unchanged and whose outputs exist; ``from_stage`` forces that stage and all after
+it. Every file is written atomically, and a stage's record only after its outputs, so an
+interrupted run never leaves a result that a rerun would trust.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import InputError
+from .io.atomic import write_text
+from .io.session import CAMERAS_FILE, KEYPOINTS_FILE, Session, load_session
+
+log = logging.getLogger(__name__)
+
+STAGES = ("associate", "calibrate", "reassociate", "reconstruct", "evaluate")
+RECORD = "stages.json"
+OUTPUTS = {
+    "associate": ("associations_appearance.json",),
+    "calibrate": ("calibration.toml", "calibration_report.json"),
+    "reassociate": ("associations.json",),
+    "reconstruct": ("poses3d.npz", "poses3d.jsonl"),
+    "evaluate": ("metrics.json",),
+}
+INPUTS = {
+    "associate": (),
+    "calibrate": ("associations_appearance.json",),
+    "reassociate": ("calibration.toml",),
+    "reconstruct": ("calibration.toml", "associations.json"),
+    "evaluate": ("calibration.toml", "poses3d.npz"),
+}
+
+
+@dataclass
+class RunResult:
+    """Per stage ``{"seconds": float, "skipped": bool}`` and the metrics (empty without ground truth)."""
+
+    out_dir: Path
+    stages: dict[str, dict] = field(default_factory=dict)
+    metrics: dict = field(default_factory=dict)
+
+
+def _file_digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else "missing"
+
+
+def _session_digest(session: Session) -> str:
+    h = hashlib.sha256((session.root / CAMERAS_FILE).read_bytes())
+    h.update(json.dumps([int(f) for f in session.frames]).encode())
+    for cam in session.cameras:
+        h.update(_file_digest(session.root / cam.name / KEYPOINTS_FILE).encode())
+    return h.hexdigest()
+
+
+def _stage_digest(stage: str, session_digest: str, out: Path, settings: dict) -> str:
+    parts = [stage, session_digest, json.dumps(settings, sort_keys=True)]
+    parts += [_file_digest(out / name) for name in INPUTS[stage]]
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()
+
+
+def _runners(session: Session, out: Path, seed: int) -> dict[str, Callable[[], None]]:
+    from .association.session import associate, associate_with_cameras
+    from .calibration.calibrate import CalibrationConfig, calibrate
+    from .evaluation import evaluate_cameras, evaluate_poses, gauge_transform
+    from .io.calibration import load_calibration, save_calibration
+    from .io.labels import load_labels, save_labels
+    from .poses import load_poses, save_poses
+    from .reconstruction.session import reconstruct
+
+    def do_associate():
+        save_labels(out / OUTPUTS["associate"][0], associate(session, "3d", seed=seed).labels)
+
+    def do_calibrate():
+        res = calibrate(session, load_labels(out / INPUTS["calibrate"][0]), CalibrationConfig(seed=seed))
+        write_text(out / "calibration_report.json", json.dumps({**res.report, "timings_s": res.timings}, indent=2))
+        save_calibration(out / "calibration.toml", res.cameras, {"source": "mvdhpe run"})
+
+    def do_reassociate():
+        labels = associate_with_cameras(session, load_calibration(out / "calibration.toml")).labels
+        save_labels(out / "associations.json", labels)
+
+    def do_reconstruct():
+        poses = reconstruct(session, load_labels(out / "associations.json"), load_calibration(out / "calibration.toml"))
+        save_poses(out / "poses3d.npz", poses)
+        save_poses(out / "poses3d.jsonl", poses)
+
+    def do_evaluate():
+        cams, gt_cams = load_calibration(out / "calibration.toml"), session.load_gt_cameras()
+        poses = load_poses(out / "poses3d.npz").transformed(gauge_transform(cams, gt_cams))
+        metrics = {
+            **evaluate_cameras(cams, gt_cams).summary(),
+            **evaluate_poses(poses, session.load_gt_poses()).summary(),
+        }
+        write_text(out / "metrics.json", json.dumps(metrics, indent=2))
+
+    return {"associate": do_associate, "calibrate": do_calibrate, "reassociate": do_reassociate,
+            "reconstruct": do_reconstruct, "evaluate": do_evaluate}  # fmt: skip
+
+
+def run(session_path: str | Path, out_dir: str | Path, from_stage: str | None = None, seed: int = 0) -> RunResult:
+    """Run (or resume) every stage on a session; see the module docstring."""
+    if from_stage is not None and from_stage not in STAGES:
+        raise InputError(f"unknown stage {from_stage!r}; stages are {', '.join(STAGES)}")
+    session = load_session(session_path)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    record_path = out / RECORD
+    record = json.loads(record_path.read_text()) if record_path.is_file() else {}
+    has_gt = session.load_gt_cameras() is not None and session.gt_poses_path is not None
+    sdig = _session_digest(session)
+    runners = _runners(session, out, seed)
+    result = RunResult(out)
+    forced = False
+    for stage in STAGES:
+        if stage == "evaluate" and not has_gt:
+            continue
+        forced = forced or stage == from_stage
+        digest = _stage_digest(stage, sdig, out, {"seed": seed})
+        fresh = record.get(stage) == digest and all((out / f).is_file() for f in OUTPUTS[stage])
+        if fresh and not forced:
+            result.stages[stage] = {"seconds": 0.0, "skipped": True}
+            log.info("%s: up to date, skipped", stage)
+            continue
+        t0 = time.perf_counter()
+        record.pop(stage, None)
+        write_text(record_path, json.dumps(record, indent=2))  # no stale record while the stage runs
+        runners[stage]()
+        record[stage] = _stage_digest(stage, sdig, out, {"seed": seed})
+        write_text(record_path, json.dumps(record, indent=2))
+        result.stages[stage] = {"seconds": time.perf_counter() - t0, "skipped": False}
+        log.info("%s: %.1f s", stage, result.stages[stage]["seconds"])
+    if (out / "metrics.json").is_file() and has_gt:
+        result.metrics = json.loads((out / "metrics.json").read_text())
+    return result

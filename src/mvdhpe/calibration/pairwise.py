@@ -66,7 +66,7 @@ class RelativePose:
         return int(self.inliers.sum())
 
 
-def _metric_scale(R: np.ndarray, t_dir: np.ndarray, pa: np.ndarray, pb: np.ndarray) -> float:
+def metric_scale(R: np.ndarray, t_dir: np.ndarray, pa: np.ndarray, pb: np.ndarray) -> float:
     """Length along ``t_dir`` that best maps depth points a onto b (median, robust)."""
     if len(pa) == 0:
         return 1.0
@@ -82,19 +82,20 @@ def _kabsch_gap(R: np.ndarray, corr: PairCorrespondences, sel: np.ndarray) -> fl
 
 def _agreement(corr: PairCorrespondences, R: np.ndarray, t: np.ndarray, f: float, cfg: PairConfig) -> np.ndarray:
     """(M,) matches consistent with ``Xb = R Xa + t`` in the image and, where measured, in depth."""
-    E = _skew(t) @ R
+    E = skew(t) @ R
     ok = sampson_distance(E, corr.xa, corr.xb) * f < cfg.inlier_px
     d = corr.has_depth
     ok[d] &= np.linalg.norm(corr.pb[d] - (corr.pa[d] @ R.T + t), axis=1) < cfg.inlier_m
     return ok
 
 
-def _skew(t: np.ndarray) -> np.ndarray:
+def skew(t: np.ndarray) -> np.ndarray:
+    """(3, 3) cross-product matrix of t (3,): ``skew(t) @ v == cross(t, v)``."""
     return np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
 
 
 def _result(corr, R, t, inl, metric, f) -> RelativePose:
-    E = _skew(t / max(np.linalg.norm(t), 1e-12)) @ R
+    E = skew(t / max(np.linalg.norm(t), 1e-12)) @ R
     sd = sampson_distance(E, corr.xa[inl], corr.xb[inl]) * f
     return RelativePose(corr.a, corr.b, Pose(R, t), inl, metric, _kabsch_gap(R, corr, inl),
                         float(np.median(sd)) if len(sd) else float("nan"))  # fmt: skip
@@ -122,7 +123,7 @@ def _paper_candidates(corr: PairCorrespondences, f: float, cfg: PairConfig, rng:
             continue
         R, t_dir, _ = recover_pose(E, corr.xa[inl], corr.xb[inl])
         d = inl & corr.has_depth
-        t = t_dir * _metric_scale(R, t_dir, corr.pa[d], corr.pb[d])
+        t = t_dir * metric_scale(R, t_dir, corr.pa[d], corr.pb[d])
         w = _agreement(corr, R, t, f, cfg)  # the selection w of equation 3
         if w.sum() < 8:
             continue
@@ -191,9 +192,9 @@ def _rigid_ransac(corr: PairCorrespondences, cfg: PairConfig, rng) -> Pose | Non
 
 def _ours(corr: PairCorrespondences, f: float, cfg: PairConfig, rng: np.random.Generator) -> RelativePose:
     R_e, t_dir = _essential_ransac(corr, f, cfg, rng)
-    inl_2d = sampson_distance(_skew(t_dir) @ R_e, corr.xa, corr.xb) * f < cfg.inlier_px
+    inl_2d = sampson_distance(skew(t_dir) @ R_e, corr.xa, corr.xb) * f < cfg.inlier_px
     d = inl_2d & corr.has_depth
-    candidates = [(R_e, t_dir * _metric_scale(R_e, t_dir, corr.pa[d], corr.pb[d]))]
+    candidates = [(R_e, t_dir * metric_scale(R_e, t_dir, corr.pa[d], corr.pb[d]))]
     rigid = _rigid_ransac(corr, cfg, rng)
     if rigid is not None:
         candidates.append((rigid.R, rigid.t))
@@ -204,7 +205,7 @@ def _ours(corr: PairCorrespondences, f: float, cfg: PairConfig, rng: np.random.G
 
 def _rgb(corr: PairCorrespondences, f: float, cfg: PairConfig, rng: np.random.Generator) -> RelativePose:
     R, t_dir = _essential_ransac(corr, f, cfg, rng)
-    inl = sampson_distance(_skew(t_dir) @ R, corr.xa, corr.xb) * f < cfg.inlier_px
+    inl = sampson_distance(skew(t_dir) @ R, corr.xa, corr.xb) * f < cfg.inlier_px
     return _result(corr, R, t_dir, inl, False, f)
 
 

@@ -21,7 +21,7 @@ from ..depth import depth_at_color_pixels
 from ..io.session import Session
 from .calibrate import CalibrationResult
 from .essential import ransac_essential, recover_pose, sampson_distance
-from .pairwise import PairConfig, RelativePose, _metric_scale, _skew
+from .pairwise import PairConfig, RelativePose, metric_scale, skew
 from .view_graph import cameras_with_poses, chain_poses, span_tree
 
 log = logging.getLogger(__name__)
@@ -71,8 +71,8 @@ def _pair(session, feats, a, b, frame, cfg: PairConfig, rng) -> RelativePose | N
     R, t_dir, _ = recover_pose(E, xa[inl], xb[inl])
     pa, pb = _depth_points(session, a, frame, pxa[inl]), _depth_points(session, b, frame, pxb[inl])
     ok = np.isfinite(pa).all(axis=1) & np.isfinite(pb).all(axis=1)
-    scale = _metric_scale(R, t_dir, pa[ok], pb[ok]) if ok.sum() >= 3 else 1.0
-    sd = sampson_distance(_skew(t_dir) @ R, xa[inl], xb[inl]) * f
+    scale = metric_scale(R, t_dir, pa[ok], pb[ok]) if ok.sum() >= 3 else 1.0
+    sd = sampson_distance(skew(t_dir) @ R, xa[inl], xb[inl]) * f
     return RelativePose(a, b, Pose(R, t_dir * scale), inl, bool(ok.sum() >= 3), float("nan"), float(np.median(sd)))
 
 

@@ -65,3 +65,22 @@ def test_shelf_pcp_with_true_cameras():
     out = bench_reconstruction_shelf(shared("shelf"))
     assert out["pcp.protocol"] == "shelf10"
     assert out["pcp.average"] > 93.0  # measured 94.9 (actors 1-3; published mvpose 96.9)
+
+
+def test_body_prior_repairs_a_misplaced_wrist(rng):
+    from mvdhpe.reconstruction.body_priors import repair_limbs
+    from mvdhpe.skeleton import COCO17
+    from mvdhpe.synth.procedural import walking_people
+
+    truth = walking_people(2, 30, rng=np.random.default_rng(4)).joints  # (T, K, 17, 3)
+    wrist = COCO17.index("left_wrist")
+    joints = truth.copy()
+    elbow = COCO17.index("left_elbow")
+    joints[7, 1, wrist] += 0.6 * (joints[7, 1, wrist] - joints[7, 1, elbow])  # forearm 60 % too long
+    candidates = np.stack([joints, truth + rng.normal(0, 0.005, truth.shape)])
+    fixed, n = repair_limbs(joints, candidates)
+    assert n >= 1
+    assert np.linalg.norm(fixed[7, 1, wrist] - truth[7, 1, wrist]) < 0.02
+    untouched = np.ones(truth.shape[:3], bool)
+    untouched[7, 1, wrist] = False
+    assert n == 1 and np.array_equal(fixed[untouched], joints[untouched])  # nothing else moved

@@ -36,6 +36,7 @@ class ReconstructionConfig:
     max_reprojection_px: float = 25.0
     candidate_spread_m: float = 0.10  # pair candidates farther than this from their median are left out
     single_view_depth: bool = True
+    limb_tolerance: float | None = 0.2  # body prior: repair limbs this far off their median length; None: off
 
 
 def _rows(P: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -63,12 +64,13 @@ def _reprojection_px(cam: Camera, X: np.ndarray, x_norm: np.ndarray) -> np.ndarr
 
 def triangulate_with_depth(
     cameras: Sequence[Camera], normalized: np.ndarray, weights: np.ndarray, depth_world: np.ndarray,
-    config: ReconstructionConfig | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    config: ReconstructionConfig | None = None, return_candidates: bool = False,
+) -> tuple[np.ndarray, ...]:  # fmt: skip
     """Joints (Q, 3) from undistorted normalised points (Q, V, 2), weights (Q, V) and world depth points (Q, V, 3).
 
-    Returns the joints (NaN where nothing supports them), the number of views used (Q,) and
-    a (Q,) flag for joints estimated from one view's depth alone.
+    Returns the joints (NaN where nothing supports them), the number of views used (Q,), a
+    (Q,) flag for joints estimated from one view's depth alone and, with ``return_candidates``,
+    the pair candidates (pairs, Q, 3).
     """
     cfg = config or ReconstructionConfig()
     if cfg.mode not in MODES:
@@ -103,6 +105,8 @@ def triangulate_with_depth(
         out[lone] = depth_world[lone, first[lone]]
         single[lone] = True
         used[lone, first[lone]] = True
+    if return_candidates:
+        return out, used.sum(axis=1), single, cand
     return out, used.sum(axis=1), single
 
 

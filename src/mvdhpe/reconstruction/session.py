@@ -15,6 +15,7 @@ from ..io.keypoints2d import Detections2D
 from ..io.labels import Labels
 from ..io.session import Session
 from ..poses import Poses3D
+from .body_priors import repair_limbs
 from .depth_constrained import ReconstructionConfig, triangulate_with_depth
 
 log = logging.getLogger(__name__)
@@ -66,8 +67,11 @@ def reconstruct_detections(
     x = obs.normalized.transpose(tr + (4,)).reshape(-1, V, 2)
     w = obs.weights.transpose(tr).reshape(-1, V)
     d = world.transpose(tr + (4,)).reshape(-1, V, 3)
-    joints, views, _ = triangulate_with_depth(cams, x, w, d, cfg)
+    joints, views, _, cand = triangulate_with_depth(cams, x, w, d, cfg, return_candidates=True)
     joints = joints.reshape(T, K, J, 3)
+    if cfg.limb_tolerance is not None:
+        joints, n = repair_limbs(joints, cand.reshape(len(cand), T, K, J, 3), cfg.limb_tolerance)
+        log.info("body prior: %d limbs repaired", n)
     seen = np.isfinite(joints).all(axis=-1).any(axis=-1)
     ids = np.where(seen, obs.persons[None, :], -1)
     log.info("reconstructed %d person-frames over %d frames", int(seen.sum()), T)

@@ -188,3 +188,15 @@ def test_run_resumes_and_reruns_what_changed(office_small, tmp_path, capsys):
     assert not any(line.strip().startswith("reassociate") and "skipped" in line for line in lines)
     assert main(["run", str(office_small), "--out", str(out), "--from", "nowhere"]) == 2
     assert "unknown stage" in capsys.readouterr().err
+
+
+def test_calibrate_a_session_without_detections(office_small, tmp_path, capsys):
+    import shutil
+
+    bare = tmp_path / "bare"
+    shutil.copytree(office_small, bare)
+    for f in bare.glob("*/keypoints2d.json"):
+        f.unlink()
+    labels = office_small / "gt" / "detection_ids.json"
+    assert main(["calibrate", str(bare), "--out", str(tmp_path / "c"), "--labels", str(labels)]) == 2
+    assert "no 2D detections" in capsys.readouterr().err

@@ -167,7 +167,10 @@ def lift_detections(
     session: Session, surface_correction: bool = True, joints: tuple[int, ...] = COCO13_INDICES, workers: int = 2
 ) -> Lifted:
     """Depth points of every detection's joints in every RGBD camera and frame (read once, reused)."""
-    det = session.load_keypoints_cached().to_skeleton("coco17")
+    det = session.load_keypoints_cached()
+    if det is None:
+        raise DataError(f"{session.root} has no 2D detections (keypoints2d.json per camera); run detection first")
+    det = det.to_skeleton("coco17")
     jobs = [(c, int(f)) for f in session.frames for c in session.cameras if c.is_rgbd and len(det.get(c.name, int(f)))]
 
     def lift(job):

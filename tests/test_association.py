@@ -238,3 +238,25 @@ def test_shelf_geometric_association_reaches_the_target():
     out = bench_association_shelf(shared("shelf"))
     assert out["matching.f1"] >= 0.97  # measured 0.984
     assert out["matching.precision"] > 0.99
+
+
+def test_geometric_tracks_keep_their_ids_through_a_crossing(rig, rng):
+    from mvdhpe.association.geometric import track_frames
+    from mvdhpe.io.keypoints2d import Detections2D
+    from mvdhpe.synth.procedural import walking_people
+
+    body = walking_people(1, 1, rng=np.random.default_rng(5)).joints[0, 0]
+    body = body - body.mean(axis=0) * [1, 1, 0]  # standing at the origin
+    T = 40
+    x = np.linspace(-1.5, 1.5, T)
+    people = np.stack([body + np.stack([x, np.full(T, -0.3), np.zeros(T)], -1)[:, None],
+                       body + np.stack([-x, np.full(T, 0.3), np.zeros(T)], -1)[:, None]], axis=1)  # fmt: skip
+    kps, truth = {}, {}
+    for t in range(T):
+        views, ids = _views_of(rig, people[t], rng)
+        for cam, k, i in zip(rig, views, ids, strict=True):
+            kps[(cam.name, t)], truth[(cam.name, t)] = k, i
+    labels = track_frames(Detections2D("coco17", kps), rig, range(T))
+    for person in (0, 1):  # one track id per person over the whole crossing
+        got = {int(labels[key][j]) for key in kps for j in np.flatnonzero(truth[key] == person)}
+        assert len(got - {-1}) == 1

@@ -200,3 +200,18 @@ def test_calibrate_a_session_without_detections(office_small, tmp_path, capsys):
     labels = office_small / "gt" / "detection_ids.json"
     assert main(["calibrate", str(bare), "--out", str(tmp_path / "c"), "--labels", str(labels)]) == 2
     assert "no 2D detections" in capsys.readouterr().err
+
+
+def test_run_on_a_one_camera_session_says_what_is_wrong(office_small, tmp_path, capsys):
+    import shutil
+
+    one = tmp_path / "one"
+    shutil.copytree(office_small, one)
+    text = (one / "cameras.toml").read_text()
+    (one / "cameras.toml").write_text(text[: text.index("[cam_1]")] + text[text.index("[metadata]") :])
+    for name in ("kinect_1", "kinect_2", "kinect_3"):
+        shutil.rmtree(one / name)
+    shutil.rmtree(one / "gt")
+    assert main(["run", str(one), "--out", str(tmp_path / "r")]) == 2
+    assert "calibration needs two or more" in capsys.readouterr().err
+    assert (tmp_path / "r" / "associations_appearance.json").is_file()  # the stage before is kept

@@ -215,3 +215,12 @@ def test_run_on_a_one_camera_session_says_what_is_wrong(office_small, tmp_path, 
     assert main(["run", str(one), "--out", str(tmp_path / "r")]) == 2
     assert "calibration needs two or more" in capsys.readouterr().err
     assert (tmp_path / "r" / "associations_appearance.json").is_file()  # the stage before is kept
+
+
+def test_bench_reconstruction_on_a_session(office_small, capsys):
+    labels = office_small / "gt" / "detection_ids.json"
+    args = ["bench", "reconstruction", "--session", str(office_small), "--labels", str(labels), "--json"]
+    assert main(args) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert {"pcp.average", "pcp.per_actor", "mpjpe_mm", "gt_cameras.pcp.average", "gt_cameras.mpjpe_mm"} <= set(out)
+    assert out["gt_cameras.pcp.average"] > 90 and out["pcp.average"] > 90  # measured 94.7 and 94.5

@@ -263,3 +263,32 @@ def bench_reconstruction_shelf(root: str | Path, mode: str = "naive") -> dict:
     out = {"dataset": "shelf", "frames": len(truth.frames), **evaluate_poses(est, truth, actors=[0, 1, 2]).summary()}
     out["speed.reconstruct_fps"] = len(truth.frames) / seconds if seconds else float("inf")
     return out
+
+
+def bench_reconstruction(
+    preset: str = "office", frames: int = 200, size: str = "default", seed: int = 0, mocap: str | None = None,
+    session: str | None = None, labels: str | None = None, mode: str = "selected",
+) -> dict:  # fmt: skip
+    """PCP and MPJPE of the whole chain on a simulated session: with the cameras that calibration
+    estimates (top-level keys) and with the true cameras (``gt_cameras.*``); people associated by
+    geometry with those cameras in both cases (appearance labels only feed calibration)."""
+    from .association.session import associate_with_cameras
+    from .calibration.calibrate import calibrate
+    from .evaluation import evaluate_poses, gauge_transform
+    from .reconstruction.session import ALL_JOINTS, mode_config, reconstruct
+
+    with tempfile.TemporaryDirectory() as tmp:
+        s = _open(preset, frames, size, seed, mocap, session, tmp)
+        appearance = load_labels(labels) if labels else associate(s, "3d", seed=seed).labels
+        gt_cams, truth = s.load_gt_cameras(), s.load_gt_poses()
+        lifted = lift_detections(s, joints=ALL_JOINTS)  # read once for both camera sets
+        out: dict = {"preset": str(s.root) if session else preset, "frames": len(s.frames), "mode": mode}
+        est_cams = calibrate(s, appearance, CalibrationConfig(seed=seed)).cameras
+        for prefix, cams in (("", est_cams), ("gt_cameras.", gt_cams)):
+            t0 = time.perf_counter()
+            geo = associate_with_cameras(s, cams).labels
+            poses = reconstruct(s, geo, cams, mode_config(mode), lifted)
+            scores = evaluate_poses(poses.transformed(gauge_transform(cams, gt_cams)), truth).summary()
+            out.update({prefix + k: scores[k] for k in ("pcp.average", "pcp.per_actor", "mpjpe_mm")})
+            out[prefix + "seconds"] = time.perf_counter() - t0
+    return out

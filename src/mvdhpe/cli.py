@@ -234,8 +234,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench_reconstruction(args: argparse.Namespace) -> int:
-    from .bench import bench_reconstruction_shelf
+    from .bench import bench_reconstruction, bench_reconstruction_shelf
 
+    if not args.dataset:
+        out = bench_reconstruction(args.preset, args.frames, args.size, args.seed, args.mocap, args.session,
+                                   args.labels, args.mode)  # fmt: skip
+        print(json.dumps(out, indent=2) if args.json else
+              f"{out['preset']}: PCP {out['pcp.average']:.1f} %, MPJPE {out['mpjpe_mm']:.1f} mm with estimated "
+              f"cameras; PCP {out['gt_cameras.pcp.average']:.1f} %, MPJPE {out['gt_cameras.mpjpe_mm']:.1f} mm "
+              "with the true ones")  # fmt: skip
+        return 0
     out = bench_reconstruction_shelf(args.dataset)
     per_actor = ", ".join(f"actor {int(k) + 1} {v:.1f}" for k, v in out["pcp.per_actor"].items())
     print(json.dumps(out, indent=2) if args.json else f"Shelf PCP {out['pcp.average']:.1f} % ({per_actor}), "
@@ -411,9 +419,11 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--seed", type=int, default=0)
     rec.set_defaults(func=_cmd_reconstruct)
 
-    rb = bench_sub.add_parser("reconstruction", help="Shelf PCP with its true cameras")
-    rb.add_argument("--dataset", metavar="SHELF", required=True, help="the Shelf folder")
-    rb.add_argument("--json", action="store_true", help="print JSON")
+    rb = bench_sub.add_parser("reconstruction", help="PCP / MPJPE of the chain on a preset, or Shelf's PCP")
+    _bench_session_args(rb)
+    rb.add_argument("--labels", help="appearance labels of --session for calibration (default: associate now)")
+    rb.add_argument("--mode", default="selected", choices=["selected", "all_depth", "naive"])
+    rb.add_argument("--dataset", metavar="SHELF", help="the Shelf folder: PCP with its true cameras")
     rb.set_defaults(func=_cmd_bench_reconstruction)
 
     demo = sub.add_parser("demo", help="run what exists of the pipeline on a built-in simulated office")

@@ -29,3 +29,47 @@ def test_demo_images_and_kinect_colour_subset():
     assert all(len(v) == 5 for v in images.values())
     kinect = load_panoptic_cameras(find_calibration(shared("panoptic", "160906_band1")), types=["kinect-color"])
     assert [c.camera.name for c in kinect] == [f"50_{i:02d}" for i in range(1, 11)]
+
+
+def test_demo_images_become_a_colour_only_session(tmp_path):
+    import pytest
+
+    from mvdhpe.errors import DataError
+    from mvdhpe.io.panoptic import panoptic_images_session
+    from mvdhpe.io.session import load_session
+
+    root = shared("panoptic", "demo")
+    session = load_session(panoptic_images_session(root, tmp_path / "s"))
+    assert [c.name for c in session.cameras] == ["00_03", "00_06", "00_12", "00_13", "00_23"]
+    assert session.frames == (4500, 5514, 6859, 9348, 13007)
+    assert not any(c.is_rgbd for c in session.cameras)
+    src = root / "00_12" / "00_12_00006859.jpg"
+    assert session.color_files["00_12"][6859].read_bytes() == src.read_bytes()  # copied, not re-encoded
+    truth = {c.camera.name: c.camera for c in load_panoptic_cameras(find_calibration(root))}
+    for cam in session.load_gt_cameras():
+        np.testing.assert_allclose(cam.pose.matrix, truth[cam.name].pose.matrix, atol=1e-9)
+        np.testing.assert_allclose(session.camera(cam.name).color.K, truth[cam.name].color.K)
+    with pytest.raises(DataError, match="already holds a session"):
+        panoptic_images_session(root, tmp_path / "s")
+
+
+def test_whole_rgb_chain_on_the_demo_photographs(tmp_path):
+    """MoveNet -> RGB association -> RGB-only calibration: the five HD cameras within 1.5 degrees
+    (measured 0.77 degrees, 26 mm after similarity alignment) and 60+ of the ~70 visible people found."""
+    import pytest
+
+    pytest.importorskip("ai_edge_litert", reason="ai-edge-litert (extra 'detect') is not installed")
+    from mvdhpe.bench_detection import bench_panoptic_demo
+    from mvdhpe.errors import DataError
+
+    try:
+        out = bench_panoptic_demo(shared("panoptic", "demo"), tmp_path)
+    except DataError as exc:
+        if "MoveNet" in str(exc):
+            pytest.skip(str(exc))
+        raise
+    assert out["camera.rotation_deg_mean"] < 1.5 and out["camera.position_mm_mean"] < 60
+    assert 0.85 < out["camera.scale_ratio"] < 1.15  # metric scale from the assumed 1.70 m stature
+    assert out["detection.people"] >= 60 and out["poses.person_frames"] >= 15
+    assert out["poses.reprojection_px_median"] < 12
+    assert len(list((tmp_path / "overlays").glob("*.jpg"))) == 25

@@ -123,3 +123,20 @@ def test_writer_rejects_bad_frames(tmp_path):
         w.write_frame("cam0", 0, np.zeros((48, 64, 3), np.uint8))
     with pytest.raises(InputError, match="depth frame"):
         w.write_frame("cam0", 0, np.zeros((48, 64, 3), np.uint8), np.ones((3, 3)))
+
+
+def test_copy_frame_keeps_bytes_and_checks_size(tmp_path):
+    intr = Intrinsics(np.array([[500.0, 0, 32], [0, 500, 24], [0, 0, 1]]), 64, 48)
+    img = np.zeros((48, 64, 3), np.uint8)
+    img[10:20, 10:30] = 200
+    ok, buf = cv2.imencode(".jpg", img)
+    src = tmp_path / "src.jpg"
+    src.write_bytes(buf.tobytes())
+    small = tmp_path / "small.png"
+    cv2.imwrite(str(small), img[:20, :20])
+    with SessionWriter(tmp_path / "s", [Camera("c0", intr, Pose())]) as w:
+        w.copy_frame("c0", 12, src)
+        with pytest.raises(DataError, match="expected a 64x48 image"):
+            w.copy_frame("c0", 13, small)
+    session = load_session(tmp_path / "s")
+    assert session.frames == (12,) and session.color_files["c0"][12].read_bytes() == src.read_bytes()

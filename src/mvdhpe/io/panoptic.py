@@ -106,3 +106,36 @@ def find_panoptic_images(root: str | Path) -> dict[str, dict[int, Path]]:
         if frames:
             out[folder.name] = frames
     return out
+
+
+def panoptic_images_session(root: str | Path, out: str | Path, overwrite: bool = False) -> Path:
+    """Turn Panoptic HD images (``<camera>/<camera>_<frame>.jpg``) into a colour-only session.
+
+    The session's ``cameras.toml`` holds the calibration file's intrinsics and distortion; its
+    extrinsics go to ``gt/calibration.toml`` (evaluation only). Images are copied unchanged;
+    frame numbers are Panoptic's. Only frames every camera has are kept.
+
+    Raises:
+        DataError: no images, no calibration file, or a camera the calibration lacks.
+    """
+    from .session import SessionWriter
+
+    root = Path(root)
+    images = find_panoptic_images(root)
+    calib = find_calibration(root)
+    if not images:
+        raise DataError(f"{root}: no Panoptic images (<camera>/<camera>_<frame>.jpg)")
+    if calib is None:
+        raise DataError(f"{root}: no calibration_*.json or camera_parameters.json")
+    by_name = {c.camera.name: c.camera for c in load_panoptic_cameras(calib)}
+    missing = sorted(set(images) - set(by_name))
+    if missing:
+        raise DataError(f"{calib} has no camera named {', '.join(missing)}")
+    cams = [by_name[name] for name in sorted(images)]
+    frames = sorted(set.intersection(*(set(f) for f in images.values())))
+    with SessionWriter(out, [c.with_pose(Pose()) for c in cams], overwrite=overwrite) as writer:
+        for cam in cams:
+            for frame in frames:
+                writer.copy_frame(cam.name, frame, images[cam.name][frame])
+        writer.write_ground_truth(cameras=cams)
+    return Path(out)

@@ -181,6 +181,20 @@ class Session:
         return out
 
 
+def save_session_keypoints(root: str | Path, det: Detections2D) -> list[Path]:
+    """Store 2D detections in a session folder, one ``<camera>/keypoints2d.json`` per camera
+    (each written atomically; cameras without a detection in ``det`` keep their file)."""
+    paths = []
+    for view in det.views:
+        sub = Detections2D(
+            det.skeleton,
+            {k: v for k, v in det.keypoints.items() if k[0] == view},
+            {k: v for k, v in det.boxes.items() if k[0] == view},
+        )
+        paths.append(save_coco_keypoints(Path(root) / view / KEYPOINTS_FILE, sub))
+    return paths
+
+
 def _synchronise(root: Path, names: list[str], files: dict[str, dict[int, Path]], sync: str) -> tuple[int, ...]:
     sets = {n: set(files[n]) for n in names}
     common = set.intersection(*sets.values())
@@ -315,15 +329,27 @@ class SessionWriter:
         if detection_ids is not None:
             save_labels(self.root / GT_DETECTION_IDS, detection_ids)
 
+    def copy_frame(self, view: str, frame: int, color_file: str | Path) -> None:
+        """Store an existing colour image file (JPEG or PNG) as one camera's frame, byte for byte."""
+        cam = self.cameras.get(view)
+        if cam is None:
+            raise InputError(f"unknown camera {view!r}; cameras: {list(self.cameras)}")
+        if cam.depth is not None:
+            raise InputError(f"camera {view} has a depth sensor: write its frames with write_frame")
+        color_file = Path(color_file)
+        suffix = color_file.suffix.lower().replace(".jpeg", ".jpg")
+        if suffix not in (".jpg", ".png"):
+            raise InputError(f"{color_file}: colour frames must be .jpg or .png")
+        data = color_file.read_bytes()
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+        if img is None or img.shape[:2] != (cam.color.height, cam.color.width):
+            got = "an unreadable file" if img is None else f"{img.shape[1]}x{img.shape[0]}"
+            raise DataError(f"{color_file}: expected a {cam.color.width}x{cam.color.height} image of {view}, got {got}")
+        write_bytes(self.root / view / "color" / f"{frame:06d}{suffix}", data)
+
     def write_keypoints(self, det: Detections2D) -> None:
         """Store 2D detections per camera as ``<camera>/keypoints2d.json``."""
-        for view in det.views:
-            sub = Detections2D(
-                det.skeleton,
-                {k: v for k, v in det.keypoints.items() if k[0] == view},
-                {k: v for k, v in det.boxes.items() if k[0] == view},
-            )
-            save_coco_keypoints(self.root / view / KEYPOINTS_FILE, sub)
+        save_session_keypoints(self.root, det)
 
     def finish(self) -> Path:
         """Write ``cameras.toml``; returns the session folder."""

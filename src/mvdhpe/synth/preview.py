@@ -9,42 +9,12 @@ import cv2
 import numpy as np
 
 from ..camera import Camera
-from ..io.atomic import write_bytes
 from ..io.session import Session
+from ..overlay import PALETTE, draw_skeletons, save_image
 from ..poses import Poses3D
-from ..skeleton import COCO17, LIMBS
 from .presets import Preset
 
-_EDGES = [(COCO17.index(a), COCO17.index(b)) for _, a, b in LIMBS] + [
-    (COCO17.index("left_shoulder"), COCO17.index("right_shoulder")),
-    (COCO17.index("left_hip"), COCO17.index("right_hip")),
-    (COCO17.index("left_shoulder"), COCO17.index("left_hip")),
-    (COCO17.index("right_shoulder"), COCO17.index("right_hip")),
-    (COCO17.index("nose"), COCO17.index("left_eye")),
-    (COCO17.index("nose"), COCO17.index("right_eye")),
-]
-PALETTE = [(230, 25, 75), (60, 180, 75), (255, 225, 25), (0, 130, 200), (245, 130, 48), (145, 30, 180),
-           (70, 240, 240), (240, 50, 230), (210, 245, 60), (250, 190, 190)]  # fmt: skip
 TILE_W = 480
-
-
-def _save_png(path: Path, rgb: np.ndarray) -> Path:
-    ok, buf = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-    return write_bytes(path, buf.tobytes())
-
-
-def draw_skeletons(img: np.ndarray, people: np.ndarray, scale: float = 1.0, min_score: float = 0.0) -> np.ndarray:
-    """Draw (N, 17, 3) keypoints (x, y, score) on an RGB image, one colour per person."""
-    for n, kp in enumerate(people):
-        color = PALETTE[n % len(PALETTE)]
-        ok = np.isfinite(kp[:, :2]).all(axis=1) & (kp[:, 2] > min_score)
-        pts = np.where(ok[:, None], kp[:, :2] * scale, 0).astype(int)
-        for a, b in _EDGES:
-            if ok[a] and ok[b]:
-                cv2.line(img, tuple(pts[a]), tuple(pts[b]), color, 2, cv2.LINE_AA)
-        for j in np.nonzero(ok)[0]:
-            cv2.circle(img, tuple(pts[j]), 3, color, -1, cv2.LINE_AA)
-    return img
 
 
 def depth_colormap(depth: np.ndarray, max_depth: float = 4.0) -> np.ndarray:
@@ -107,6 +77,6 @@ def top_view(preset: Preset, cameras: list[Camera], poses: Poses3D, px_per_m: fl
 def write_preview(session: Session, preset: Preset, cameras: list[Camera], poses: Poses3D, out: Path) -> list[Path]:
     """Save ``cameras_<frame>.png`` for the first and middle frame and ``top_view.png``."""
     frames = sorted({session.frames[0], session.frames[len(session.frames) // 2]})
-    paths = [_save_png(out / f"cameras_{f:06d}.png", camera_sheet(session, f)) for f in frames]
-    paths.append(_save_png(out / "top_view.png", top_view(preset, cameras, poses)))
+    paths = [save_image(out / f"cameras_{f:06d}.png", camera_sheet(session, f)) for f in frames]
+    paths.append(save_image(out / "top_view.png", top_view(preset, cameras, poses)))
     return paths

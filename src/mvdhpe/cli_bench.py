@@ -1,0 +1,193 @@
+"""``mvdhpe bench ...``: the benchmark commands (figures, not unit tests)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+ASSOCIATIONS_FILE = "associations.json"
+
+
+def parse_sizes(text: str) -> tuple[int, ...]:
+    """ "512" or "256,512" -> detector input sizes."""
+    from .errors import InputError
+
+    try:
+        return tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise InputError(
+            f"--input-size takes integers separated by commas (e.g. 512 or 256,512), got {text!r}"
+        ) from None
+
+
+def _cmd_bench_reconstruction(args: argparse.Namespace) -> int:
+    from .bench import bench_reconstruction, bench_reconstruction_shelf
+
+    if not args.dataset:
+        out = bench_reconstruction(args.preset, args.frames, args.size, args.seed, args.mocap, args.session,
+                                   args.labels, args.mode)  # fmt: skip
+        print(json.dumps(out, indent=2) if args.json else
+              f"{out['preset']}: PCP {out['pcp.average']:.1f} %, MPJPE {out['mpjpe_mm']:.1f} mm with estimated "
+              f"cameras; PCP {out['gt_cameras.pcp.average']:.1f} %, MPJPE {out['gt_cameras.mpjpe_mm']:.1f} mm "
+              "with the true ones")  # fmt: skip
+        return 0
+    out = bench_reconstruction_shelf(args.dataset)
+    per_actor = ", ".join(f"actor {int(k) + 1} {v:.1f}" for k, v in out["pcp.per_actor"].items())
+    print(json.dumps(out, indent=2) if args.json else f"Shelf PCP {out['pcp.average']:.1f} % ({per_actor}), "
+          f"MPJPE {out['mpjpe_mm']:.1f} mm, {out['speed.reconstruct_fps']:.0f} frames/s")  # fmt: skip
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from .bench import bench_association, bench_association_shelf
+
+    if args.dataset:
+        out = bench_association_shelf(args.dataset)
+        print(json.dumps(out, indent=2) if args.json else f"Shelf, geometric association with the true cameras: "
+              f"F1 {out['matching.f1']:.3f} (precision {out['matching.precision']:.3f}, "
+              f"recall {out['matching.recall']:.3f}), {out['speed.associate_fps']:.0f} frames/s")  # fmt: skip
+        return 0
+    out = bench_association(args.preset, args.frames, args.size, args.seed, args.mocap, args.session,
+                            args.calibration)  # fmt: skip
+    if args.json:
+        print(json.dumps(out, indent=2))
+        return 0
+    print(f"association on {out['preset']}: {out['frames']} frames, {out['cameras']} cameras")
+    geo = "geometric.matching.f1" in out
+    print(f"  {'':24s} {'3D descriptor':>14s} {'RGB baseline':>14s}" + (f" {'geometric':>14s}" if geo else ""))
+    for key in ("matching.precision", "matching.recall", "matching.f1", "tracking.id_switches", "speed.associate_fps"):
+        row = f"  {key:24s} {out[key]:14.3f} {out['rgb.' + key]:14.3f}"
+        print(row + (f" {out['geometric.' + key]:14.3f}" if geo else ""))
+    return 0
+
+
+def _cmd_bench_calibration(args: argparse.Namespace) -> int:
+    from .bench import bench_calibration, bench_calibration_shelf, table1_markdown
+
+    if args.dataset:
+        out = bench_calibration_shelf(args.dataset, args.seed)
+        rot, pos = out["camera.similarity.rotation_deg_mean"], out["camera.similarity.position_mm_mean"]
+        print(json.dumps(out, indent=2) if args.json else f"Shelf, RGB-only from grouped OpenPose detections: "
+              f"rotation {rot:.2f} deg, position {pos:.0f} mm (similarity-aligned)")  # fmt: skip
+        return 0
+    out = bench_calibration(args.preset, args.frames, args.size, args.seed, args.mocap, args.session, args.labels)
+    if args.json:
+        print(json.dumps(out, indent=2))
+    else:
+        print(table1_markdown({out["preset"]: out}), end="")
+    return 0
+
+
+def _cmd_bench_table1(args: argparse.Namespace) -> int:
+    from .bench import TABLE1_PRESETS, bench_calibration, table1_markdown
+    from .io.atomic import write_text
+
+    results = {}
+    for preset in TABLE1_PRESETS:
+        root = Path(args.sessions) / preset if args.sessions else None
+        labels = root / ASSOCIATIONS_FILE if root is not None and (root / ASSOCIATIONS_FILE).is_file() else None
+        session = str(root) if root is not None and root.is_dir() else None
+        results[preset] = bench_calibration(preset, args.frames, args.size, args.seed, args.mocap, session,
+                                            str(labels) if labels else None)  # fmt: skip
+    out = Path(args.out)
+    md = table1_markdown(results)
+    write_text(out / "table1.md", md)
+    write_text(out / "table1.json", json.dumps(results, indent=2))
+    print(md, end="")
+    print(f"written: {out.resolve() / 'table1.md'}, {out.resolve() / 'table1.json'}")
+    return 0
+
+
+def _cmd_bench_detector(args: argparse.Namespace) -> int:
+    from .bench_detection import SPEED_RESOLUTIONS, SPEED_SIZES, bench_detector
+
+    out = bench_detector(args.images, args.repeats, args.model)
+    if args.json:
+        print(json.dumps(out, indent=2))
+        return 0
+    print(f"MoveNet MultiPose, ms per image ({out['images']} images, {args.repeats} repeats)")
+    cols = [f"{w}x{h}{' +refine' if r else ''}" for w, h in SPEED_RESOLUTIONS for r in (False, True)]
+    print(f"  {'input size':>10s} " + " ".join(f"{c:>17s}" for c in cols))
+    for size in SPEED_SIZES:
+        cells = [out[f"movenet.{size}.{w}x{h}.{name}_ms"] for w, h in SPEED_RESOLUTIONS
+                 for name in ("detect", "detect+refine")]  # fmt: skip
+        print(f"  {size:>10d} " + " ".join(f"{c:17.1f}" for c in cells))
+    return 0
+
+
+def _cmd_bench_panoptic(args: argparse.Namespace) -> int:
+    from .bench_detection import bench_panoptic_demo
+
+    out = bench_panoptic_demo(args.dataset, args.out, parse_sizes(args.input_size), args.refine, args.seed, args.model)
+    if args.json:
+        print(json.dumps(out, indent=2))
+        return 0
+    print(f"Panoptic demo, {out['cameras']} cameras x {out['frames']} frames, {out['detection.people']} people "
+          f"detected: rotation {out['camera.rotation_deg_mean']:.2f} deg, position "
+          f"{out['camera.position_mm_mean']:.0f} mm (similarity-aligned), scale ratio {out['camera.scale_ratio']:.3f}; "
+          f"{out['poses.person_frames']} 3D person-frames, median reprojection "
+          f"{out['poses.reprojection_px_median']:.1f} px" + (f"; overlays in {Path(args.out) / 'overlays'}"
+                                                             if args.out else ""))  # fmt: skip
+    return 0
+
+
+def _bench_session_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--preset", default="office", help="simulated preset to score")
+    p.add_argument("--session", help="score this existing simulated session instead")
+    p.add_argument("--frames", type=int, default=200)
+    p.add_argument("--size", default="default", help="default or small")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--mocap", help="folder of BVH files for the simulation")
+    p.add_argument("--json", action="store_true", help="print JSON")
+
+
+def add_bench_parsers(sub) -> None:
+    """Add ``bench`` and its benchmarks to the main parser's subcommands."""
+    bench = sub.add_parser("bench", help="benchmarks that print figures")
+    bench_sub = bench.add_subparsers(dest="benchmark", required=True)
+    assoc = bench_sub.add_parser("association", help="cross-view matching and tracking against true identities")
+    _bench_session_args(assoc)
+    assoc.add_argument("--dataset", metavar="SHELF", help="the Shelf folder: geometric association with its cameras")
+    assoc.add_argument("--calibration", help="also score the geometric association with these cameras")
+    assoc.set_defaults(func=_cmd_bench)
+
+    cal = bench_sub.add_parser("calibration", help="camera errors of every Table-1 method on one simulated preset")
+    _bench_session_args(cal)
+    cal.add_argument("--labels", help="association labels of --session (default: associate now)")
+    cal.add_argument("--dataset", metavar="SHELF", help="the Shelf folder: RGB-only calibration of its five cameras")
+    cal.set_defaults(func=_cmd_bench_calibration)
+
+    t1 = bench_sub.add_parser("paper-table1", help="the paper's Table 1 on office, garage and classroom")
+    t1.add_argument("--sessions", help="folder with office/, garage/, classroom/ sessions to reuse "
+                    "(each may hold associations.json)")  # fmt: skip
+    t1.add_argument("--out", default="table1", help="folder for table1.md and table1.json")
+    for flag, kw in (("--frames", {"type": int, "default": 200}), ("--size", {"default": "default"}),
+                     ("--seed", {"type": int, "default": 0}), ("--mocap", {})):  # fmt: skip
+        t1.add_argument(flag, **kw)
+    t1.set_defaults(func=_cmd_bench_table1)
+
+    rb = bench_sub.add_parser("reconstruction", help="PCP / MPJPE of the chain on a preset, or Shelf's PCP")
+    _bench_session_args(rb)
+    rb.add_argument("--labels", help="appearance labels of --session for calibration (default: associate now)")
+    rb.add_argument("--mode", default="selected", choices=["selected", "all_depth", "naive"])
+    rb.add_argument("--dataset", metavar="SHELF", help="the Shelf folder: PCP with its true cameras")
+    rb.set_defaults(func=_cmd_bench_reconstruction)
+
+    dt = bench_sub.add_parser("detector", help="milliseconds per image of the detector at several input sizes")
+    dt.add_argument("images", help="an image, a folder of images or one folder per camera")
+    dt.add_argument("--repeats", type=int, default=3)
+    dt.add_argument("--model", help="MoveNet MultiPose .tflite (default: the installed bundle)")
+    dt.add_argument("--json", action="store_true", help="print JSON")
+    dt.set_defaults(func=_cmd_bench_detector)
+
+    pd = bench_sub.add_parser("panoptic-demo", help="the whole RGB-only chain on real Panoptic HD photographs")
+    pd.add_argument("--dataset", default="../shared/data/panoptic/demo", help="Panoptic images folder "
+                    "(<camera>/<camera>_<frame>.jpg and camera_parameters.json)")  # fmt: skip
+    pd.add_argument("--out", help="keep the session, detections and overlay images here")
+    pd.add_argument("--input-size", default="512", help="detector input size(s), comma-separated")
+    pd.add_argument("--refine", action="store_true", help="top-down refinement of every person")
+    pd.add_argument("--seed", type=int, default=0)
+    pd.add_argument("--model", help="MoveNet MultiPose .tflite (default: the installed bundle)")
+    pd.add_argument("--json", action="store_true", help="print JSON")
+    pd.set_defaults(func=_cmd_bench_panoptic)

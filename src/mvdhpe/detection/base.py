@@ -1,0 +1,90 @@
+"""What every 2D person detector returns, and running one over many images."""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from ..errors import InputError
+from ..io.keypoints2d import Detections2D
+from .images import read_image
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class PersonDetections:
+    """People found in one image.
+
+    Attributes:
+        keypoints: (N, 17, 3) COCO-17 pixel x, y and score in [0, 1]; a joint below the
+            detector's keypoint threshold has x = y = NaN and score 0.
+        boxes: (N, 5) x0, y0, x1, y1, person score.
+    """
+
+    keypoints: np.ndarray
+    boxes: np.ndarray
+
+    def __post_init__(self) -> None:
+        if self.keypoints.ndim != 3 or self.keypoints.shape[1:] != (17, 3):
+            raise InputError(f"keypoints must be (N, 17, 3), got {self.keypoints.shape}")
+        if self.boxes.shape != (len(self.keypoints), 5):
+            raise InputError(f"boxes must be ({len(self.keypoints)}, 5), got {self.boxes.shape}")
+
+    def __len__(self) -> int:
+        return len(self.keypoints)
+
+    @staticmethod
+    def empty() -> PersonDetections:
+        return PersonDetections(np.zeros((0, 17, 3)), np.zeros((0, 5)))
+
+
+class Detector(Protocol):
+    """Images in, people out: ``detect`` takes one (H, W, 3) uint8 RGB image."""
+
+    name: str
+
+    def detect(self, image: np.ndarray) -> PersonDetections: ...
+
+
+def detect_images(
+    detector: Detector,
+    images: Mapping[tuple[str, int], str | Path | np.ndarray],
+    refine: Callable[[np.ndarray, PersonDetections], PersonDetections] | None = None,
+    on_image: Callable[[tuple[str, int], np.ndarray, PersonDetections], None] | None = None,
+) -> tuple[Detections2D, dict[str, float]]:
+    """Run a detector over many views and frames.
+
+    Args:
+        images: ``{(view, frame): image file or (H, W, 3) RGB array}``.
+        refine: optional second pass (e.g. :func:`~.refine.TopDownRefiner.refine`).
+        on_image: called with (key, RGB image, people) after each image (overlays, sizes).
+
+    Returns:
+        COCO-17 detections keyed like ``images``, and timings (seconds: read, detect, refine).
+    """
+    kps, boxes = {}, {}
+    timing = {"read": 0.0, "detect": 0.0, "refine": 0.0}
+    for key in sorted(images):
+        t0 = time.perf_counter()
+        img = images[key]
+        img = read_image(img) if isinstance(img, str | Path) else img
+        t1 = time.perf_counter()
+        found = detector.detect(img)
+        t2 = time.perf_counter()
+        if refine is not None and len(found):
+            found = refine(img, found)
+        timing["read"] += t1 - t0
+        timing["detect"] += t2 - t1
+        timing["refine"] += time.perf_counter() - t2
+        kps[key], boxes[key] = found.keypoints, found.boxes
+        if on_image is not None:
+            on_image(key, img, found)
+        log.debug("%s frame %d: %d people", key[0], key[1], len(found))
+    return Detections2D("coco17", kps, boxes), timing

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from mvdhpe.calibration.calibrate import CalibrationConfig, calibrate_observations
+from mvdhpe.calibration.calibrate import CalibrationConfig, calibrate_observations, real_detector_tolerance
 from mvdhpe.calibration.essential import eight_point, recover_pose, sampson_distance
 from mvdhpe.calibration.floor import cameras_up, fit_floor, floor_frame, to_frame
 from mvdhpe.calibration.icp import refine_with_icp
@@ -118,6 +118,18 @@ def test_rgb_only_is_right_up_to_similarity(rig, people, rng):
     assert 0.8 < e["camera.similarity.scale"] < 1.25  # from an assumed stature
 
 
+def test_wider_tolerances_suit_noisy_real_detector_keypoints(rig, people):
+    """10 px keypoint noise (a real network on 1280x720) breaks the simulator-tuned 4 px inlier
+    threshold; scaled tolerances keep the cameras right (measured 1.15 vs 0.41 degrees)."""
+    obs = observe(rig, people, np.random.default_rng(1), px_noise=10.0, depth=False)
+    tight, wide = (errors(calibrate_observations(obs, CalibrationConfig(method="rgb", tolerance_scale=k,
+                   **NO_SCENE)).cameras, rig)["camera.similarity.rotation_deg_mean"] for k in (1.0, 3.0))  # fmt: skip
+    assert wide < 0.6 and wide < 0.6 * tight
+    assert real_detector_tolerance(rig) == pytest.approx(4.0 * 1280 / 1920)
+    with pytest.raises(CalibrationError, match="tolerance_scale must be positive"):
+        calibrate_observations(obs, CalibrationConfig(method="rgb", tolerance_scale=0.0, **NO_SCENE))
+
+
 def test_cameras_that_share_no_person_are_named(rig, people):
     T, P = people.shape[:2]
     see = np.ones((T, P, 4), bool)
@@ -185,6 +197,6 @@ def test_shelf_cameras_from_real_openpose_detections_without_depth():
 
     out = bench_calibration_shelf(shared("shelf"))
     assert out["cameras"] == 5 and out["labelled_detections"] > 2000
-    assert out["camera.similarity.rotation_deg_mean"] < 1.5  # measured 0.89
-    assert out["camera.similarity.position_mm_mean"] < 80  # measured 40
+    assert out["camera.similarity.rotation_deg_mean"] < 0.8  # measured 0.53 (0.89 with the simulator's tolerances)
+    assert out["camera.similarity.position_mm_mean"] < 60  # measured 35
     assert 0.9 < out["camera.similarity.scale"] < 1.1  # from the assumed stature; measured 1.01

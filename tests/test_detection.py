@@ -199,3 +199,30 @@ def test_detect_command_on_a_corrupt_image_writes_nothing(tmp_path, capsys):
     assert main(["detect", str(bad), "--out", str(tmp_path / "out")]) == 2
     assert "not a readable image" in capsys.readouterr().err
     assert not (tmp_path / "out" / "keypoints2d.json").exists()
+
+
+def test_yolo_backend_finds_the_astronaut(astronaut):
+    pytest.importorskip("onnxruntime", reason="onnxruntime (extra 'yolo') is not installed")
+    from mvdhpe.detection.yolo import YoloPose
+
+    try:
+        yolo = YoloPose()
+    except DataError as exc:
+        pytest.skip(f"no YOLO11-pose ONNX model available: {exc}")
+    found = yolo.detect(_in_frame(astronaut))
+    assert len(found) == 1 and found.boxes[0, 4] > 0.5
+    kp = found.keypoints[0]
+    assert np.linalg.norm(kp[NOSE, :2] - (np.array(ASTRONAUT_NOSE) + [700, 150])) < 15
+    assert kp[LEFT_EYE, 0] > kp[NOSE, 0] > kp[RIGHT_EYE, 0]
+
+
+def test_unknown_backend_and_yolo_without_its_model(tmp_path):
+    from mvdhpe.detection.run import build_detector
+
+    with pytest.raises(InputError, match="unknown detector back-end"):
+        build_detector("hrnet")
+    with pytest.raises(InputError, match="one input size"):
+        build_detector("yolo", (320, 640))
+    pytest.importorskip("onnxruntime", reason="onnxruntime (extra 'yolo') is not installed")
+    with pytest.raises(DataError, match="not found"):
+        build_detector("yolo", model_path=tmp_path / "missing.onnx")

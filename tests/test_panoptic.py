@@ -54,8 +54,8 @@ def test_demo_images_become_a_colour_only_session(tmp_path):
 
 
 def test_whole_rgb_chain_on_the_demo_photographs(tmp_path):
-    """MoveNet -> RGB association -> RGB-only calibration: the five HD cameras within 1.5 degrees
-    (measured 0.77 degrees, 26 mm after similarity alignment) and 60+ of the ~70 visible people found."""
+    """MoveNet -> RGB association -> RGB-only calibration: the five HD cameras within 1 degree
+    (measured 0.46 degrees, 17 mm after similarity alignment) and 60+ of the ~70 visible people found."""
     import pytest
 
     pytest.importorskip("ai_edge_litert", reason="ai-edge-litert (extra 'detect') is not installed")
@@ -68,8 +68,14 @@ def test_whole_rgb_chain_on_the_demo_photographs(tmp_path):
         if "MoveNet" in str(exc):
             pytest.skip(str(exc))
         raise
-    assert out["camera.rotation_deg_mean"] < 1.5 and out["camera.position_mm_mean"] < 60
+    assert out["camera.rotation_deg_mean"] < 1.0 and out["camera.position_mm_mean"] < 40
     assert 0.85 < out["camera.scale_ratio"] < 1.15  # metric scale from the assumed 1.70 m stature
     assert out["detection.people"] >= 60 and out["poses.person_frames"] >= 15
     assert out["poses.reprojection_px_median"] < 12
     assert len(list((tmp_path / "overlays").glob("*.jpg"))) == 25
+
+    from mvdhpe.pipeline import run
+
+    res = run(tmp_path / "session", tmp_path / "run")  # the kept session holds the detections
+    assert list(res.stages) == ["associate", "calibrate", "reassociate", "reconstruct", "evaluate"]
+    assert res.metrics["camera.similarity.rotation_deg_mean"] < 1.0 and "pcp.average" not in res.metrics

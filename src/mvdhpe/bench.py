@@ -15,6 +15,7 @@ from .calibration.calibrate import (
     CalibrationConfig,
     CalibrationResult,
     calibrate_observations,
+    real_detector_tolerance,
     refine_with_scene,
     scene_clouds,
     second_round,
@@ -196,7 +197,8 @@ def shelf_labels(cameras, truth, det) -> dict:
 
 def bench_calibration_shelf(root: str | Path, seed: int = 0) -> dict:
     """RGB-only calibration of the five Shelf cameras from its grouped OpenPose detections,
-    matched to true identities; errors after similarity alignment (Shelf has no depth)."""
+    matched to true identities, with real-detector pixel tolerances; errors after similarity
+    alignment (Shelf has no depth)."""
     from .calibration.observations import observations_from_detections
     from .io.shelf import load_shelf_cameras, load_shelf_detections, load_shelf_gt
 
@@ -208,7 +210,9 @@ def bench_calibration_shelf(root: str | Path, seed: int = 0) -> dict:
     obs = observations_from_detections(unknown, truth.frames, det, labels)
     t_obs = time.perf_counter() - t0
     t0 = time.perf_counter()
-    res = calibrate_observations(obs, CalibrationConfig(method="rgb", icp=False, floor=False, seed=seed))
+    cfg = CalibrationConfig(method="rgb", icp=False, floor=False, seed=seed,
+                            tolerance_scale=real_detector_tolerance(gt_cams))  # fmt: skip
+    res = calibrate_observations(obs, cfg)
     e = evaluate_cameras(res.cameras, gt_cams).summary()
     labelled = int(sum((v >= 0).sum() for v in labels.values()))
     return {"dataset": "shelf", "cameras": len(gt_cams), "frames": len(truth.frames), "labelled_detections": labelled,

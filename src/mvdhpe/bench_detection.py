@@ -13,6 +13,7 @@ import numpy as np
 
 from .detection import MoveNet, MoveNetConfig, RefineConfig, TopDownRefiner, detect_images, read_image
 from .detection.images import find_images
+from .detection.run import build_detector
 
 log = logging.getLogger(__name__)
 
@@ -73,21 +74,21 @@ def _write_overlays(session, cams, det, labels, poses, out: Path) -> list[Path]:
 
 
 def bench_panoptic_demo(
-    root: str | Path, out: str | Path | None = None, input_sizes: tuple[int, ...] = (512,), refine: bool = False,
-    seed: int = 0,
-    model_path: str | None = None,
+    root: str | Path, out: str | Path | None = None, input_sizes: tuple[int, ...] = (), refine: bool = False,
+    seed: int = 0, model_path: str | None = None, backend: str = "movenet",
 ) -> dict:  # fmt: skip
     """The whole RGB-only chain on Panoptic HD photographs, scored against their true calibration.
 
-    MoveNet detections -> RGB appearance association -> RGB-only calibration with known
-    intrinsics (metric scale from an assumed 1.70 m stature) -> geometric association with the
-    estimated cameras -> triangulation. Camera errors are after similarity alignment (rotation in
-    degrees, centre in mm). With ``out``, the session, the detections and overlays (thin:
-    detections, thick: reprojected 3D skeletons, one colour per person) are kept there.
+    Detections -> RGB appearance association -> RGB-only calibration with known intrinsics
+    (metric scale from an assumed 1.70 m stature; pixel tolerances of real detectors; a geometric
+    second round) -> geometric association with the estimated cameras -> triangulation. Camera
+    errors are after similarity alignment (rotation in degrees, centre in mm). With ``out``, the
+    session, the detections and overlays (thin: detections, thick: reprojected 3D skeletons, one
+    colour per person) are kept there.
     """
     from .association.geometric import label_frames
     from .association.session import associate
-    from .calibration.calibrate import CalibrationConfig, calibrate
+    from .calibration.calibrate import CalibrationConfig, calibrate, real_detector_tolerance
     from .evaluation import evaluate_cameras
     from .io.panoptic import panoptic_images_session
     from .io.session import load_session, save_session_keypoints
@@ -97,7 +98,7 @@ def bench_panoptic_demo(
         folder = Path(out) if out is not None else Path(tmp)
         session = load_session(panoptic_images_session(root, folder / "session", overwrite=True))
         images = {(v, f): session.color_files[v][f] for v in session.color_files for f in session.frames}
-        model = MoveNet(MoveNetConfig(input_size=input_sizes[0], extra_sizes=tuple(input_sizes[1:])), model_path)
+        model = build_detector(backend, input_sizes, model_path=model_path)
         refiner = TopDownRefiner(model).refine if refine else None
         det, seconds = detect_images(model, images, refiner)
         save_session_keypoints(session.root, det)
@@ -106,9 +107,10 @@ def bench_panoptic_demo(
         labels = associate(session, "rgb", seed=seed).labels
         t_assoc = time.perf_counter() - t0
         t0 = time.perf_counter()
-        res = calibrate(
-            session, labels, CalibrationConfig(method="rgb", icp=False, floor=False, reassociate=True, seed=seed)
-        )
+        tolerance = real_detector_tolerance(session.cameras)
+        cfg = CalibrationConfig(method="rgb", icp=False, floor=False, reassociate=True, seed=seed,
+                                tolerance_scale=tolerance)  # fmt: skip
+        res = calibrate(session, labels, cfg)
         t_calib = time.perf_counter() - t0
         cams = with_calibration(session, res.cameras)
         geo = label_frames(det, cams, session.frames)
@@ -119,14 +121,14 @@ def bench_panoptic_demo(
             _write_overlays(session, cams, det, geo, poses, folder / "overlays")
     counts = {f"{v}/{f}": len(k) for (v, f), k in sorted(det.keypoints.items())}
     return {
-        "dataset": str(root), "cameras": len(cams), "frames": len(session.frames), "input_sizes": list(input_sizes),
-        "refine": refine, "alignment": "similarity",
+        "dataset": str(root), "cameras": len(cams), "frames": len(session.frames), "backend": backend,
+        "input_sizes": list(input_sizes) or "default", "refine": refine, "alignment": "similarity",
         "camera.rotation_deg_mean": errors["camera.similarity.rotation_deg_mean"],
         "camera.position_mm_mean": errors["camera.similarity.position_mm_mean"],
         "camera.scale_ratio": errors["camera.similarity.scale"],
         "camera.reference_gauge.rotation_deg_mean": errors["camera.rotation_deg_mean"],
         "camera.reference_gauge.position_mm_mean": errors["camera.position_mm_mean"],
-        "scale_source": res.report["scale"]["source"],
+        "scale_source": res.report["scale"]["source"], "tolerance_scale": tolerance,
         "detection.people": int(sum(counts.values())), "detection.per_image": counts,
         "poses.person_frames": int((poses.ids >= 0).sum()),
         "poses.reprojection_px_median": float(np.median(reproj)) if len(reproj) else float("nan"),

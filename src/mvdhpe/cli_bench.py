@@ -119,7 +119,8 @@ def _cmd_bench_detector(args: argparse.Namespace) -> int:
 def _cmd_bench_panoptic(args: argparse.Namespace) -> int:
     from .bench_detection import bench_panoptic_demo
 
-    out = bench_panoptic_demo(args.dataset, args.out, parse_sizes(args.input_size), args.refine, args.seed, args.model)
+    sizes = parse_sizes(args.input_size) if args.input_size else ()
+    out = bench_panoptic_demo(args.dataset, args.out, sizes, args.refine, args.seed, args.model, args.backend)
     if args.json:
         print(json.dumps(out, indent=2))
         return 0
@@ -185,7 +186,8 @@ def add_bench_parsers(sub) -> None:
     pd.add_argument("--dataset", default="../shared/data/panoptic/demo", help="Panoptic images folder "
                     "(<camera>/<camera>_<frame>.jpg and camera_parameters.json)")  # fmt: skip
     pd.add_argument("--out", help="keep the session, detections and overlay images here")
-    pd.add_argument("--input-size", default="512", help="detector input size(s), comma-separated")
+    pd.add_argument("--backend", default="movenet", choices=["movenet", "yolo"], help="2D detector")
+    pd.add_argument("--input-size", help="detector input size(s), comma-separated (default: the back-end's)")
     pd.add_argument("--refine", action="store_true", help="top-down refinement of every person")
     pd.add_argument("--seed", type=int, default=0)
     pd.add_argument("--model", help="MoveNet MultiPose .tflite (default: the installed bundle)")

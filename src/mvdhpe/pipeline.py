@@ -6,7 +6,11 @@ Stages and what they write in the output folder:
 - ``calibrate``: cameras from the people -> ``calibration.toml``, ``calibration_report.json``
 - ``reassociate``: geometric association with those cameras, tracked in 3D -> ``associations.json``
 - ``reconstruct``: depth-constrained triangulation -> ``poses3d.npz``, ``poses3d.jsonl``
-- ``evaluate`` (only when the session has ground truth) -> ``metrics.json``
+- ``evaluate`` (only when the session has true cameras; poses scored when it has true poses) -> ``metrics.json``
+
+A session without depth (colour-only cameras) is associated with the RGB descriptor and
+calibrated RGB-only: metric scale from an assumed stature, pixel tolerances of a real 2D
+detector (``real_detector_tolerance``), then a geometric second round.
 
 ``stages.json`` records, per stage, a digest of everything it read (the session's camera
 file and detections, the upstream results, its own settings). A rerun skips a stage whose
@@ -78,18 +82,24 @@ def _stage_digest(stage: str, session_digest: str, out: Path, settings: dict) ->
 
 def _runners(session: Session, out: Path, seed: int) -> dict[str, Callable[[], None]]:
     from .association.session import associate, associate_with_cameras
-    from .calibration.calibrate import CalibrationConfig, calibrate
+    from .calibration.calibrate import CalibrationConfig, calibrate, real_detector_tolerance
     from .evaluation import evaluate_cameras, evaluate_poses, gauge_transform
     from .io.calibration import load_calibration, save_calibration
     from .io.labels import load_labels, save_labels
     from .poses import load_poses, save_poses
     from .reconstruction.session import reconstruct
 
+    rgbd = any(c.is_rgbd for c in session.cameras)  # colour-only rigs: RGB descriptor, scale from stature
+
     def do_associate():
-        save_labels(out / OUTPUTS["associate"][0], associate(session, "3d", seed=seed).labels)
+        save_labels(out / OUTPUTS["associate"][0], associate(session, "3d" if rgbd else "rgb", seed=seed).labels)
 
     def do_calibrate():
-        res = calibrate(session, load_labels(out / INPUTS["calibrate"][0]), CalibrationConfig(seed=seed))
+        cfg = CalibrationConfig(seed=seed)
+        if not rgbd:  # detections of a real network: wider pixel tolerances, geometric second round
+            tol = real_detector_tolerance(session.cameras)
+            cfg = CalibrationConfig(method="rgb", reassociate=True, seed=seed, tolerance_scale=tol)
+        res = calibrate(session, load_labels(out / INPUTS["calibrate"][0]), cfg)
         write_text(out / "calibration_report.json", json.dumps({**res.report, "timings_s": res.timings}, indent=2))
         save_calibration(out / "calibration.toml", res.cameras, {"source": "mvdhpe run"})
 
@@ -104,11 +114,10 @@ def _runners(session: Session, out: Path, seed: int) -> dict[str, Callable[[], N
 
     def do_evaluate():
         cams, gt_cams = load_calibration(out / "calibration.toml"), session.load_gt_cameras()
-        poses = load_poses(out / "poses3d.npz").transformed(gauge_transform(cams, gt_cams))
-        metrics = {
-            **evaluate_cameras(cams, gt_cams).summary(),
-            **evaluate_poses(poses, session.load_gt_poses()).summary(),
-        }
+        metrics = evaluate_cameras(cams, gt_cams).summary()
+        if session.gt_poses_path is not None:
+            poses = load_poses(out / "poses3d.npz").transformed(gauge_transform(cams, gt_cams))
+            metrics.update(evaluate_poses(poses, session.load_gt_poses()).summary())
         write_text(out / "metrics.json", json.dumps(metrics, indent=2))
 
     return {"associate": do_associate, "calibrate": do_calibrate, "reassociate": do_reassociate,
@@ -124,7 +133,7 @@ def run(session_path: str | Path, out_dir: str | Path, from_stage: str | None = 
     out.mkdir(parents=True, exist_ok=True)
     record_path = out / RECORD
     record = json.loads(record_path.read_text()) if record_path.is_file() else {}
-    has_gt = session.load_gt_cameras() is not None and session.gt_poses_path is not None
+    has_gt = session.load_gt_cameras() is not None
     sdig = _session_digest(session)
     runners = _runners(session, out, seed)
     result = RunResult(out)

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -27,7 +28,7 @@ from .observations import Observations, gather_observations, lift_detections
 from .pairwise import METHODS, PairConfig
 from .scale import ASSUMED_STATURE_M, depth_residual_mm, keypoint_error_px, scale_from_depth, scale_from_stature
 from .scene_cloud import scene_cloud
-from .view_graph import build_view_graph, cameras_with_poses, chain_poses, register_incrementally
+from .view_graph import PNP_INLIER_PX, build_view_graph, cameras_with_poses, chain_poses, register_incrementally
 
 log = logging.getLogger(__name__)
 
@@ -41,6 +42,9 @@ class CalibrationConfig:
     ``method``: pairwise estimator, "ours" (default), "paper" (MVD-HPE equation 3) or "rgb"
     (no depth anywhere: scale-free, like RGB-only pipelines). ``depth_guidance`` False keeps
     depth out of the pairwise step and the bundle adjustment but still uses it for metric scale.
+    ``tolerance_scale`` multiplies the pixel thresholds of the pairwise RANSAC, the PnP
+    registration and the bundle adjustment; 1 suits the simulator's detector noise at 1280x720,
+    detections of real networks want :func:`real_detector_tolerance`.
     """
 
     method: str = "ours"
@@ -52,6 +56,7 @@ class CalibrationConfig:
     reassociate: bool = False  # second round: labels from geometry with the first cameras, kept if it fits better
     reference: int = 0
     seed: int = 0
+    tolerance_scale: float = 1.0  # multiplies every pixel threshold (see real_detector_tolerance)
     pair: PairConfig = field(default_factory=PairConfig)
     bundle_config: BundleConfig = field(default_factory=BundleConfig)
     icp_config: ICPConfig = field(default_factory=ICPConfig)
@@ -76,6 +81,25 @@ def _check(session: Session, cfg: CalibrationConfig) -> None:
         raise CalibrationError(f"reference camera {cfg.reference} does not exist ({len(session.cameras)} cameras)")
 
 
+REAL_DETECTOR_TOLERANCE_PER_PX = 4.0 / 1920  # tolerance_scale per pixel of image width (see the README)
+
+
+def real_detector_tolerance(cameras: Sequence[Camera]) -> float:
+    """``tolerance_scale`` for keypoints of real 2D detectors (MoveNet, OpenPose): pixel thresholds
+    grow with the image width (4 at 1920 pixels; about 2 at Shelf's 1032)."""
+    return REAL_DETECTOR_TOLERANCE_PER_PX * float(np.median([c.color.width for c in cameras]))
+
+
+def _tolerances(cfg: CalibrationConfig) -> tuple[PairConfig, BundleConfig, float]:
+    """Pair, bundle and PnP pixel thresholds scaled by ``cfg.tolerance_scale``."""
+    k = cfg.tolerance_scale
+    if k <= 0:
+        raise CalibrationError(f"tolerance_scale must be positive, got {k}")
+    b = cfg.bundle_config
+    bundle = replace(b, outlier_px=b.outlier_px * k, consensus_px=b.consensus_px * k, loss_scale_px=b.loss_scale_px * k)
+    return replace(cfg.pair, inlier_px=cfg.pair.inlier_px * k), bundle, PNP_INLIER_PX * k
+
+
 def _scaled(cams: list[Camera], s: float) -> list[Camera]:
     return [c.with_pose(Pose(c.pose.R, c.pose.t * s)) for c in cams]
 
@@ -88,16 +112,17 @@ def calibrate_observations(obs: Observations, config: CalibrationConfig | None =
     t0 = time.perf_counter()
     has_depth = cfg.method != "rgb" and bool(np.isfinite(obs.points).any())
     guided = obs if cfg.depth_guidance and has_depth else obs.without_depth()
-    graph = build_view_graph(guided, cfg.method if guided is obs else "rgb", cfg.pair, rng, cfg.reference)
+    pair_cfg, bundle_cfg, pnp_px = _tolerances(cfg)
+    graph = build_view_graph(guided, cfg.method if guided is obs else "rgb", pair_cfg, rng, cfg.reference)
     paper_chain = cfg.method == "paper" and guided is obs
-    poses = chain_poses(graph, len(obs.cameras)) if paper_chain else register_incrementally(graph, guided)
+    poses = chain_poses(graph, len(obs.cameras)) if paper_chain else register_incrementally(graph, guided, pnp_px)
     timings["pairwise"] = time.perf_counter() - t0
     report: dict = {"method": cfg.method, "depth_guidance": cfg.depth_guidance, "pairs": _pair_report(graph, obs),
                     "reference": obs.cameras[cfg.reference].name}  # fmt: skip
     if cfg.bundle:
         t0 = time.perf_counter()
-        ba_obs = guided if cfg.bundle_config.use_depth else obs.without_depth()
-        ba: BundleResult = bundle_adjust(ba_obs, poses, cfg.bundle_config, cfg.reference, rng)
+        ba_obs = guided if bundle_cfg.use_depth else obs.without_depth()
+        ba: BundleResult = bundle_adjust(ba_obs, poses, bundle_cfg, cfg.reference, rng)
         poses = ba.poses
         report["bundle"] = {"points": ba.points}
         report["cameras"] = {

@@ -107,8 +107,9 @@ def chain_poses(graph: ViewGraph, n_cameras: int) -> list[Pose]:
     return poses  # type: ignore[return-value]
 
 
-def register_incrementally(graph: ViewGraph, obs: Observations) -> list[Pose]:
-    """The first tree edge places one camera (its length fixes the scale), later cameras come from PnP."""
+def register_incrementally(graph: ViewGraph, obs: Observations, inlier_px: float = PNP_INLIER_PX) -> list[Pose]:
+    """The first tree edge places one camera (its length fixes the scale), later cameras come from PnP
+    (RANSAC inliers within ``inlier_px``)."""
     x, _, w, _ = obs.flat()
     V = len(obs.cameras)
     poses: list[Pose | None] = [None] * V
@@ -127,7 +128,7 @@ def register_incrementally(graph: ViewGraph, obs: Observations) -> list[Pose]:
         if ok.sum() < 6:
             poses[v] = _relative(graph, p, int(v)).compose(poses[p])
             continue
-        tol = PNP_INLIER_PX / obs.cameras[v].color.K[0, 0]
+        tol = inlier_px / obs.cameras[v].color.K[0, 0]
         found, rvec, tvec, _ = cv2.solvePnPRansac(X[ok], x[ok, v], np.eye(3), None, reprojectionError=tol,
                                                   iterationsCount=500)  # fmt: skip
         chained = _relative(graph, p, int(v)).compose(poses[p])

@@ -9,9 +9,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..errors import InputError
 from ..io.keypoints2d import Detections2D, save_coco_keypoints
 from ..overlay import draw_boxes, draw_skeletons, save_image
-from .base import detect_images
+from .base import Detector, detect_images
 from .images import find_images
 from .movenet import MoveNet, MoveNetConfig
 from .refine import RefineConfig, TopDownRefiner
@@ -50,12 +51,33 @@ def overlay_image(image: np.ndarray, kps: np.ndarray, boxes: np.ndarray, ids: np
     return draw_skeletons(small, kps, scale, ids=ids)
 
 
+BACKENDS = ("movenet", "yolo")
+
+
+def build_detector(
+    backend: str = "movenet", input_sizes: tuple[int, ...] = (), person_threshold: float | None = None,
+    keypoint_threshold: float | None = None, model_path: str | Path | None = None,
+) -> Detector:  # fmt: skip
+    """A detector by back-end name; settings left as None keep the back-end's defaults."""
+    given = {k: v for k, v in (("person_threshold", person_threshold), ("keypoint_threshold", keypoint_threshold))
+             if v is not None}  # fmt: skip
+    if backend == "movenet":
+        sizes = {"input_size": input_sizes[0], "extra_sizes": tuple(input_sizes[1:])} if input_sizes else {}
+        return MoveNet(MoveNetConfig(**sizes, **given), model_path)
+    if backend == "yolo":
+        from .yolo import YoloConfig, YoloPose
+
+        if len(input_sizes) > 1:
+            raise InputError("the YOLO back-end takes one input size (that of its ONNX export)")
+        return YoloPose(YoloConfig(**({"input_size": input_sizes[0]} if input_sizes else {}), **given), model_path)
+    raise InputError(f"unknown detector back-end {backend!r}; choose one of {', '.join(BACKENDS)}")
+
+
 def detect_path(
     path: str | Path,
     out: str | Path,
-    config: MoveNetConfig | None = None,
+    detector: Detector | None = None,
     refine: RefineConfig | None = None,
-    model_path: str | Path | None = None,
     overlays: bool = True,
 ) -> DetectionRun:
     """Detect people in an image, a folder of images, per-camera folders or a session.
@@ -63,9 +85,15 @@ def detect_path(
     Writes ``OUT/keypoints2d.json`` (COCO keypoints; each image entry names its camera, frame
     and source file) and, with ``overlays``, ``OUT/overlays/<view>_<frame>.jpg``. Every file is
     written atomically; the JSON last.
+
+    Args:
+        detector: default :class:`~.movenet.MoveNet` with its defaults.
+        refine: top-down second pass (MoveNet only).
     """
     images = find_images(path)
-    model = MoveNet(config, model_path)
+    model = detector if detector is not None else MoveNet()
+    if refine is not None and not isinstance(model, MoveNet):
+        raise InputError("top-down refinement needs the MoveNet back-end")
     refiner = TopDownRefiner(model, refine).refine if refine is not None else None
     out = Path(out)
     entries, written = {}, {}

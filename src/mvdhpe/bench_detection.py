@@ -11,9 +11,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .detection import MoveNet, MoveNetConfig, RefineConfig, TopDownRefiner, detect_images, read_image
+from .detection import RefineConfig, TopDownRefiner, detect_images, read_image
 from .detection.images import find_images
-from .detection.run import build_detector
+from .detection.run import OVERLAY_WIDTH, build_detector
 
 log = logging.getLogger(__name__)
 
@@ -21,24 +21,30 @@ SPEED_SIZES = (256, 384, 512, 640)
 SPEED_RESOLUTIONS = ((1280, 720), (1920, 1080))
 
 
-def bench_detector(path: str | Path, repeats: int = 3, model_path: str | None = None) -> dict:
-    """Milliseconds per image of MoveNet at several input sizes, with and without top-down refinement,
-    on the images ``path`` names resized to 1280x720 and 1920x1080 (first call per shape not timed)."""
+def _time_ms(detector, batch: list[np.ndarray], refine, repeats: int) -> float:
+    detector.detect(batch[0])  # first call per input shape builds the interpreter: not timed
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        detect_images(detector, {("v", i): img for i, img in enumerate(batch)}, refine)
+    return 1000 * (time.perf_counter() - t0) / (repeats * len(batch))
+
+
+def bench_detector(path: str | Path, repeats: int = 3, model_path: str | None = None, backend: str = "movenet") -> dict:
+    """Milliseconds per image at several input sizes (MoveNet: with and without top-down refinement;
+    YOLO: its export's size) on the images ``path`` names, resized to 1280x720 and 1920x1080."""
     images = [read_image(p) for _, p in sorted(find_images(path).items())][:10]
-    out: dict = {"images": len(images)}
-    for size in SPEED_SIZES:
-        model = MoveNet(MoveNetConfig(input_size=size), model_path)
-        refiner = TopDownRefiner(model, RefineConfig())
+    out: dict = {"images": len(images), "backend": backend}
+    for size in SPEED_SIZES if backend == "movenet" else (640,):
+        detector = build_detector(backend, (size,), model_path=model_path)
+        passes = {"detect": None}
+        if backend == "movenet":
+            passes["detect+refine"] = TopDownRefiner(detector, RefineConfig()).refine
         for w, h in SPEED_RESOLUTIONS:
             batch = [cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA) for img in images]
-            model.detect(batch[0])
-            for name, refine in (("detect", None), ("detect+refine", refiner.refine)):
-                t0 = time.perf_counter()
-                for _ in range(repeats):
-                    detect_images(model, {("v", i): img for i, img in enumerate(batch)}, refine)
-                ms = 1000 * (time.perf_counter() - t0) / (repeats * len(batch))
-                out[f"movenet.{size}.{w}x{h}.{name}_ms"] = ms
-                out[f"movenet.{size}.{w}x{h}.{name}_images_per_s"] = 1000 / ms
+            for name, refine in passes.items():
+                ms = _time_ms(detector, batch, refine, repeats)
+                out[f"{backend}.{size}.{w}x{h}.{name}_ms"] = ms
+                out[f"{backend}.{size}.{w}x{h}.{name}_images_per_s"] = 1000 / ms
     return out
 
 
@@ -64,7 +70,7 @@ def _write_overlays(session, cams, det, labels, poses, out: Path) -> list[Path]:
         seen = poses.ids[t] >= 0
         for cam in cams:
             img = session.color_image(cam.name, int(frame))
-            scale = 960 / img.shape[1]
+            scale = OVERLAY_WIDTH / img.shape[1]
             small = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
             uv = cam.project(poses.joints[t, seen].reshape(-1, 3)).reshape(-1, 17, 2)
             key = (cam.name, int(frame))

@@ -102,16 +102,16 @@ def _cmd_bench_table1(args: argparse.Namespace) -> int:
 def _cmd_bench_detector(args: argparse.Namespace) -> int:
     from .bench_detection import SPEED_RESOLUTIONS, SPEED_SIZES, bench_detector
 
-    out = bench_detector(args.images, args.repeats, args.model)
+    out = bench_detector(args.images, args.repeats, args.model, args.backend)
     if args.json:
         print(json.dumps(out, indent=2))
         return 0
-    print(f"MoveNet MultiPose, ms per image ({out['images']} images, {args.repeats} repeats)")
-    cols = [f"{w}x{h}{' +refine' if r else ''}" for w, h in SPEED_RESOLUTIONS for r in (False, True)]
+    print(f"{args.backend}, ms per image ({out['images']} images, {args.repeats} repeats)")
+    passes = ("detect", "detect+refine") if args.backend == "movenet" else ("detect",)
+    cols = [f"{w}x{h}{' +refine' if p != 'detect' else ''}" for w, h in SPEED_RESOLUTIONS for p in passes]
     print(f"  {'input size':>10s} " + " ".join(f"{c:>17s}" for c in cols))
-    for size in SPEED_SIZES:
-        cells = [out[f"movenet.{size}.{w}x{h}.{name}_ms"] for w, h in SPEED_RESOLUTIONS
-                 for name in ("detect", "detect+refine")]  # fmt: skip
+    for size in SPEED_SIZES if args.backend == "movenet" else (640,):
+        cells = [out[f"{args.backend}.{size}.{w}x{h}.{p}_ms"] for w, h in SPEED_RESOLUTIONS for p in passes]
         print(f"  {size:>10d} " + " ".join(f"{c:17.1f}" for c in cells))
     return 0
 
@@ -178,6 +178,7 @@ def add_bench_parsers(sub) -> None:
     dt = bench_sub.add_parser("detector", help="milliseconds per image of the detector at several input sizes")
     dt.add_argument("images", help="an image, a folder of images or one folder per camera")
     dt.add_argument("--repeats", type=int, default=3)
+    dt.add_argument("--backend", default="movenet", choices=["movenet", "yolo"])
     dt.add_argument("--model", help="MoveNet MultiPose .tflite (default: the installed bundle)")
     dt.add_argument("--json", action="store_true", help="print JSON")
     dt.set_defaults(func=_cmd_bench_detector)

@@ -351,7 +351,7 @@ def build_parser() -> argparse.ArgumentParser:
     runp.add_argument("session")
     runp.add_argument("--out", required=True, help="output folder")
     runp.add_argument("--from", dest="from_stage", metavar="STAGE", help="force this stage and all after it: "
-                      "associate, calibrate, reassociate, reconstruct or evaluate")  # fmt: skip
+                      "detect, associate, calibrate, reassociate, reconstruct, export or evaluate")  # fmt: skip
     runp.add_argument("--seed", type=int, default=0)
     runp.set_defaults(func=_cmd_run)
 

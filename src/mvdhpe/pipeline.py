@@ -2,10 +2,14 @@
 
 Stages and what they write in the output folder:
 
+- ``detect`` (only when the session holds no 2D detections): MoveNet on every colour frame
+  -> ``detections2d.json``, which the later stages then read
 - ``associate``: appearance association and tracking -> ``associations_appearance.json``
 - ``calibrate``: cameras from the people -> ``calibration.toml``, ``calibration_report.json``
 - ``reassociate``: geometric association with those cameras, tracked in 3D -> ``associations.json``
 - ``reconstruct``: depth-constrained triangulation -> ``poses3d.npz``, ``poses3d.jsonl``
+- ``export``: one OpenSim TRC file per person -> ``trc/person_<id>.trc``, and the 2D
+  detections of every camera as COCO keypoint JSON -> ``keypoints2d.json``
 - ``evaluate`` (only when the session has true cameras; poses scored when it has true poses) -> ``metrics.json``
 
 A session without depth (colour-only cameras) is associated with the RGB descriptor and
@@ -31,24 +35,30 @@ from pathlib import Path
 
 from .errors import InputError
 from .io.atomic import write_text
+from .io.keypoints2d import load_coco_keypoints
 from .io.session import CAMERAS_FILE, KEYPOINTS_FILE, Session, load_session
 
 log = logging.getLogger(__name__)
 
-STAGES = ("associate", "calibrate", "reassociate", "reconstruct", "evaluate")
+STAGES = ("detect", "associate", "calibrate", "reassociate", "reconstruct", "export", "evaluate")
+DETECTIONS = "detections2d.json"
 RECORD = "stages.json"
 OUTPUTS = {
+    "detect": (DETECTIONS,),
     "associate": ("associations_appearance.json",),
     "calibrate": ("calibration.toml", "calibration_report.json"),
     "reassociate": ("associations.json",),
     "reconstruct": ("poses3d.npz", "poses3d.jsonl"),
+    "export": ("keypoints2d.json",),
     "evaluate": ("metrics.json",),
 }
 INPUTS = {
-    "associate": (),
-    "calibrate": ("associations_appearance.json",),
-    "reassociate": ("calibration.toml",),
-    "reconstruct": ("calibration.toml", "associations.json"),
+    "detect": (),
+    "associate": (DETECTIONS,),
+    "calibrate": (DETECTIONS, "associations_appearance.json"),
+    "reassociate": (DETECTIONS, "calibration.toml"),
+    "reconstruct": (DETECTIONS, "calibration.toml", "associations.json"),
+    "export": (DETECTIONS, "poses3d.npz"),
     "evaluate": ("calibration.toml", "poses3d.npz"),
 }
 
@@ -80,48 +90,80 @@ def _stage_digest(stage: str, session_digest: str, out: Path, settings: dict) ->
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()
 
 
-def _runners(session: Session, out: Path, seed: int) -> dict[str, Callable[[], None]]:
+def _runners(ctx: dict, out: Path, seed: int) -> dict[str, Callable[[], None]]:
+    """Stage functions; ``ctx["session"]`` is the session they read (with the detect stage's
+    detections once it has run)."""
     from .association.session import associate, associate_with_cameras
     from .calibration.calibrate import CalibrationConfig, calibrate, real_detector_tolerance
+    from .detection import MoveNet, detect_images
     from .evaluation import evaluate_cameras, evaluate_poses, gauge_transform
     from .io.calibration import load_calibration, save_calibration
+    from .io.keypoints2d import save_coco_keypoints
     from .io.labels import load_labels, save_labels
+    from .io.trc import save_trc
     from .poses import load_poses, save_poses
     from .reconstruction.session import reconstruct
 
-    rgbd = any(c.is_rgbd for c in session.cameras)  # colour-only rigs: RGB descriptor, scale from stature
+    def s() -> Session:
+        return ctx["session"]
+
+    def do_detect():
+        images = {(v, f): s().color_files[v][f] for v in s().color_files for f in s().frames}
+        save_coco_keypoints(out / DETECTIONS, detect_images(MoveNet(), images)[0])
 
     def do_associate():
-        save_labels(out / OUTPUTS["associate"][0], associate(session, "3d" if rgbd else "rgb", seed=seed).labels)
+        rgbd = any(c.is_rgbd for c in s().cameras)  # colour-only rigs: the RGB descriptor
+        save_labels(out / "associations_appearance.json", associate(s(), "3d" if rgbd else "rgb", seed=seed).labels)
 
     def do_calibrate():
         cfg = CalibrationConfig(seed=seed)
-        if not rgbd:  # detections of a real network: wider pixel tolerances, geometric second round
-            tol = real_detector_tolerance(session.cameras)
-            cfg = CalibrationConfig(method="rgb", reassociate=True, seed=seed, tolerance_scale=tol)
-        res = calibrate(session, load_labels(out / INPUTS["calibrate"][0]), cfg)
+        real = ctx["detected"] or not any(c.is_rgbd for c in s().cameras)
+        if real:  # a real network's keypoints: wider pixel tolerances, geometric second round
+            tol = real_detector_tolerance(s().cameras)
+            method = "ours" if any(c.is_rgbd for c in s().cameras) else "rgb"
+            cfg = CalibrationConfig(method=method, reassociate=True, seed=seed, tolerance_scale=tol)
+        res = calibrate(s(), load_labels(out / "associations_appearance.json"), cfg)
         write_text(out / "calibration_report.json", json.dumps({**res.report, "timings_s": res.timings}, indent=2))
         save_calibration(out / "calibration.toml", res.cameras, {"source": "mvdhpe run"})
 
     def do_reassociate():
-        labels = associate_with_cameras(session, load_calibration(out / "calibration.toml")).labels
+        labels = associate_with_cameras(s(), load_calibration(out / "calibration.toml")).labels
         save_labels(out / "associations.json", labels)
 
     def do_reconstruct():
-        poses = reconstruct(session, load_labels(out / "associations.json"), load_calibration(out / "calibration.toml"))
+        poses = reconstruct(s(), load_labels(out / "associations.json"), load_calibration(out / "calibration.toml"))
         save_poses(out / "poses3d.npz", poses)
         save_poses(out / "poses3d.jsonl", poses)
 
+    def do_export():
+        poses = load_poses(out / "poses3d.npz")
+        if len(poses.person_ids()):
+            save_trc(out / "trc", poses, s().fps)
+        save_coco_keypoints(out / "keypoints2d.json", s().load_keypoints_cached())
+
     def do_evaluate():
-        cams, gt_cams = load_calibration(out / "calibration.toml"), session.load_gt_cameras()
+        cams, gt_cams = load_calibration(out / "calibration.toml"), s().load_gt_cameras()
         metrics = evaluate_cameras(cams, gt_cams).summary()
-        if session.gt_poses_path is not None:
+        if s().gt_poses_path is not None:
             poses = load_poses(out / "poses3d.npz").transformed(gauge_transform(cams, gt_cams))
-            metrics.update(evaluate_poses(poses, session.load_gt_poses()).summary())
+            metrics.update(evaluate_poses(poses, s().load_gt_poses()).summary())
         write_text(out / "metrics.json", json.dumps(metrics, indent=2))
 
-    return {"associate": do_associate, "calibrate": do_calibrate, "reassociate": do_reassociate,
-            "reconstruct": do_reconstruct, "evaluate": do_evaluate}  # fmt: skip
+    return {"detect": do_detect, "associate": do_associate, "calibrate": do_calibrate,
+            "reassociate": do_reassociate, "reconstruct": do_reconstruct, "export": do_export,
+            "evaluate": do_evaluate}  # fmt: skip
+
+
+def _run_stage(stage: str, runner, record: dict, record_path: Path, result: RunResult, digest) -> None:
+    """Run one stage; its record is dropped while it runs and written (fresh digest) after its outputs."""
+    t0 = time.perf_counter()
+    record.pop(stage, None)
+    write_text(record_path, json.dumps(record, indent=2))  # no stale record while the stage runs
+    runner()
+    record[stage] = digest(stage)
+    write_text(record_path, json.dumps(record, indent=2))
+    result.stages[stage] = {"seconds": time.perf_counter() - t0, "skipped": False}
+    log.info("%s: %.1f s", stage, result.stages[stage]["seconds"])
 
 
 def run(session_path: str | Path, out_dir: str | Path, from_stage: str | None = None, seed: int = 0) -> RunResult:
@@ -134,28 +176,28 @@ def run(session_path: str | Path, out_dir: str | Path, from_stage: str | None = 
     record_path = out / RECORD
     record = json.loads(record_path.read_text()) if record_path.is_file() else {}
     has_gt = session.load_gt_cameras() is not None
+    needs_detection = session.load_keypoints_cached() is None
     sdig = _session_digest(session)
-    runners = _runners(session, out, seed)
+    ctx = {"session": session, "detected": needs_detection}
+    runners = _runners(ctx, out, seed)
     result = RunResult(out)
+
+    def digest_of(stage: str) -> str:
+        return _stage_digest(stage, sdig, out, {"seed": seed})
+
     forced = False
     for stage in STAGES:
-        if stage == "evaluate" and not has_gt:
+        if (stage == "evaluate" and not has_gt) or (stage == "detect" and not needs_detection):
             continue
         forced = forced or stage == from_stage
-        digest = _stage_digest(stage, sdig, out, {"seed": seed})
-        fresh = record.get(stage) == digest and all((out / f).is_file() for f in OUTPUTS[stage])
+        fresh = record.get(stage) == digest_of(stage) and all((out / f).is_file() for f in OUTPUTS[stage])
         if fresh and not forced:
             result.stages[stage] = {"seconds": 0.0, "skipped": True}
             log.info("%s: up to date, skipped", stage)
-            continue
-        t0 = time.perf_counter()
-        record.pop(stage, None)
-        write_text(record_path, json.dumps(record, indent=2))  # no stale record while the stage runs
-        runners[stage]()
-        record[stage] = _stage_digest(stage, sdig, out, {"seed": seed})
-        write_text(record_path, json.dumps(record, indent=2))
-        result.stages[stage] = {"seconds": time.perf_counter() - t0, "skipped": False}
-        log.info("%s: %.1f s", stage, result.stages[stage]["seconds"])
+        else:
+            _run_stage(stage, runners[stage], record, record_path, result, digest_of)
+        if stage == "detect":
+            ctx["session"] = session.with_detections(load_coco_keypoints(out / DETECTIONS))
     if (out / "metrics.json").is_file() and has_gt:
         result.metrics = json.loads((out / "metrics.json").read_text())
     return result

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -169,6 +169,12 @@ class Session:
         if "_keypoints" not in self.__dict__:
             object.__setattr__(self, "_keypoints", self.load_keypoints())
         return self.__dict__["_keypoints"]
+
+    def with_detections(self, det: Detections2D) -> Session:
+        """This session with ``det`` as its 2D detections (instead of its keypoint files)."""
+        out = replace(self)
+        object.__setattr__(out, "_keypoints", det)
+        return out
 
     def load_keypoints(self) -> Detections2D | None:
         """Precomputed 2D detections of every camera that has a ``keypoints2d.json``."""

@@ -1,0 +1,99 @@
+"""TRC marker files for OpenSim, one per person, in the layout Pose2Sim writes.
+
+Header: ``PathFileType 4 (X/Y/Z) <name>``, then ``DataRate CameraRate NumFrames NumMarkers
+Units OrigDataRate OrigDataStartFrame OrigNumFrames`` and its values, then the marker names
+and ``X1 Y1 Z1 ...``; one tab-separated row per frame: ``Frame#`` (from 1), ``Time`` (s) and
+the coordinates in metres, missing markers as empty fields. OpenSim is Y-up: the vertical of
+the people (median neck-to-ankle direction) becomes +Y, the world x axis (made horizontal) +Z.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import DataError, InputError
+from ..poses import Poses3D
+from ..skeleton import COCO17
+from .atomic import write_text
+
+#: Pose2Sim's names of the COCO-17 joints, in COCO-17 order.
+TRC_MARKERS = ("Nose", "LEye", "REye", "LEar", "REar", "LShoulder", "RShoulder", "LElbow", "RElbow",
+               "LWrist", "RWrist", "LHip", "RHip", "LKnee", "RKnee", "LAnkle", "RAnkle")  # fmt: skip
+SNAP_DEG = 5.0  # a vertical this close to a world axis is taken to be that axis
+
+
+def people_up(joints: np.ndarray) -> np.ndarray:
+    """Unit vertical of COCO-17 poses (..., 17, 3): median of mid-ankle -> mid-shoulder directions,
+    snapped to a world axis within ``SNAP_DEG``."""
+    j = {n: i for i, n in enumerate(COCO17)}
+    top = joints[..., [j["left_shoulder"], j["right_shoulder"]], :].mean(axis=-2)
+    bottom = joints[..., [j["left_ankle"], j["right_ankle"]], :].mean(axis=-2)
+    v = (top - bottom).reshape(-1, 3)
+    v = v[np.isfinite(v).all(axis=1)]
+    if len(v) == 0:
+        raise DataError("no pose with shoulders and ankles: cannot tell which way is up for the TRC file")
+    up = np.median(v / np.linalg.norm(v, axis=1, keepdims=True), axis=0)
+    up /= np.linalg.norm(up)
+    axis = np.argmax(np.abs(up))
+    if np.degrees(np.arccos(min(1.0, abs(up[axis])))) < SNAP_DEG:
+        up = np.sign(up[axis]) * np.eye(3)[axis]
+    return up
+
+
+def to_opensim_frame(up: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation whose rows are the OpenSim X, Y (= ``up``), Z axes in world coordinates."""
+    ref = np.eye(3)[0] if abs(up[0]) < 0.9 else np.eye(3)[1]
+    z = ref - ref.dot(up) * up
+    z /= np.linalg.norm(z)
+    return np.stack([np.cross(up, z), up, z])
+
+
+def trc_text(name: str, frames: np.ndarray, joints: np.ndarray, fps: float) -> str:
+    """TRC file contents for one person: ``joints`` (T, 17, 3) already in the OpenSim frame, metres."""
+    T, M = len(frames), len(TRC_MARKERS)
+    lines = [
+        f"PathFileType\t4\t(X/Y/Z)\t{name}",
+        "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
+        f"{fps:g}\t{fps:g}\t{T}\t{M}\tm\t{fps:g}\t{int(frames[0]) if T else 0}\t{T}",
+        "Frame#\tTime\t" + "\t\t\t".join(TRC_MARKERS) + "\t\t",
+        "\t\t" + "\t".join(f"X{i + 1}\tY{i + 1}\tZ{i + 1}" for i in range(M)),
+    ]
+    for t in range(T):
+        cells = ["" if not np.isfinite(v) else f"{v:.6f}" for v in joints[t].reshape(-1)]
+        lines.append(f"{t + 1}\t{(frames[t] - frames[0]) / fps:.6f}\t" + "\t".join(cells))
+    return "\n".join(lines) + "\n"
+
+
+def save_trc(folder: str | Path, poses: Poses3D, fps: float, prefix: str = "person") -> list[Path]:
+    """One ``<prefix>_<id>.trc`` per person of COCO-17 ``poses`` (every frame of ``poses``,
+    empty where the person is unseen), written atomically; returns the paths."""
+    if poses.skeleton != "coco17":
+        poses = poses.to_skeleton("coco17")
+    if fps <= 0:
+        raise InputError(f"fps must be positive, got {fps}")
+    R = to_opensim_frame(people_up(poses.joints))
+    frames = np.asarray(poses.frames)
+    paths = []
+    for pid in poses.person_ids():
+        joints = np.full((len(frames), 17, 3), np.nan)
+        for t in range(len(frames)):
+            k = np.nonzero(poses.ids[t] == pid)[0]
+            if len(k):
+                joints[t] = poses.joints[t, k[0]] @ R.T
+        name = f"{prefix}_{int(pid)}.trc"
+        paths.append(write_text(Path(folder) / name, trc_text(name, frames, joints, fps)))
+    return paths
+
+
+def read_trc(path: str | Path) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """Marker names, times (T,) and coordinates (T, M, 3) (NaN where empty) of a TRC file."""
+    lines = Path(path).read_text().splitlines()
+    if len(lines) < 5 or not lines[0].startswith("PathFileType"):
+        raise DataError(f"{path} is not a TRC file")
+    markers = [m for m in lines[3].split("\t")[2:] if m]
+    rows = [line.split("\t") for line in lines[5:] if line.strip()]
+    times = np.array([float(r[1]) for r in rows])
+    values = np.array([[float(v) if v else np.nan for v in r[2:]] for r in rows]).reshape(len(rows), -1, 3)
+    return markers, times, values

@@ -192,6 +192,18 @@ def test_run_resumes_and_reruns_what_changed(office_small, tmp_path, capsys):
     assert "unknown stage" in capsys.readouterr().err
 
 
+def test_a_changed_setting_reruns_its_stage_and_the_later_ones(office_small, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["-q", "run", str(office_small), "--out", str(out)]) == 0
+    config = tmp_path / "mvdhpe.toml"
+    config.write_text('[reconstruct]\nmode = "naive"\n')
+    capsys.readouterr()
+    assert main(["run", str(office_small), "--out", str(out), "--config", str(config)]) == 0
+    lines = {line.split()[0]: line for line in capsys.readouterr().out.splitlines()[1:] if line.startswith("  ")}
+    assert all("skipped" in lines[s] for s in ("associate", "calibrate", "reassociate"))
+    assert not any("skipped" in lines[s] for s in ("reconstruct", "export", "evaluate"))
+
+
 def test_calibrate_a_session_without_detections(office_small, tmp_path, capsys):
     import shutil
 

@@ -250,7 +250,7 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
 def _cmd_run(args: argparse.Namespace) -> int:
     from .pipeline import run
 
-    res = run(args.session, args.out, args.from_stage, args.seed)
+    res = run(args.session, args.out, args.from_stage, args.seed, args.config)
     print(f"mvdhpe run: {Path(args.session)} -> {Path(args.out).resolve()}")
     for stage, info in res.stages.items():
         print(f"  {stage:12s} " + ("up to date, skipped" if info["skipped"] else f"{info['seconds']:7.1f} s"))
@@ -262,6 +262,23 @@ def _cmd_run(args: argparse.Namespace) -> int:
               f"({srot:.3f} deg, {spos:.1f} mm after similarity alignment)")  # fmt: skip
     if "pcp.average" in m:
         print(f"  poses: PCP {m['pcp.average']:.1f} %, MPJPE {m['mpjpe_mm']:.1f} mm")
+    return 0
+
+
+def _cmd_config(args: argparse.Namespace) -> int:
+    from .config import default_config_text, load_config
+
+    if args.check:
+        load_config(args.check)
+        print(f"{args.check}: valid")
+        return 0
+    text = default_config_text()
+    if args.out:
+        from .io.atomic import write_text
+
+        print(f"defaults written to {write_text(args.out, text)}")
+    else:
+        print(text, end="")
     return 0
 
 
@@ -352,8 +369,15 @@ def build_parser() -> argparse.ArgumentParser:
     runp.add_argument("--out", required=True, help="output folder")
     runp.add_argument("--from", dest="from_stage", metavar="STAGE", help="force this stage and all after it: "
                       "detect, associate, calibrate, reassociate, reconstruct, export or evaluate")  # fmt: skip
-    runp.add_argument("--seed", type=int, default=0)
+    runp.add_argument("--config", help="mvdhpe.toml with the settings to change (mvdhpe config --print-defaults)")
+    runp.add_argument("--seed", type=int, help="seed of every random choice (overrides the config's; default 0)")
     runp.set_defaults(func=_cmd_run)
+
+    conf = sub.add_parser("config", help="the settings file of mvdhpe run: print the defaults or check a file")
+    conf.add_argument("--print-defaults", action="store_true", help="print every key with its default (the default)")
+    conf.add_argument("--out", help="write the defaults to this file instead of printing them")
+    conf.add_argument("--check", metavar="FILE", help="check a settings file and say what is wrong")
+    conf.set_defaults(func=_cmd_config)
 
     rec = sub.add_parser("reconstruct", help="3D poses of every person from calibrated cameras")
     rec.add_argument("session")

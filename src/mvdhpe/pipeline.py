@@ -30,9 +30,10 @@ import json
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from .config import RunConfig, load_config
 from .errors import InputError
 from .io.atomic import write_text
 from .io.keypoints2d import load_coco_keypoints
@@ -90,39 +91,48 @@ def _stage_digest(stage: str, session_digest: str, out: Path, settings: dict) ->
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()
 
 
-def _runners(ctx: dict, out: Path, seed: int) -> dict[str, Callable[[], None]]:
+def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], None]]:
     """Stage functions; ``ctx["session"]`` is the session they read (with the detect stage's
-    detections once it has run)."""
+    detections once it has run), ``ctx["detected"]`` whether those came from the detect stage."""
     from .association.session import associate, associate_with_cameras
     from .calibration.calibrate import CalibrationConfig, calibrate, real_detector_tolerance
-    from .detection import MoveNet, detect_images
+    from .detection import RefineConfig, TopDownRefiner, detect_images
+    from .detection.run import build_detector
     from .evaluation import evaluate_cameras, evaluate_poses, gauge_transform
     from .io.calibration import load_calibration, save_calibration
     from .io.keypoints2d import save_coco_keypoints
     from .io.labels import load_labels, save_labels
     from .io.trc import save_trc
     from .poses import load_poses, save_poses
-    from .reconstruction.session import reconstruct
+    from .reconstruction.session import mode_config, reconstruct
 
     def s() -> Session:
         return ctx["session"]
 
+    def rgbd() -> bool:
+        return any(c.is_rgbd for c in s().cameras)
+
     def do_detect():
+        d = cfg.detect
+        threshold = d.person_threshold if d.person_threshold >= 0 else None
+        detector = build_detector(d.backend, tuple(d.input_size), threshold, d.keypoint_threshold)
+        refine = TopDownRefiner(detector, RefineConfig()).refine if d.refine else None
         images = {(v, f): s().color_files[v][f] for v in s().color_files for f in s().frames}
-        save_coco_keypoints(out / DETECTIONS, detect_images(MoveNet(), images)[0])
+        save_coco_keypoints(out / DETECTIONS, detect_images(detector, images, refine)[0])
 
     def do_associate():
-        rgbd = any(c.is_rgbd for c in s().cameras)  # colour-only rigs: the RGB descriptor
-        save_labels(out / "associations_appearance.json", associate(s(), "3d" if rgbd else "rgb", seed=seed).labels)
+        method = cfg.associate.method if cfg.associate.method != "auto" else "3d" if rgbd() else "rgb"
+        save_labels(out / "associations_appearance.json", associate(s(), method, seed=cfg.seed).labels)
 
     def do_calibrate():
-        cfg = CalibrationConfig(seed=seed)
-        real = ctx["detected"] or not any(c.is_rgbd for c in s().cameras)
-        if real:  # a real network's keypoints: wider pixel tolerances, geometric second round
-            tol = real_detector_tolerance(s().cameras)
-            method = "ours" if any(c.is_rgbd for c in s().cameras) else "rgb"
-            cfg = CalibrationConfig(method=method, reassociate=True, seed=seed, tolerance_scale=tol)
-        res = calibrate(s(), load_labels(out / "associations_appearance.json"), cfg)
+        c = cfg.calibrate
+        real = ctx["detected"] or not rgbd()  # a real network's keypoints (not simulated ones)
+        tolerance = c.tolerance_scale or (real_detector_tolerance(s().cameras) if real else 1.0)
+        reassociate = real if c.reassociate == "auto" else c.reassociate == "yes"
+        method = c.method if c.method != "auto" else "ours" if rgbd() else "rgb"
+        config = CalibrationConfig(method=method, icp=c.icp, floor=c.floor, reassociate=reassociate,
+                                   tolerance_scale=tolerance, seed=cfg.seed)  # fmt: skip
+        res = calibrate(s(), load_labels(out / "associations_appearance.json"), config)
         write_text(out / "calibration_report.json", json.dumps({**res.report, "timings_s": res.timings}, indent=2))
         save_calibration(out / "calibration.toml", res.cameras, {"source": "mvdhpe run"})
 
@@ -131,14 +141,15 @@ def _runners(ctx: dict, out: Path, seed: int) -> dict[str, Callable[[], None]]:
         save_labels(out / "associations.json", labels)
 
     def do_reconstruct():
-        poses = reconstruct(s(), load_labels(out / "associations.json"), load_calibration(out / "calibration.toml"))
+        labels, cams = load_labels(out / "associations.json"), load_calibration(out / "calibration.toml")
+        poses = reconstruct(s(), labels, cams, mode_config(cfg.reconstruct.mode))
         save_poses(out / "poses3d.npz", poses)
         save_poses(out / "poses3d.jsonl", poses)
 
     def do_export():
         poses = load_poses(out / "poses3d.npz")
-        if len(poses.person_ids()):
-            save_trc(out / "trc", poses, s().fps)
+        if cfg.export.trc and len(poses.person_ids()):
+            save_trc(out / "trc", poses, cfg.export.fps or s().fps)
         save_coco_keypoints(out / "keypoints2d.json", s().load_keypoints_cached())
 
     def do_evaluate():
@@ -166,8 +177,19 @@ def _run_stage(stage: str, runner, record: dict, record_path: Path, result: RunR
     log.info("%s: %.1f s", stage, result.stages[stage]["seconds"])
 
 
-def run(session_path: str | Path, out_dir: str | Path, from_stage: str | None = None, seed: int = 0) -> RunResult:
-    """Run (or resume) every stage on a session; see the module docstring."""
+def run(
+    session_path: str | Path, out_dir: str | Path, from_stage: str | None = None, seed: int | None = None,
+    config: RunConfig | str | Path | None = None,
+) -> RunResult:  # fmt: skip
+    """Run (or resume) every stage on a session; see the module docstring.
+
+    Args:
+        config: settings (a :class:`~mvdhpe.config.RunConfig` or an ``mvdhpe.toml`` path);
+            default: every default. ``seed`` overrides its seed.
+    """
+    cfg = config if isinstance(config, RunConfig) else load_config(config) if config else RunConfig()
+    if seed is not None:
+        cfg = replace(cfg, seed=seed)
     if from_stage is not None and from_stage not in STAGES:
         raise InputError(f"unknown stage {from_stage!r}; stages are {', '.join(STAGES)}")
     session = load_session(session_path)
@@ -179,11 +201,11 @@ def run(session_path: str | Path, out_dir: str | Path, from_stage: str | None = 
     needs_detection = session.load_keypoints_cached() is None
     sdig = _session_digest(session)
     ctx = {"session": session, "detected": needs_detection}
-    runners = _runners(ctx, out, seed)
+    runners = _runners(ctx, out, cfg)
     result = RunResult(out)
 
     def digest_of(stage: str) -> str:
-        return _stage_digest(stage, sdig, out, {"seed": seed})
+        return _stage_digest(stage, sdig, out, cfg.stage_settings(stage))
 
     forced = False
     for stage in STAGES:

@@ -1,0 +1,189 @@
+"""``mvdhpe.toml``: the settings of ``mvdhpe run``, one table per stage.
+
+Every key has a default (``mvdhpe config --print-defaults`` writes them all, commented); a
+file needs only the keys it changes. Unknown tables or keys, and values of the wrong type or
+outside their choices, are errors that name the key.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+from .errors import DataError, InputError
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
+
+@dataclass(frozen=True)
+class DetectSettings:
+    """``[detect]``: 2D detection, run only when the session has no ``keypoints2d.json``."""
+
+    backend: str = "movenet"  # movenet | yolo
+    input_size: list[int] = field(default_factory=list)  # network input sizes; [] = the back-end's default
+    person_threshold: float = -1.0  # minimum person score; -1 = the back-end's default
+    keypoint_threshold: float = 0.1  # joints scoring lower are dropped
+    refine: bool = False  # top-down second pass on each person's crop (MoveNet)
+
+
+@dataclass(frozen=True)
+class AssociateSettings:
+    """``[associate]``: cross-view matching by appearance before the cameras are known."""
+
+    method: str = "auto"  # auto (3d with depth, rgb without) | 3d | rgb
+
+
+@dataclass(frozen=True)
+class CalibrateSettings:
+    """``[calibrate]``: camera poses from the people."""
+
+    method: str = "auto"  # auto (ours with depth, rgb without) | ours | paper | rgb
+    tolerance_scale: float = 0.0  # pixel thresholds x this; 0 = auto (1, or a real detector's when detected)
+    icp: bool = True  # scene ICP refinement (depth only; kept when it passes its checks)
+    floor: bool = True  # floor-aligned world, z up (depth only)
+    reassociate: str = "auto"  # second round with geometric labels: auto (for real detections) | yes | no
+
+
+@dataclass(frozen=True)
+class ReconstructSettings:
+    """``[reconstruct]``: 3D poses."""
+
+    mode: str = "selected"  # selected | all_depth | naive
+
+
+@dataclass(frozen=True)
+class ExportSettings:
+    """``[export]``: files for other tools."""
+
+    trc: bool = True  # one OpenSim TRC file per person
+    fps: float = 0.0  # frame rate written into TRC files; 0 = the session's
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Settings of every stage, and the seed of every random choice."""
+
+    seed: int = 0
+    detect: DetectSettings = field(default_factory=DetectSettings)
+    associate: AssociateSettings = field(default_factory=AssociateSettings)
+    calibrate: CalibrateSettings = field(default_factory=CalibrateSettings)
+    reconstruct: ReconstructSettings = field(default_factory=ReconstructSettings)
+    export: ExportSettings = field(default_factory=ExportSettings)
+
+    def stage_settings(self, stage: str) -> dict:
+        """What a stage's result depends on besides its inputs (part of its digest)."""
+        section = getattr(self, stage, None)
+        return {"seed": self.seed, **(asdict(section) if section is not None else {})}
+
+
+CHOICES = {
+    ("detect", "backend"): ("movenet", "yolo"),
+    ("associate", "method"): ("auto", "3d", "rgb"),
+    ("calibrate", "method"): ("auto", "ours", "paper", "rgb"),
+    ("calibrate", "reassociate"): ("auto", "yes", "no"),
+    ("reconstruct", "mode"): ("selected", "all_depth", "naive"),
+}
+SECTIONS = {f.name: f.type for f in fields(RunConfig) if f.name != "seed"}
+
+
+def _value(where: str, default, value):
+    """``value`` checked against the type of ``default``."""
+    if isinstance(default, bool):
+        ok = isinstance(value, bool)
+    elif isinstance(default, float):
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
+        value = float(value) if ok else value
+    elif isinstance(default, int):
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    elif isinstance(default, list):
+        ok = isinstance(value, list) and all(isinstance(v, int) and not isinstance(v, bool) for v in value)
+    else:
+        ok = isinstance(value, str)
+    if not ok:
+        raise InputError(f"{where} must be {type(default).__name__}, got {value!r}")
+    return value
+
+
+def _section(name: str, table: dict):
+    cls = {"detect": DetectSettings, "associate": AssociateSettings, "calibrate": CalibrateSettings,
+           "reconstruct": ReconstructSettings, "export": ExportSettings}[name]  # fmt: skip
+    defaults = cls()
+    known = {f.name for f in fields(cls)}
+    out = {}
+    for key, value in table.items():
+        if key not in known:
+            raise InputError(f"unknown key [{name}] {key}; keys are {', '.join(sorted(known))}")
+        out[key] = _value(f"[{name}] {key}", getattr(defaults, key), value)
+        choices = CHOICES.get((name, key))
+        if choices and out[key] not in choices:
+            raise InputError(f"[{name}] {key} must be one of {', '.join(choices)}, got {out[key]!r}")
+    return cls(**out)
+
+
+def parse_config(doc: dict) -> RunConfig:
+    """A :class:`RunConfig` from a parsed TOML document (missing keys keep their defaults)."""
+    sections = {}
+    for name, table in doc.items():
+        if name == "seed":
+            continue
+        if name not in SECTIONS:
+            raise InputError(f"unknown table [{name}]; tables are {', '.join(SECTIONS)} (and the key seed)")
+        if not isinstance(table, dict):
+            raise InputError(f"[{name}] must be a table")
+        sections[name] = _section(name, table)
+    seed = _value("seed", 0, doc.get("seed", 0))
+    return RunConfig(seed=seed, **sections)
+
+
+def load_config(path: str | Path) -> RunConfig:
+    """Read ``mvdhpe.toml``; errors name the file and the key."""
+    path = Path(path)
+    try:
+        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise DataError(f"config file not found: {path}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise DataError(f"{path} is not valid TOML: {exc}") from None
+    try:
+        return parse_config(doc)
+    except InputError as exc:
+        raise InputError(f"{path}: {exc}") from None
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return f'"{v}"'
+    return str(v)
+
+
+def default_config_text() -> str:
+    """The full default ``mvdhpe.toml``, each key with its comment."""
+    import inspect
+
+    lines = ["# mvdhpe run settings; every key shown with its default.", f"seed = {RunConfig().seed}", ""]
+    for name, cls in (("detect", DetectSettings), ("associate", AssociateSettings), ("calibrate", CalibrateSettings),
+                      ("reconstruct", ReconstructSettings), ("export", ExportSettings)):  # fmt: skip
+        lines.append(f"[{name}]  # {inspect.getdoc(cls).split(': ', 1)[1].replace('``', '')}")
+        comments = _field_comments(cls)
+        for f in fields(cls):
+            value = _toml_value(getattr(cls(), f.name))
+            lines.append(f"{f.name} = {value}" + (f"  # {comments[f.name]}" if f.name in comments else ""))
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _field_comments(cls) -> dict[str, str]:
+    """The ``# ...`` comment after each field in the class source."""
+    import inspect
+
+    out = {}
+    for line in inspect.getsource(cls).splitlines():
+        name, _, rest = line.strip().partition(":")
+        if "#" in rest and name.isidentifier():
+            out[name] = rest.split("#", 1)[1].strip()
+    return out

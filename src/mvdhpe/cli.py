@@ -95,6 +95,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     for stage, seconds in res.timings.items():
         print(f"  {'time ' + stage:34s} {seconds:7.2f} s")
     print(f"  results: {Path(res.out_dir).resolve()}")
+    print(f"  report:  {(Path(res.out_dir) / 'report.html').resolve()}")
     return 0
 
 

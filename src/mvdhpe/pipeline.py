@@ -11,6 +11,7 @@ Stages and what they write in the output folder:
 - ``export``: one OpenSim TRC file per person -> ``trc/person_<id>.trc``, and the 2D
   detections of every camera as COCO keypoint JSON -> ``keypoints2d.json``
 - ``evaluate`` (only when the session has true cameras; poses scored when it has true poses) -> ``metrics.json``
+- ``report``: one self-contained page with a 3D view, overlays, tables and timings -> ``report.html``
 
 A session without depth (colour-only cameras) is associated with the RGB descriptor and
 calibrated RGB-only: metric scale from an assumed stature, pixel tolerances of a real 2D
@@ -41,7 +42,7 @@ from .io.session import CAMERAS_FILE, KEYPOINTS_FILE, Session, load_session
 
 log = logging.getLogger(__name__)
 
-STAGES = ("detect", "associate", "calibrate", "reassociate", "reconstruct", "export", "evaluate")
+STAGES = ("detect", "associate", "calibrate", "reassociate", "reconstruct", "export", "evaluate", "report")
 DETECTIONS = "detections2d.json"
 RECORD = "stages.json"
 OUTPUTS = {
@@ -52,6 +53,7 @@ OUTPUTS = {
     "reconstruct": ("poses3d.npz", "poses3d.jsonl"),
     "export": ("keypoints2d.json",),
     "evaluate": ("metrics.json",),
+    "report": ("report.html",),
 }
 INPUTS = {
     "detect": (),
@@ -61,6 +63,7 @@ INPUTS = {
     "reconstruct": (DETECTIONS, "calibration.toml", "associations.json"),
     "export": (DETECTIONS, "poses3d.npz"),
     "evaluate": ("calibration.toml", "poses3d.npz"),
+    "report": ("calibration.toml", "calibration_report.json", "associations.json", "poses3d.npz", "metrics.json"),
 }
 
 
@@ -104,7 +107,8 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
     from .io.labels import load_labels, save_labels
     from .io.trc import save_trc
     from .poses import load_poses, save_poses
-    from .reconstruction.session import mode_config, reconstruct
+    from .reconstruction.session import mode_config, reconstruct, with_calibration
+    from .report import write_report
 
     def s() -> Session:
         return ctx["session"]
@@ -160,9 +164,17 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
             metrics.update(evaluate_poses(poses, s().load_gt_poses()).summary())
         write_text(out / "metrics.json", json.dumps(metrics, indent=2))
 
+    def do_report():
+        metrics = json.loads((out / "metrics.json").read_text()) if (out / "metrics.json").is_file() else {}
+        calib = json.loads((out / "calibration_report.json").read_text())
+        cams = with_calibration(s(), load_calibration(out / "calibration.toml"))
+        timings = {k: v["seconds"] for k, v in ctx["stages"].items() if not v["skipped"]}
+        write_report(out / "report.html", s(), cams, load_poses(out / "poses3d.npz"), calib, metrics,
+                     load_labels(out / "associations.json"), timings)  # fmt: skip
+
     return {"detect": do_detect, "associate": do_associate, "calibrate": do_calibrate,
             "reassociate": do_reassociate, "reconstruct": do_reconstruct, "export": do_export,
-            "evaluate": do_evaluate}  # fmt: skip
+            "evaluate": do_evaluate, "report": do_report}  # fmt: skip
 
 
 def _run_stage(stage: str, runner, record: dict, record_path: Path, result: RunResult, digest) -> None:
@@ -203,6 +215,7 @@ def run(
     ctx = {"session": session, "detected": needs_detection}
     runners = _runners(ctx, out, cfg)
     result = RunResult(out)
+    ctx["stages"] = result.stages
 
     def digest_of(stage: str) -> str:
         return _stage_digest(stage, sdig, out, cfg.stage_settings(stage))

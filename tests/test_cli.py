@@ -179,14 +179,14 @@ def test_run_resumes_and_reruns_what_changed(office_small, tmp_path, capsys):
     assert "detect" not in first  # the session brings its own detections
     calib = (out / "calibration.toml").read_bytes()
     assert main(["run", str(office_small), "--out", str(out)]) == 0
-    assert capsys.readouterr().out.count("up to date, skipped") == 6
+    assert capsys.readouterr().out.count("up to date, skipped") == 7
     assert main(["run", str(office_small), "--out", str(out), "--from", "reconstruct"]) == 0
     again = capsys.readouterr().out
     assert again.count("up to date, skipped") == 3 and (out / "calibration.toml").read_bytes() == calib
     (out / "associations.json").unlink()  # a lost result is recomputed; identical, so nothing after reruns
     assert main(["run", str(office_small), "--out", str(out)]) == 0
     lines = capsys.readouterr().out.splitlines()
-    assert sum("up to date, skipped" in line for line in lines) == 5
+    assert sum("up to date, skipped" in line for line in lines) == 6
     assert not any(line.strip().startswith("reassociate") and "skipped" in line for line in lines)
     assert main(["run", str(office_small), "--out", str(out), "--from", "nowhere"]) == 2
     assert "unknown stage" in capsys.readouterr().err

@@ -133,6 +133,26 @@ def test_detect_images_runs_every_view_and_frame_in_order():
     assert det.get("b", 1).shape == (2, 17, 3) and set(seconds) == {"read", "detect", "refine"}
 
 
+def test_progress_bar_only_when_asked(capsys):
+    from mvdhpe.progress import enable_progress
+
+    class Empty:
+        name = "empty"
+
+        def detect(self, image):
+            return PersonDetections.empty()
+
+    images = {("v", i): np.zeros((8, 8, 3), np.uint8) for i in range(3)}
+    detect_images(Empty(), images)
+    assert capsys.readouterr().err == ""
+    enable_progress(True)
+    try:
+        detect_images(Empty(), images)
+    finally:
+        enable_progress(False)
+    assert "detect images" in capsys.readouterr().err
+
+
 def test_movenet_finds_the_astronaut_face(movenet, astronaut):
     found = movenet.detect(_in_frame(astronaut))
     assert len(found) == 1

@@ -77,7 +77,7 @@ def test_whole_rgb_chain_on_the_demo_photographs(tmp_path):
     from mvdhpe.pipeline import run
 
     res = run(tmp_path / "session", tmp_path / "run")  # the kept session holds the detections
-    assert list(res.stages) == ["associate", "calibrate", "reassociate", "reconstruct", "export", "evaluate"]
+    assert list(res.stages) == ["associate", "calibrate", "reassociate", "reconstruct", "export", "evaluate", "report"]
     assert res.metrics["camera.similarity.rotation_deg_mean"] < 1.0 and "pcp.average" not in res.metrics
     assert len(list((tmp_path / "run" / "trc").glob("person_*.trc"))) >= 3
 

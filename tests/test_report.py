@@ -46,13 +46,17 @@ def test_report_renders_and_its_slider_moves_the_people(report, tmp_path):
     try:
         driver.set_page_load_timeout(120)
         driver.get(report.as_uri())
-        assert driver.execute_script("return document.querySelectorAll('#view3d canvas').length") >= 1
+        from selenium.webdriver.support.ui import WebDriverWait
+
+        canvases = "return document.querySelectorAll('#view3d canvas').length"
+        WebDriverWait(driver, 60).until(lambda d: d.execute_script(canvases) >= 1, "the 3D canvas never rendered")
         person = "return JSON.stringify(document.getElementById('view3d').data.map(t => t.x));"  # every trace
         before = driver.execute_script(person)
         driver.execute_script("const s = document.getElementById('frame'); s.value = 8; "
                               "s.dispatchEvent(new Event('input'));")  # fmt: skip
-        assert driver.execute_script(person) != before
-        assert driver.execute_script("return document.getElementById('frame-label').textContent") == "frame 8"
+        assert driver.execute_script(person) != before, driver.get_log("browser")
+        label = driver.execute_script("return document.getElementById('frame-label').textContent")
+        assert label == "frame 8", (label, driver.get_log("browser"))
         errors = [e for e in driver.get_log("browser") if e["level"] == "SEVERE"]
         assert not errors, errors
         driver.save_screenshot(str(tmp_path / "report.png"))  # kept with the test's files

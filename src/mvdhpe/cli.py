@@ -403,6 +403,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     level = logging.DEBUG if args.verbose else logging.ERROR if args.quiet else logging.WARNING
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    from .progress import enable_progress
+
+    enable_progress(not args.quiet and sys.stderr.isatty())
     try:
         return args.func(args)
     except BrokenPipeError:  # output piped into a program that stopped reading

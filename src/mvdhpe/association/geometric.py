@@ -20,6 +20,7 @@ import numpy as np
 
 from ..camera import Camera
 from ..io.keypoints2d import Detections2D
+from ..progress import progress
 from ..skeleton import COCO13_INDICES
 from ..triangulation import triangulate_dlt
 
@@ -215,7 +216,7 @@ def track_frames(
     P = np.stack([np.hstack([c.pose.R, c.pose.t[:, None]]) for c in cameras])
     live: dict[int, tuple[np.ndarray, int]] = {}  # track -> (last centre, last frame index)
     out, next_id = {}, 0
-    for t, frame in enumerate(frames):
+    for t, frame in progress(enumerate(frames), "reassociate", total=len(frames)):
         kps = [coco.get(c.name, int(frame)) for c in cameras]
         labels = associate_geometric(cameras, kps, config)
         centres = _centres(cameras, P, kps, labels, config or GeometricConfig())

@@ -9,6 +9,7 @@ import numpy as np
 
 from ..errors import DataError
 from ..io.session import Session
+from ..progress import progress
 from .descriptors import describe_3d, describe_rgb
 from .features import Features
 from .metrics import id_switches, matching_scores
@@ -66,7 +67,7 @@ def associate(
     tracker = Tracker(config, np.random.default_rng(seed))
     labels: dict[tuple[str, int], np.ndarray] = {}
     t_desc = t_assoc = 0.0
-    for frame in session.frames:
+    for frame in progress(session.frames, "associate"):
         t0 = time.perf_counter()
         fd = describe_frame(session, frame, method)
         t1 = time.perf_counter()

@@ -13,6 +13,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..io.keypoints2d import Detections2D
+from ..progress import progress
 from .images import read_image
 
 log = logging.getLogger(__name__)
@@ -71,7 +72,7 @@ def detect_images(
     """
     kps, boxes = {}, {}
     timing = {"read": 0.0, "detect": 0.0, "refine": 0.0}
-    for key in sorted(images):
+    for key in progress(sorted(images), "detect images"):
         t0 = time.perf_counter()
         img = images[key]
         img = read_image(img) if isinstance(img, str | Path) else img

@@ -204,6 +204,36 @@ def test_a_changed_setting_reruns_its_stage_and_the_later_ones(office_small, tmp
     assert not any("skipped" in lines[s] for s in ("reconstruct", "export", "evaluate"))
 
 
+def test_run_on_a_session_where_nobody_was_detected(office_small, tmp_path, capsys):
+    import shutil
+
+    empty = tmp_path / "empty"
+    shutil.copytree(office_small, empty)
+    for f in empty.glob("*/keypoints2d.json"):
+        doc = json.loads(f.read_text())
+        f.write_text(json.dumps({**doc, "annotations": []}))
+    assert main(["run", str(empty), "--out", str(tmp_path / "r")]) == 2
+    assert "found nobody" in capsys.readouterr().err
+    assert (tmp_path / "r" / "associations_appearance.json").is_file()  # earlier results kept
+    assert not (tmp_path / "r" / "calibration.toml").exists()
+
+
+def test_run_names_a_missing_camera_folder_and_a_truncated_frame(office_small, tmp_path, capsys):
+    import shutil
+
+    broken = tmp_path / "broken"
+    shutil.copytree(office_small, broken)
+    shutil.rmtree(broken / "kinect_2")
+    assert main(["run", str(broken), "--out", str(tmp_path / "r1")]) == 2
+    assert "no frames in kinect_2/color/" in capsys.readouterr().err
+    shutil.rmtree(broken)
+    shutil.copytree(office_small, broken)
+    frame = broken / "kinect_1" / "color" / "000003.jpg"
+    frame.write_bytes(frame.read_bytes()[:500])
+    assert main(["run", str(broken), "--out", str(tmp_path / "r2")]) == 2
+    assert f"{frame} is truncated" in capsys.readouterr().err
+
+
 def test_calibrate_a_session_without_detections(office_small, tmp_path, capsys):
     import shutil
 

@@ -140,3 +140,17 @@ def test_copy_frame_keeps_bytes_and_checks_size(tmp_path):
             w.copy_frame("c0", 13, small)
     session = load_session(tmp_path / "s")
     assert session.frames == (12,) and session.color_files["c0"][12].read_bytes() == src.read_bytes()
+
+
+@pytest.mark.parametrize("suffix", [".jpg", ".png"])
+def test_truncated_images_are_named_not_half_read(tmp_path, suffix):
+    from mvdhpe.io.image_files import decode_image
+
+    img = (np.arange(64 * 48 * 3) % 251).astype(np.uint8).reshape(48, 64, 3)
+    path = tmp_path / f"frame{suffix}"
+    cv2.imwrite(str(path), img)
+    assert decode_image(path).shape == (48, 64, 3)
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    with pytest.raises(DataError, match="truncated"):
+        decode_image(path)

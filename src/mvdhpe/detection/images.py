@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 
 from ..errors import DataError
+from ..io.image_files import decode_image
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 
@@ -17,18 +18,9 @@ def read_image(path: str | Path) -> np.ndarray:
     """(H, W, 3) uint8 RGB image from a file (grey images are expanded to three channels).
 
     Raises:
-        DataError: the file is missing, empty or not a decodable image.
+        DataError: the file is missing, empty, truncated or not a decodable image.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise DataError(f"image not found: {path}")
-    data = np.fromfile(path, dtype=np.uint8)
-    if data.size == 0:
-        raise DataError(f"{path} is empty (0 bytes): re-export or re-copy the image")
-    img = cv2.imdecode(data, cv2.IMREAD_COLOR)
-    if img is None or img.size == 0:
-        raise DataError(f"{path} is not a readable image (corrupt or unsupported format; use JPEG or PNG)")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    return cv2.cvtColor(decode_image(path, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
 
 
 def check_image(image: np.ndarray) -> np.ndarray:

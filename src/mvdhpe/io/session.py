@@ -33,6 +33,7 @@ from ..errors import DataError, InputError
 from ..poses import Poses3D, load_poses, save_poses
 from .atomic import write_bytes, write_text
 from .calibration import dumps_calibration, load_calibration, load_metadata, save_calibration
+from .image_files import decode_image
 from .keypoints2d import Detections2D, load_coco_keypoints, save_coco_keypoints
 from .labels import load_labels, save_labels
 
@@ -92,9 +93,7 @@ class Session:
     def color_image(self, view: str, frame: int) -> np.ndarray:
         """(H, W, 3) uint8 RGB colour frame."""
         path = self._file(self.color_files, view, frame, "colour")
-        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if img is None:
-            raise DataError(f"cannot read colour image {path} (corrupt or not an image)")
+        img = decode_image(path, cv2.IMREAD_COLOR)
         cam = self.camera(view)
         if img.shape[:2] != (cam.color.height, cam.color.width):
             raise DataError(
@@ -108,9 +107,7 @@ class Session:
         if cam.depth is None:
             raise DataError(f"camera {view!r} has no depth sensor in {self.root / CAMERAS_FILE}")
         path = self._file(self.depth_files, view, frame, "depth")
-        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        if img is None:
-            raise DataError(f"cannot read depth image {path} (corrupt or not a PNG)")
+        img = decode_image(path, cv2.IMREAD_UNCHANGED)
         if img.dtype != np.uint16 or img.ndim != 2:
             raise DataError(
                 f"{path} is {img.dtype} with shape {img.shape}; depth must be single-channel uint16 millimetres"
@@ -346,12 +343,11 @@ class SessionWriter:
         suffix = color_file.suffix.lower().replace(".jpeg", ".jpg")
         if suffix not in (".jpg", ".png"):
             raise InputError(f"{color_file}: colour frames must be .jpg or .png")
-        data = color_file.read_bytes()
-        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
-        if img is None or img.shape[:2] != (cam.color.height, cam.color.width):
-            got = "an unreadable file" if img is None else f"{img.shape[1]}x{img.shape[0]}"
-            raise DataError(f"{color_file}: expected a {cam.color.width}x{cam.color.height} image of {view}, got {got}")
-        write_bytes(self.root / view / "color" / f"{frame:06d}{suffix}", data)
+        img = decode_image(color_file, cv2.IMREAD_UNCHANGED)
+        if img.shape[:2] != (cam.color.height, cam.color.width):
+            raise DataError(f"{color_file}: expected a {cam.color.width}x{cam.color.height} image of {view}, "
+                            f"got {img.shape[1]}x{img.shape[0]}")  # fmt: skip
+        write_bytes(self.root / view / "color" / f"{frame:06d}{suffix}", color_file.read_bytes())
 
     def write_keypoints(self, det: Detections2D) -> None:
         """Store 2D detections per camera as ``<camera>/keypoints2d.json``."""

@@ -76,29 +76,8 @@ def test_whole_rgb_chain_on_the_demo_photographs(tmp_path):
 
     from mvdhpe.pipeline import run
 
-    res = run(tmp_path / "session", tmp_path / "run")  # the kept session holds the detections
-    assert list(res.stages) == ["associate", "calibrate", "reassociate", "reconstruct", "export", "evaluate", "report"]
-    assert res.metrics["camera.similarity.rotation_deg_mean"] < 1.0 and "pcp.average" not in res.metrics
+    assert not list((tmp_path / "session").glob("*/keypoints2d.json"))  # detections went to the run folder
     assert len(list((tmp_path / "run" / "trc").glob("person_*.trc"))) >= 3
-
-
-def test_run_detects_first_when_the_session_has_no_detections(tmp_path):
-    """`mvdhpe run` on bare photographs: the detect stage runs MoveNet and later stages read its output."""
-    import pytest
-
-    pytest.importorskip("ai_edge_litert", reason="ai-edge-litert (extra 'detect') is not installed")
-    from mvdhpe.errors import DataError
-    from mvdhpe.io.panoptic import panoptic_images_session
-    from mvdhpe.pipeline import run
-
-    session = panoptic_images_session(shared("panoptic", "demo"), tmp_path / "s")
-    try:
-        res = run(session, tmp_path / "run")
-    except DataError as exc:
-        if "MoveNet" in str(exc):
-            pytest.skip(str(exc))
-        raise
-    assert list(res.stages)[0] == "detect" and not list(session.glob("*/keypoints2d.json"))  # session untouched
-    assert res.metrics["camera.similarity.rotation_deg_mean"] < 1.0
-    again = run(session, tmp_path / "run")
-    assert all(info["skipped"] for info in again.stages.values())
+    again = run(tmp_path / "session", tmp_path / "run")
+    assert list(again.stages)[0] == "detect" and all(info["skipped"] for info in again.stages.values())
+    assert again.metrics["camera.similarity.rotation_deg_mean"] < 1.0 and "pcp.average" not in again.metrics

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 import logging
 import tempfile
 import time
@@ -62,82 +63,58 @@ def _reprojection_px(cams, det, labels, poses) -> np.ndarray:
     return np.concatenate(errs) if errs else np.zeros(0)
 
 
-def _write_overlays(session, cams, det, labels, poses, out: Path) -> list[Path]:
-    from .overlay import draw_reprojection, save_image
-
-    paths = []
-    for t, frame in enumerate(poses.frames):
-        seen = poses.ids[t] >= 0
-        for cam in cams:
-            img = session.color_image(cam.name, int(frame))
-            scale = OVERLAY_WIDTH / img.shape[1]
-            small = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-            uv = cam.project(poses.joints[t, seen].reshape(-1, 3)).reshape(-1, 17, 2)
-            key = (cam.name, int(frame))
-            draw_reprojection(small, det.get(*key), labels[key], uv, poses.ids[t, seen], scale)
-            paths.append(save_image(out / f"{cam.name}_{int(frame):06d}.jpg", small))
-    return paths
-
-
 def bench_panoptic_demo(
     root: str | Path, out: str | Path | None = None, input_sizes: tuple[int, ...] = (), refine: bool = False,
     seed: int = 0, model_path: str | None = None, backend: str = "movenet",
 ) -> dict:  # fmt: skip
-    """The whole RGB-only chain on Panoptic HD photographs, scored against their true calibration.
+    """``mvdhpe run`` on Panoptic HD photographs turned into a colour-only session, scored
+    against their true calibration.
 
-    Detections -> RGB appearance association -> RGB-only calibration with known intrinsics
-    (metric scale from an assumed 1.70 m stature; pixel tolerances of real detectors; a geometric
-    second round) -> geometric association with the estimated cameras -> triangulation. Camera
-    errors are after similarity alignment (rotation in degrees, centre in mm). With ``out``, the
-    session, the detections and overlays (thin: detections, thick: reprojected 3D skeletons, one
-    colour per person) are kept there.
+    The run detects people, associates them by RGB appearance, calibrates RGB-only with the
+    file's intrinsics (metric scale from an assumed 1.70 m stature; real-detector pixel
+    tolerances; a geometric second round), re-associates by geometry and triangulates. Camera
+    errors are after similarity alignment (rotation in degrees, centre in mm). With ``out``,
+    the session, the run's results and an overlay per image (thin: detections, thick:
+    reprojected 3D skeletons, one colour per person) are kept there.
     """
-    from .association.geometric import label_frames
-    from .association.session import associate
-    from .calibration.calibrate import CalibrationConfig, calibrate, real_detector_tolerance
-    from .evaluation import evaluate_cameras
+    from .config import DetectSettings, RunConfig
+    from .io.calibration import load_calibration
+    from .io.keypoints2d import load_coco_keypoints
+    from .io.labels import load_labels
     from .io.panoptic import panoptic_images_session
-    from .io.session import load_session, save_session_keypoints
-    from .reconstruction.session import mode_config, reconstruct, with_calibration
+    from .io.session import load_session
+    from .overlay import reprojection_picture, save_image
+    from .pipeline import DETECTIONS, run
+    from .poses import load_poses
+    from .reconstruction.session import with_calibration
 
+    detect = DetectSettings(backend=backend, input_size=list(input_sizes), refine=refine, model=model_path or "")
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(out) if out is not None else Path(tmp)
         session = load_session(panoptic_images_session(root, folder / "session", overwrite=True))
-        images = {(v, f): session.color_files[v][f] for v in session.color_files for f in session.frames}
-        model = build_detector(backend, input_sizes, model_path=model_path)
-        refiner = TopDownRefiner(model).refine if refine else None
-        det, seconds = detect_images(model, images, refiner)
-        save_session_keypoints(session.root, det)
-        session = load_session(session.root)
-        t0 = time.perf_counter()
-        labels = associate(session, "rgb", seed=seed).labels
-        t_assoc = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        tolerance = real_detector_tolerance(session.cameras)
-        cfg = CalibrationConfig(method="rgb", icp=False, floor=False, reassociate=True, seed=seed,
-                                tolerance_scale=tolerance)  # fmt: skip
-        res = calibrate(session, labels, cfg)
-        t_calib = time.perf_counter() - t0
-        cams = with_calibration(session, res.cameras)
-        geo = label_frames(det, cams, session.frames)
-        poses = reconstruct(session, geo, cams, mode_config("naive"))
-        errors = evaluate_cameras(cams, session.load_gt_cameras()).summary()
-        reproj = _reprojection_px(cams, det, geo, poses)
+        res = run(session.root, folder / "run", from_stage="detect", config=RunConfig(seed=seed, detect=detect))
+        det = load_coco_keypoints(folder / "run" / DETECTIONS)
+        session = session.with_detections(det)
+        cams = with_calibration(session, load_calibration(folder / "run" / "calibration.toml"))
+        poses, labels = load_poses(folder / "run" / "poses3d.npz"), load_labels(folder / "run" / "associations.json")
+        report = json.loads((folder / "run" / "calibration_report.json").read_text())
         if out is not None:
-            _write_overlays(session, cams, det, geo, poses, folder / "overlays")
+            for t, frame in enumerate(poses.frames):
+                for cam in cams:
+                    picture = reprojection_picture(session, cam, t, poses, labels, OVERLAY_WIDTH)
+                    save_image(folder / "overlays" / f"{cam.name}_{int(frame):06d}.jpg", picture)
+    m, reproj = res.metrics, _reprojection_px(cams, det, labels, poses)
     counts = {f"{v}/{f}": len(k) for (v, f), k in sorted(det.keypoints.items())}
     return {
-        "dataset": str(root), "cameras": len(cams), "frames": len(session.frames), "backend": backend,
+        "dataset": str(root), "cameras": len(cams), "frames": len(poses.frames), "backend": backend,
         "input_sizes": list(input_sizes) or "default", "refine": refine, "alignment": "similarity",
-        "camera.rotation_deg_mean": errors["camera.similarity.rotation_deg_mean"],
-        "camera.position_mm_mean": errors["camera.similarity.position_mm_mean"],
-        "camera.scale_ratio": errors["camera.similarity.scale"],
-        "camera.reference_gauge.rotation_deg_mean": errors["camera.rotation_deg_mean"],
-        "camera.reference_gauge.position_mm_mean": errors["camera.position_mm_mean"],
-        "scale_source": res.report["scale"]["source"], "tolerance_scale": tolerance,
-        "detection.people": int(sum(counts.values())), "detection.per_image": counts,
-        "poses.person_frames": int((poses.ids >= 0).sum()),
+        "camera.rotation_deg_mean": m["camera.similarity.rotation_deg_mean"],
+        "camera.position_mm_mean": m["camera.similarity.position_mm_mean"],
+        "camera.scale_ratio": m["camera.similarity.scale"],
+        "camera.reference_gauge.rotation_deg_mean": m["camera.rotation_deg_mean"],
+        "camera.reference_gauge.position_mm_mean": m["camera.position_mm_mean"],
+        "scale_source": report["scale"]["source"], "detection.people": int(sum(counts.values())),
+        "detection.per_image": counts, "poses.person_frames": int((poses.ids >= 0).sum()),
         "poses.reprojection_px_median": float(np.median(reproj)) if len(reproj) else float("nan"),
-        "seconds.detect_per_image": (seconds["detect"] + seconds["refine"]) / len(images),
-        "seconds.associate": t_assoc, "seconds.calibrate": t_calib,
+        **{f"seconds.{stage}": info["seconds"] for stage, info in res.stages.items()},
     }  # fmt: skip

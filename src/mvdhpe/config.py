@@ -27,6 +27,7 @@ class DetectSettings:
     person_threshold: float = -1.0  # minimum person score; -1 = the back-end's default
     keypoint_threshold: float = 0.1  # joints scoring lower are dropped
     refine: bool = False  # top-down second pass on each person's crop (MoveNet)
+    model: str = ""  # model file (MoveNet .tflite, YOLO .onnx); "" = the installed one
 
 
 @dataclass(frozen=True)

@@ -91,3 +91,24 @@ def draw_reprojection(
             if ok[a] and ok[b]:
                 cv2.line(img, tuple(pts[a]), tuple(pts[b]), person_color(int(pid)), 4, cv2.LINE_AA)
     return img
+
+
+def reprojection_picture(session, camera, frame_index: int, poses, labels: dict, width: int) -> np.ndarray:
+    """One camera's frame, ``width`` pixels wide, with its detections (thin, coloured by ``labels``)
+    and the reprojected 3D skeletons of ``poses`` at ``frame_index`` (thick).
+
+    Args:
+        session: the :class:`~mvdhpe.io.session.Session` (colour frames and detections).
+        camera: the calibrated camera; poses: COCO-17 :class:`~mvdhpe.poses.Poses3D`.
+        labels: ``{(camera, frame): (N,)}`` person of each detection.
+    """
+    frame = int(poses.frames[frame_index])
+    img = session.color_image(camera.name, frame)
+    scale = width / img.shape[1]
+    small = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    seen = poses.ids[frame_index] >= 0
+    uv = camera.project(poses.joints[frame_index, seen].reshape(-1, 3)).reshape(-1, 17, 2)
+    det = session.load_keypoints_cached()
+    kps = det.get(camera.name, frame) if det is not None else np.zeros((0, 17, 3))
+    ids = labels.get((camera.name, frame), np.full(len(kps), -1))
+    return draw_reprojection(small, kps, ids, uv, poses.ids[frame_index, seen], scale)

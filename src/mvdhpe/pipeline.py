@@ -119,7 +119,7 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
     def do_detect():
         d = cfg.detect
         threshold = d.person_threshold if d.person_threshold >= 0 else None
-        detector = build_detector(d.backend, tuple(d.input_size), threshold, d.keypoint_threshold)
+        detector = build_detector(d.backend, tuple(d.input_size), threshold, d.keypoint_threshold, d.model or None)
         refine = TopDownRefiner(detector, RefineConfig()).refine if d.refine else None
         images = {(v, f): s().color_files[v][f] for v in s().color_files for f in s().frames}
         save_coco_keypoints(out / DETECTIONS, detect_images(detector, images, refine)[0])
@@ -222,9 +222,9 @@ def run(
 
     forced = False
     for stage in STAGES:
+        forced = forced or stage == from_stage  # a stage that does not apply still forces the later ones
         if (stage == "evaluate" and not has_gt) or (stage == "detect" and not needs_detection):
             continue
-        forced = forced or stage == from_stage
         fresh = record.get(stage) == digest_of(stage) and all((out / f).is_file() for f in OUTPUTS[stage])
         if fresh and not forced:
             result.stages[stage] = {"seconds": 0.0, "skipped": True}

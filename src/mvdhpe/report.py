@@ -21,7 +21,7 @@ from .camera import Camera
 from .errors import DataError
 from .io.atomic import write_text
 from .io.session import Session
-from .overlay import EDGES, draw_reprojection, person_color
+from .overlay import EDGES, person_color, reprojection_picture
 from .poses import Poses3D
 
 log = logging.getLogger(__name__)
@@ -98,24 +98,15 @@ def _figure(cameras: list[Camera], poses: Poses3D, floor: bool) -> tuple[dict, l
 
 def _overlay_images(session: Session, cameras: list[Camera], poses: Poses3D, labels: dict) -> list[tuple[str, str]]:
     """(caption, base64 JPEG) of detections and reprojected skeletons for a few frames per camera."""
-    det = session.load_keypoints_cached()
-    if det is None:
+    if session.load_keypoints_cached() is None:
         return []
     busy = np.argsort(-(poses.ids >= 0).sum(axis=1), kind="stable")[:OVERLAY_FRAMES]
     out = []
     for t in sorted(busy):
-        frame = int(poses.frames[t])
-        seen = poses.ids[t] >= 0
         for cam in cameras:
-            img = session.color_image(cam.name, frame)
-            scale = OVERLAY_WIDTH / img.shape[1]
-            small = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-            uv = cam.project(poses.joints[t, seen].reshape(-1, 3)).reshape(-1, 17, 2)
-            key = (cam.name, frame)
-            ids = labels.get(key, np.full(len(det.get(*key)), -1))
-            draw_reprojection(small, det.get(*key), ids, uv, poses.ids[t, seen], scale)
-            ok, buf = cv2.imencode(".jpg", cv2.cvtColor(small, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 80])
-            out.append((f"{cam.name}, frame {frame}", base64.b64encode(buf.tobytes()).decode()))
+            picture = reprojection_picture(session, cam, int(t), poses, labels, OVERLAY_WIDTH)
+            ok, buf = cv2.imencode(".jpg", cv2.cvtColor(picture, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 80])
+            out.append((f"{cam.name}, frame {int(poses.frames[t])}", base64.b64encode(buf.tobytes()).decode()))
     return out
 
 

@@ -69,7 +69,7 @@ def test_info_on_a_session(tmp_path, capsys, rng):
     assert "all 12 images read" in capsys.readouterr().out
     (tmp_path / "s" / "cam1" / "color" / "000002.png").write_bytes(b"broken")
     assert main(["info", str(tmp_path / "s"), "--check"]) == 2
-    assert "cannot read colour image" in capsys.readouterr().err
+    assert "is not a readable image" in capsys.readouterr().err
 
 
 def test_info_and_eval_on_shelf(capsys):

@@ -60,7 +60,7 @@ def test_read_image_errors_name_the_problem(tmp_path):
     empty = tmp_path / "empty.jpg"
     empty.write_bytes(b"")
     corrupt = tmp_path / "corrupt.png"
-    corrupt.write_bytes(b"\x89PNG not really an image")
+    corrupt.write_bytes(b"this is not an image")
     with pytest.raises(DataError, match="empty"):
         read_image(empty)
     with pytest.raises(DataError, match="not a readable image"):
@@ -210,7 +210,7 @@ def test_detect_command_writes_coco_json_and_overlay(movenet, astronaut, tmp_pat
 
 def test_detect_command_on_a_corrupt_image_writes_nothing(tmp_path, capsys):
     bad = tmp_path / "bad.jpg"
-    bad.write_bytes(b"\xff\xd8\xff garbage")
+    bad.write_bytes(b"garbage, not a JPEG")
     pytest.importorskip("ai_edge_litert", reason="ai-edge-litert (extra 'detect') is not installed")
     try:
         load_model_bytes()

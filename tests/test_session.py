@@ -69,7 +69,7 @@ def test_depth_of_wrong_type_or_size(tmp_path, rng):
         s.depth_image("cam0", 0)
     with pytest.raises(DataError, match="40x30 but cameras.toml says depth 40x32"):
         s.depth_image("cam0", 1)
-    with pytest.raises(DataError, match="cannot read depth image"):
+    with pytest.raises(DataError, match="is not a readable image"):
         s.depth_image("cam0", 2)
     with pytest.raises(DataError, match="no depth frame 7"):
         s.depth_image("cam0", 7)

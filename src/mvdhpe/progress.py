@@ -22,4 +22,4 @@ def progress(items: Iterable[T], desc: str, total: int | None = None) -> Iterato
         return
     from tqdm import tqdm
 
-    yield from tqdm(items, desc=f"{desc:12s}", total=total, leave=False, unit="frame" if "image" not in desc else "img")
+    yield from tqdm(items, desc=f"{desc:13s}", total=total, leave=False)

@@ -20,6 +20,7 @@ from ..errors import DataError
 from ..io.keypoints2d import Detections2D
 from ..io.labels import Labels
 from ..io.session import Session
+from ..progress import progress
 from ..skeleton import COCO13_INDICES, SURFACE_TO_JOINT_M
 
 log = logging.getLogger(__name__)
@@ -179,7 +180,8 @@ def lift_detections(
         return surface_to_centre(pts, np.asarray(joints)) if surface_correction else pts
 
     with ThreadPoolExecutor(max(1, workers)) as pool:
-        return {(c.name, f): pts for (c, f), pts in zip(jobs, pool.map(lift, jobs), strict=True)}
+        lifted = progress(pool.map(lift, jobs), "depth lifting", total=len(jobs))
+        return {(c.name, f): pts for (c, f), pts in zip(jobs, lifted, strict=True)}
 
 
 def gather_observations(

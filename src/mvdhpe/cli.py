@@ -228,10 +228,12 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
     from .io.session import load_session
     from .poses import save_poses
     from .reconstruction.session import mode_config, reconstruct
+    from .reconstruction.smoothing import smooth_poses
 
     session = load_session(args.session)
     cameras = load_calibration(args.calibration)
     poses = reconstruct(session, _labels_for(session, args), cameras, mode_config(args.mode))
+    poses = smooth_poses(poses, session.fps, args.smooth)
     out = Path(args.out)
     save_poses(out / "poses3d.npz", poses)
     save_poses(out / "poses3d.jsonl", poses)
@@ -388,9 +390,11 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--mode", default="selected", choices=["selected", "all_depth", "naive"],
                      help="depth constraint: selected depth points (default), every depth point, or none")  # fmt: skip
     rec.add_argument("--seed", type=int, default=0)
+    rec.add_argument("--smooth", default="none", choices=["none", "savgol", "one_euro"],
+                     help="temporal smoothing: savgol (offline, no lag) or one_euro (causal)")  # fmt: skip
     rec.set_defaults(func=_cmd_reconstruct)
 
-    demo = sub.add_parser("demo", help="run what exists of the pipeline on a built-in simulated office")
+    demo = sub.add_parser("demo", help="the whole pipeline on a built-in simulated office")
     demo.add_argument("--out", default="mvdhpe-demo", help="output folder (default: ./mvdhpe-demo)")
     demo.add_argument("--frames", type=int, default=60)
     demo.add_argument("--seed", type=int, default=0)

@@ -53,6 +53,7 @@ class ReconstructSettings:
     """``[reconstruct]``: 3D poses."""
 
     mode: str = "selected"  # selected | all_depth | naive
+    smoothing: str = "none"  # none | savgol (offline, no lag) | one_euro (causal, under a frame of lag)
 
 
 @dataclass(frozen=True)
@@ -86,6 +87,7 @@ CHOICES = {
     ("calibrate", "method"): ("auto", "ours", "paper", "rgb"),
     ("calibrate", "reassociate"): ("auto", "yes", "no"),
     ("reconstruct", "mode"): ("selected", "all_depth", "naive"),
+    ("reconstruct", "smoothing"): ("none", "savgol", "one_euro"),
 }
 SECTIONS = {f.name: f.type for f in fields(RunConfig) if f.name != "seed"}
 

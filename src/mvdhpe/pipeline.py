@@ -108,6 +108,7 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
     from .io.trc import save_trc
     from .poses import load_poses, save_poses
     from .reconstruction.session import mode_config, reconstruct, with_calibration
+    from .reconstruction.smoothing import smooth_poses
     from .report import write_report
 
     def s() -> Session:
@@ -147,6 +148,7 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
     def do_reconstruct():
         labels, cams = load_labels(out / "associations.json"), load_calibration(out / "calibration.toml")
         poses = reconstruct(s(), labels, cams, mode_config(cfg.reconstruct.mode))
+        poses = smooth_poses(poses, s().fps, cfg.reconstruct.smoothing)
         save_poses(out / "poses3d.npz", poses)
         save_poses(out / "poses3d.jsonl", poses)
 

@@ -121,6 +121,8 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
         d = cfg.detect
         threshold = d.person_threshold if d.person_threshold >= 0 else None
         detector = build_detector(d.backend, tuple(d.input_size), threshold, d.keypoint_threshold, d.model or None)
+        if d.refine and d.backend != "movenet":
+            raise InputError("[detect] refine needs the movenet back-end")
         refine = TopDownRefiner(detector, RefineConfig()).refine if d.refine else None
         images = {(v, f): s().color_files[v][f] for v in s().color_files for f in s().frames}
         save_coco_keypoints(out / DETECTIONS, detect_images(detector, images, refine)[0])

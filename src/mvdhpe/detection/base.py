@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
+import cv2
 import numpy as np
 
 from ..errors import InputError
@@ -44,6 +45,33 @@ class PersonDetections:
     @staticmethod
     def empty() -> PersonDetections:
         return PersonDetections(np.zeros((0, 17, 3)), np.zeros((0, 5)))
+
+
+def finalize(
+    kps: np.ndarray, boxes: np.ndarray, hw: tuple[int, int], person_threshold: float, keypoint_threshold: float,
+    nms_iou: float,
+) -> PersonDetections:  # fmt: skip
+    """A network's raw people in image pixels -> the returned ones: boxes clipped to the image,
+    people below ``person_threshold`` dropped, overlapping boxes suppressed (IoU above ``nms_iou``,
+    OpenCV's NMS), best first; joints below ``keypoint_threshold`` or outside the image -> NaN, 0.
+
+    Args:
+        kps: (N, 17, 3) x, y, score; boxes: (N, 5) x0, y0, x1, y1, score; hw: image height, width.
+    """
+    h, w = hw
+    boxes, kps = boxes.copy(), kps.copy()
+    boxes[:, [0, 2]] = boxes[:, [0, 2]].clip(0, w - 1)
+    boxes[:, [1, 3]] = boxes[:, [1, 3]].clip(0, h - 1)
+    keep = boxes[:, 4] >= person_threshold
+    kps, boxes = kps[keep], boxes[keep]
+    if len(boxes):
+        xywh = np.column_stack([boxes[:, :2], boxes[:, 2:4] - boxes[:, :2]])
+        order = np.asarray(cv2.dnn.NMSBoxes(xywh.tolist(), boxes[:, 4].tolist(), person_threshold, nms_iou), int)
+        order = order.reshape(-1)[np.argsort(-boxes[order.reshape(-1), 4], kind="stable")]
+        kps, boxes = kps[order], boxes[order]
+    inside = (kps[..., 0] >= 0) & (kps[..., 0] < w) & (kps[..., 1] >= 0) & (kps[..., 1] < h)
+    kps[(kps[..., 2] < keypoint_threshold) | ~inside] = [np.nan, np.nan, 0.0]
+    return PersonDetections(kps, boxes)
 
 
 class Detector(Protocol):

@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from ..errors import DataError, InputError
-from .base import PersonDetections
+from .base import PersonDetections, finalize
 from .images import check_image
 
 log = logging.getLogger(__name__)
@@ -159,22 +159,5 @@ class MoveNet:
         sizes = (input_size,) if input_size else (self.config.input_size, *self.config.extra_sizes)
         found = [self._people(image, size) for size in sizes]
         kps, boxes = (np.concatenate(parts) for parts in zip(*found, strict=True))
-        return self._filter(kps, boxes, image.shape[:2])
-
-    def _filter(self, kps: np.ndarray, boxes: np.ndarray, hw: tuple[int, int]) -> PersonDetections:
         cfg = self.config
-        h, w = hw
-        boxes[:, [0, 2]] = boxes[:, [0, 2]].clip(0, w - 1)
-        boxes[:, [1, 3]] = boxes[:, [1, 3]].clip(0, h - 1)
-        keep = boxes[:, 4] >= cfg.person_threshold
-        kps, boxes = kps[keep], boxes[keep]
-        if len(boxes):
-            xywh = np.column_stack([boxes[:, :2], boxes[:, 2:4] - boxes[:, :2]])
-            order = cv2.dnn.NMSBoxes(xywh.tolist(), boxes[:, 4].tolist(), cfg.person_threshold, cfg.nms_iou)
-            order = np.asarray(order, int).reshape(-1)
-            order = order[np.argsort(-boxes[order, 4], kind="stable")]
-            kps, boxes = kps[order], boxes[order]
-        outside = ~((kps[..., 0] >= 0) & (kps[..., 0] < w) & (kps[..., 1] >= 0) & (kps[..., 1] < h))
-        low = (kps[..., 2] < cfg.keypoint_threshold) | outside
-        kps[low] = [np.nan, np.nan, 0.0]
-        return PersonDetections(kps, boxes)
+        return finalize(kps, boxes, image.shape[:2], cfg.person_threshold, cfg.keypoint_threshold, cfg.nms_iou)

@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 
 from ..errors import DataError, InputError
-from .base import PersonDetections
+from .base import PersonDetections, finalize
 from .images import check_image
 
 log = logging.getLogger(__name__)
@@ -131,15 +131,6 @@ class YoloPose:
             return PersonDetections.empty()
         cx, cy, bw, bh = raw[:, :4].T / scale
         boxes = np.column_stack([cx - bw / 2, cy - bh / 2, cx + bw / 2, cy + bh / 2, raw[:, 4]])
-        keep = cv2.dnn.NMSBoxes(np.column_stack([boxes[:, :2], boxes[:, 2:4] - boxes[:, :2]]).tolist(),
-                                boxes[:, 4].tolist(), cfg.person_threshold, cfg.nms_iou)  # fmt: skip
-        keep = np.asarray(keep, int).reshape(-1)
-        keep = keep[np.argsort(-boxes[keep, 4], kind="stable")]
-        kps = raw[keep, 5:].reshape(-1, 17, 3)
+        kps = raw[:, 5:].reshape(-1, 17, 3)
         kps[..., :2] /= scale
-        inside = (kps[..., 0] >= 0) & (kps[..., 0] < w) & (kps[..., 1] >= 0) & (kps[..., 1] < h)
-        kps[(kps[..., 2] < cfg.keypoint_threshold) | ~inside] = [np.nan, np.nan, 0.0]
-        boxes = boxes[keep]
-        boxes[:, [0, 2]] = boxes[:, [0, 2]].clip(0, w - 1)
-        boxes[:, [1, 3]] = boxes[:, [1, 3]].clip(0, h - 1)
-        return PersonDetections(kps, boxes)
+        return finalize(kps, boxes, (h, w), cfg.person_threshold, cfg.keypoint_threshold, cfg.nms_iou)

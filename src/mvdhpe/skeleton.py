@@ -54,6 +54,42 @@ JOINT_SETS: dict[str, tuple[str, ...]] = {
 #: Indices into COCO-17 of the paper's 13 evaluated joints (no eyes, no ears).
 COCO13_INDICES = tuple(i for i, n in enumerate(COCO17) if not n.endswith(("_eye", "_ear")))
 
+
+def _swap_sides(name: str) -> str:
+    return name.replace("left", "RIGHT").replace("right", "left").replace("RIGHT", "right")
+
+
+#: ``x[..., COCO17_MIRROR, :]`` swaps left and right joints of COCO-17 arrays (a detector's flip).
+COCO17_MIRROR = tuple(COCO17.index(_swap_sides(n)) for n in COCO17)
+
+
+#: :func:`body_chirality` below this: the skeleton is mirrored.
+MIRRORED_BELOW = -0.5
+
+
+def body_chirality(X: np.ndarray) -> np.ndarray:
+    """How surely COCO-17 skeletons (..., 17, 3) have their left side on their own left: in [-1, 1].
+
+    The person faces where the nose is, seen from the shoulders' midpoint; up runs from the
+    hips' midpoint to the shoulders'; left is ``up x forward``. The result is the smaller cosine
+    of that left with the right-to-left shoulder line and with the hip line: near 1 for a
+    normal body, near -1 for a mirrored one (any rigid motion keeps it, a mirror image negates
+    it), small where the body is turned or bent too much to tell; 0 where a joint is missing.
+    """
+    X = np.asarray(X, float)
+    nose, ls, rs, lh, rh = (X[..., COCO17.index(n), :] for n in
+                            ("nose", "left_shoulder", "right_shoulder", "left_hip", "right_hip"))  # fmt: skip
+    left = np.cross((ls + rs - lh - rh) / 2, nose - (ls + rs) / 2)
+
+    def cos(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.einsum("...i,...i->...", a, b) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1))
+
+    c = np.stack([cos(left, ls - rs), cos(left, lh - rh)])
+    c = np.where(np.abs(c[0]) < np.abs(c[1]), c[0], c[1]) * (np.sign(c[0]) == np.sign(c[1]))
+    return np.where(np.isfinite(c), c, 0.0)
+
+
 #: Typical distance in metres from each COCO-17 joint centre to the body surface a camera sees
 #: (face keypoints lie on the surface). Depth measures the surface; adding this along the
 #: viewing ray moves a depth point toward the joint centre. Rounded adult anthropometry.

@@ -52,6 +52,28 @@ def triangulate_dlt(projections: np.ndarray, points2d: np.ndarray, weights: np.n
     return out
 
 
+def triangulate_linear(projections: np.ndarray, points2d: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Fast least-squares triangulation of (..., V, 2) normalised points through (V, 3, 4) ``[R|t]``.
+
+    The inhomogeneous DLT rows (their residuals are lateral errors in metres at the point's
+    depth), weighted by ``weights`` (..., V) and solved through 3x3 normal equations: for large
+    batches several times faster than :func:`triangulate_dlt`'s SVD, the same answer for
+    consistent views. Returns (..., 3); NaN where fewer than two views have positive weight.
+    """
+    x = np.asarray(points2d, dtype=np.float64)
+    P = np.asarray(projections, dtype=np.float64)
+    usable = np.all(np.isfinite(x), axis=-1) & (np.asarray(weights) > 0)
+    w = np.where(usable, weights, 0.0)
+    x = np.where(usable[..., None], x, 0.0)
+    rows = np.stack([x[..., 0:1] * P[:, 2] - P[:, 0], x[..., 1:2] * P[:, 2] - P[:, 1]], axis=-2)  # (..., V, 2, 4)
+    A = (rows[..., :3] * w[..., None, None]).reshape(x.shape[:-2] + (-1, 3))  # (..., 2V, 3)
+    b = (-rows[..., 3] * w[..., None]).reshape(x.shape[:-2] + (-1, 1))
+    At = A.swapaxes(-1, -2)
+    out = np.linalg.solve(At @ A + 1e-12 * np.eye(3), At @ b)[..., 0]
+    out[usable.sum(axis=-1) < 2] = np.nan
+    return out
+
+
 def triangulate(cameras: Sequence[Camera], pixels: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
     """Triangulate distorted colour-image pixels (..., V, 2) of V cameras -> (..., 3) world points.
 

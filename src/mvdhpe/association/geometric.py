@@ -21,7 +21,7 @@ import numpy as np
 from ..camera import Camera
 from ..io.keypoints2d import Detections2D
 from ..progress import progress
-from ..skeleton import COCO13_INDICES
+from ..skeleton import COCO13_INDICES, COCO17_MIRROR, MIRRORED_BELOW, body_chirality
 from ..triangulation import triangulate_dlt
 
 
@@ -32,24 +32,53 @@ class GeometricConfig:
     max_error_px: float = 40.0  # median reprojection error for a detection to belong to a person
     min_joints: int = 2  # joints two detections must share (fragments of a person count too)
     min_score: float = 0.1  # keypoints below this confidence are not used
+    max_flip_error_px: float = 20.0  # a detection joins left-right mirrored only when it then fits this well
 
 
-def _prepare(cameras: Sequence[Camera], keypoints: Sequence[np.ndarray], cfg: GeometricConfig):
-    j = list(COCO13_INDICES)
+_J = list(COCO13_INDICES)
+_MIRROR13 = [_J.index(COCO17_MIRROR[j]) for j in _J]  # left-right swap inside the 13 joints
+
+
+@dataclass
+class _Frame:
+    """One frame's detections flattened over views; orientation 0 as detected, 1 left-right mirrored.
+
+    views (N,); norm (2, N, J, 2) normalised image points; conf (2, N, J) (0 = unusable);
+    pixels (2, N, J, 2); flip (N,) the orientation a detection joined its person in.
+    """
+
+    views: np.ndarray
+    norm: np.ndarray
+    conf: np.ndarray
+    pixels: np.ndarray
+    flip: np.ndarray
+
+    def members(self, idx) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """norm (M, J, 2), conf (M, J), pixels (M, J, 2), views (M,) of detections in their orientations."""
+        idx = np.asarray(idx, int)
+        f = self.flip[idx]
+        return self.norm[f, idx], self.conf[f, idx], self.pixels[f, idx], self.views[idx]
+
+
+def _prepare(cameras: Sequence[Camera], keypoints: Sequence[np.ndarray], cfg: GeometricConfig) -> _Frame:
     views, norm, conf, pixels = [], [], [], []
     for v, (cam, kp) in enumerate(zip(cameras, keypoints, strict=True)):
-        kp = np.asarray(kp, float).reshape(-1, 17, 3)[:, j]
+        kp = np.asarray(kp, float).reshape(-1, 17, 3)[:, _J]
         good = np.isfinite(kp[..., :2]).all(-1) & (kp[..., 2] >= cfg.min_score)
         views += [v] * len(kp)
         pixels.append(kp[..., :2])
         norm.append(cam.color.normalize(kp[..., :2]))
         conf.append(np.where(good, kp[..., 2], 0.0))
+    J = len(_J)
     if not views:
-        return np.zeros(0, int), np.zeros((0, len(j), 2)), np.zeros((0, len(j))), np.zeros((0, len(j), 2))
-    return np.array(views), np.concatenate(norm), np.concatenate(conf), np.concatenate(pixels)
+        return _Frame(np.zeros(0, int), np.zeros((2, 0, J, 2)), np.zeros((2, 0, J)), np.zeros((2, 0, J, 2)),
+                      np.zeros(0, int))  # fmt: skip
+    both = [np.concatenate(a) for a in (norm, conf, pixels)]
+    norm, conf, pixels = (np.stack([a, a[:, _MIRROR13]]) for a in both)
+    return _Frame(np.array(views), norm, conf, pixels, np.zeros(len(views), int))
 
 
-def _errors(cameras, P, X: np.ndarray, pixels: np.ndarray, conf: np.ndarray, views: np.ndarray, cfg) -> np.ndarray:
+def _errors(cameras, X: np.ndarray, pixels: np.ndarray, conf: np.ndarray, views: np.ndarray, cfg) -> np.ndarray:
     """Median reprojection error (D,) of skeletons X (D, J, 3) against detections (D, J, 2) of their views."""
     out = np.full(len(X), np.inf)
     for v, cam in enumerate(cameras):
@@ -66,45 +95,73 @@ def _errors(cameras, P, X: np.ndarray, pixels: np.ndarray, conf: np.ndarray, vie
     return out
 
 
-def _triangulate(P, norm, conf, views, members: list[int]) -> np.ndarray:
-    V = len(P)
-    x = np.full((norm.shape[1], V, 2), np.nan)
-    w = np.zeros((norm.shape[1], V))
-    for m in members:
-        x[:, views[m]] = norm[m]
-        w[:, views[m]] = conf[m]
-    return triangulate_dlt(P, x, w)  # (J, 3)
+def _triangulate(P, fr: _Frame, members) -> np.ndarray:
+    """Skeleton (J, 3) of the members (in their orientations)."""
+    norm, conf, _, views = fr.members(members)
+    x = np.full((norm.shape[1], len(P), 2), np.nan)
+    w = np.zeros((norm.shape[1], len(P)))
+    x[:, views], w[:, views] = norm.transpose(1, 0, 2), conf.T
+    return triangulate_dlt(P, x, w)
+
+
+def _fit_free(cameras, X: np.ndarray, fr: _Frame, free: np.ndarray, cfg) -> tuple[np.ndarray, np.ndarray]:
+    """Error (F,) of free detections against skeleton X (J, 3) and their orientation (F,).
+
+    The mirrored orientation is taken only when it fits within ``max_flip_error_px`` and at
+    least twice as well as the detection as it is: in a crowd, the mirror image of a
+    neighbour standing on nearly the same ray fits loosely, a real swap fits tightly.
+    """
+    Xb = np.broadcast_to(X, (len(free),) + X.shape)
+    e0, e1 = (_errors(cameras, Xb, fr.pixels[o, free], fr.conf[o, free], fr.views[free], cfg) for o in (0, 1))
+    flip = (e1 <= cfg.max_flip_error_px) & (e1 < 0.5 * e0)
+    return np.where(flip, e1, e0), flip.astype(int)
+
+
+def _pair_errors(cameras, P, fr: _Frame, ia: np.ndarray, ib: np.ndarray, cfg) -> np.ndarray:
+    """Worse-member error (D,) of every pair of detections triangulated alone, as detected.
+
+    (Two views alone cannot tell a mirrored detection from a neighbour; orientation is decided
+    once a person has a skeleton to fit.)
+    """
+    V, J = len(cameras), fr.norm.shape[2]
+    va, vb, r = fr.views[ia], fr.views[ib], np.arange(len(ia))
+    x, w = np.full((len(ia), J, V, 2), np.nan), np.zeros((len(ia), J, V))
+    x[r, :, va], w[r, :, va] = fr.norm[0, ia], fr.conf[0, ia]
+    x[r, :, vb], w[r, :, vb] = fr.norm[0, ib], fr.conf[0, ib]
+    X = triangulate_dlt(P, x, w)  # (D, J, 3)
+    ca, cb = fr.conf[0, ia], fr.conf[0, ib]
+    ea = _errors(cameras, X, fr.pixels[0, ia], ca * (cb > 0), va, cfg)
+    return np.maximum(ea, _errors(cameras, X, fr.pixels[0, ib], cb * (ca > 0), vb, cfg))
 
 
 def associate_geometric(
-    cameras: Sequence[Camera], keypoints: Sequence[np.ndarray], config: GeometricConfig | None = None
-) -> list[np.ndarray]:
+    cameras: Sequence[Camera], keypoints: Sequence[np.ndarray], config: GeometricConfig | None = None,
+    return_flips: bool = False,
+) -> list[np.ndarray] | tuple[list[np.ndarray], list[np.ndarray]]:  # fmt: skip
     """Person labels of one frame's detections from known cameras.
+
+    A detector sometimes swaps a person's left and right (seen from behind, mostly); every
+    detection is tried both ways, and joins in the orientation that fits. Each person's
+    orientation is then settled by its triangulated body (the nose lies in front).
 
     Args:
         cameras: V calibrated cameras.
         keypoints: per view an (N_v, 17, 3) COCO-17 array of pixels and scores.
+        return_flips: also return per view (N_v,) booleans, True where a detection's left and
+            right are swapped (mirror it with ``COCO17_MIRROR`` before triangulating).
     Returns:
         per view (N_v,) labels; detections with the same label show the same person.
     """
     cfg = config or GeometricConfig()
-    views, norm, conf, pixels = _prepare(cameras, keypoints, cfg)
-    P = np.stack([np.hstack([c.pose.R, c.pose.t[:, None]]) for c in cameras])
-    N = len(views)
+    fr = _prepare(cameras, keypoints, cfg)
+    P = _projections(cameras)
+    N = len(fr.views)
     label = np.full(N, -1)
     ia, ib = np.triu_indices(N, k=1)
-    cross = views[ia] != views[ib]
+    cross = fr.views[ia] != fr.views[ib]
     ia, ib = ia[cross], ib[cross]
     if len(ia):
-        x = np.full((len(ia), norm.shape[1], len(cameras), 2), np.nan)
-        w = np.zeros((len(ia), norm.shape[1], len(cameras)))
-        r = np.arange(len(ia))
-        x[r, :, views[ia]], w[r, :, views[ia]] = norm[ia], conf[ia]
-        x[r, :, views[ib]], w[r, :, views[ib]] = norm[ib], conf[ib]
-        X = triangulate_dlt(P, x, w)  # (D, J, 3)
-        shared_a, shared_b = conf[ia] * (conf[ib] > 0), conf[ib] * (conf[ia] > 0)
-        pair_err = np.maximum(_errors(cameras, P, X, pixels[ia], shared_a, views[ia], cfg),
-                              _errors(cameras, P, X, pixels[ib], shared_b, views[ib], cfg))  # fmt: skip
+        pair_err = _pair_errors(cameras, P, fr, ia, ib, cfg)
         for k in np.argsort(pair_err, kind="stable"):
             if pair_err[k] > cfg.max_error_px:
                 break
@@ -112,53 +169,79 @@ def associate_geometric(
             if label[a] >= 0 or label[b] >= 0:
                 continue
             members = [int(a), int(b)]
-            _grow(cameras, P, norm, conf, pixels, views, label, members, cfg)
+            _grow(cameras, P, fr, label, members, cfg)
             label[members] = label.max(initial=-1) + 1
-    _merge(cameras, P, norm, conf, pixels, views, label, cfg)
+    _merge(cameras, P, fr, label, cfg)
+    _settle_orientation(P, fr, label)
     alone = label < 0
     label[alone] = label.max(initial=-1) + 1 + np.arange(alone.sum())
-    return [label[views == v] for v in range(len(cameras))]
+    labels = [label[fr.views == v] for v in range(len(cameras))]
+    if return_flips:
+        return labels, [fr.flip[fr.views == v].astype(bool) for v in range(len(cameras))]
+    return labels
 
 
-def _fits(cameras, P, norm, conf, pixels, views, members: list[int], cfg) -> float:
-    """Worst member's median reprojection error against the members' joint triangulation."""
-    X = _triangulate(P, norm, conf, views, members)
-    m = np.array(members)
-    return float(_errors(cameras, P, np.broadcast_to(X, (len(m),) + X.shape), pixels[m], conf[m], views[m], cfg).max())
+def _projections(cameras: Sequence[Camera]) -> np.ndarray:
+    return np.stack([np.hstack([c.pose.R, c.pose.t[:, None]]) for c in cameras])
 
 
-def _merge(cameras, P, norm, conf, pixels, views, label, cfg) -> None:
-    """Merge persons with disjoint views while some union fits within ``max_error_px`` (best first)."""
+def _settle_orientation(P, fr: _Frame, label: np.ndarray) -> None:
+    """Flip every member of a person whose triangulated skeleton is mirrored (left shoulder on its right)."""
+    for g in np.unique(label[label >= 0]):
+        members = np.flatnonzero(label == g)
+        X = np.full((17, 3), np.nan)
+        X[_J] = _triangulate(P, fr, members)
+        if body_chirality(X) < MIRRORED_BELOW:
+            fr.flip[members] = 1 - fr.flip[members]
+
+
+def _merge(cameras, P, fr: _Frame, label, cfg) -> None:
+    """Merge persons with disjoint views while some union fits within ``max_error_px`` (best first).
+
+    The second person may join mirrored as a whole (each person's orientation is its own).
+    """
     while True:
-        groups = {int(g): np.flatnonzero(label == g).tolist() for g in np.unique(label[label >= 0])}
+        groups = {int(g): np.flatnonzero(label == g) for g in np.unique(label[label >= 0])}
         best, pair = cfg.max_error_px, None
         keys = sorted(groups)
         for i, a in enumerate(keys):
             for b in keys[i + 1 :]:
-                if set(views[groups[a]].tolist()) & set(views[groups[b]].tolist()):
+                if set(fr.views[groups[a]].tolist()) & set(fr.views[groups[b]].tolist()):
                     continue
-                err = _fits(cameras, P, norm, conf, pixels, views, groups[a] + groups[b], cfg)
-                if err <= best:
-                    best, pair = err, (a, b)
+                for o in (0, 1):
+                    fr.flip[groups[b]] ^= o
+                    err = _fits(cameras, P, fr, np.concatenate([groups[a], groups[b]]), cfg)
+                    fr.flip[groups[b]] ^= o
+                    if err <= best:
+                        best, pair = err, (a, b, o)
         if pair is None:
             return
-        label[label == pair[1]] = pair[0]
+        a, b, o = pair
+        fr.flip[groups[b]] ^= o
+        label[label == b] = a
 
 
-def _grow(cameras, P, norm, conf, pixels, views, label, members: list[int], cfg) -> None:
-    """Add, view by view, the free detection that fits the person's skeleton best."""
+def _fits(cameras, P, fr: _Frame, members, cfg) -> float:
+    """Worst member's median reprojection error against the members' joint triangulation."""
+    X = _triangulate(P, fr, members)
+    _, conf, pixels, views = fr.members(members)
+    return float(_errors(cameras, np.broadcast_to(X, (len(views),) + X.shape), pixels, conf, views, cfg).max())
+
+
+def _grow(cameras, P, fr: _Frame, label, members: list[int], cfg) -> None:
+    """Add, view by view, the free detection (in its better orientation) that fits the person's skeleton best."""
     while True:
-        X = _triangulate(P, norm, conf, views, members)
-        taken = set(views[members].tolist())
-        free = np.flatnonzero((label < 0) & ~np.isin(views, list(taken)))
+        X = _triangulate(P, fr, members)
+        taken = set(fr.views[members].tolist())
+        free = np.flatnonzero((label < 0) & ~np.isin(fr.views, list(taken)))
         free = np.setdiff1d(free, members)
         if len(free) == 0:
             return
-        err = _errors(cameras, P, np.broadcast_to(X, (len(free),) + X.shape), pixels[free], conf[free], views[free],
-                      cfg)  # fmt: skip
+        err, flip = _fit_free(cameras, X, fr, free, cfg)
         best = int(np.argmin(err))
         if err[best] > cfg.max_error_px:
             return
+        fr.flip[free[best]] = flip[best]
         members.append(int(free[best]))
 
 
@@ -183,17 +266,18 @@ class TrackConfig:
 
 
 def _centres(
-    cameras, P, det_kps: list[np.ndarray], labels: list[np.ndarray], cfg: GeometricConfig
+    cameras, P, det_kps: list[np.ndarray], labels: list[np.ndarray], flips: list[np.ndarray], cfg: GeometricConfig
 ) -> dict[int, np.ndarray]:
     """Triangulated centre (3,) (median of the joints) of every label seen by two or more views."""
-    views, norm, conf, _ = _prepare(cameras, det_kps, cfg)
+    fr = _prepare(cameras, det_kps, cfg)
+    fr.flip = np.concatenate(flips).astype(int) if flips else fr.flip
     lab = np.concatenate(labels) if labels else np.zeros(0, int)
     out = {}
     for g in np.unique(lab):
-        members = np.flatnonzero(lab == g).tolist()
+        members = np.flatnonzero(lab == g)
         if len(members) < 2:
             continue
-        X = _triangulate(P, norm, conf, views, members)
+        X = _triangulate(P, fr, members)
         if np.isfinite(X).all(axis=1).sum() >= 3:
             out[int(g)] = np.nanmedian(X, axis=0)
     return out
@@ -213,13 +297,13 @@ def track_frames(
 
     tcfg = track or TrackConfig()
     coco = det.to_skeleton("coco17")
-    P = np.stack([np.hstack([c.pose.R, c.pose.t[:, None]]) for c in cameras])
+    P = _projections(cameras)
     live: dict[int, tuple[np.ndarray, int]] = {}  # track -> (last centre, last frame index)
     out, next_id = {}, 0
     for t, frame in progress(enumerate(frames), "reassociate", total=len(frames)):
         kps = [coco.get(c.name, int(frame)) for c in cameras]
-        labels = associate_geometric(cameras, kps, config)
-        centres = _centres(cameras, P, kps, labels, config or GeometricConfig())
+        labels, flips = associate_geometric(cameras, kps, config, return_flips=True)
+        centres = _centres(cameras, P, kps, labels, flips, config or GeometricConfig())
         live = {k: v for k, v in live.items() if t - v[1] <= tcfg.max_gap}
         keys, tracks = list(centres), list(live)
         assign: dict[int, int] = {}

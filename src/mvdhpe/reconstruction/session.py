@@ -17,6 +17,7 @@ from ..io.session import Session
 from ..poses import Poses3D
 from .body_priors import repair_limbs
 from .depth_constrained import ReconstructionConfig, triangulate_with_depth
+from .orientation import orient_observations
 
 log = logging.getLogger(__name__)
 
@@ -59,6 +60,9 @@ def reconstruct_detections(
     cfg = config or ReconstructionConfig()
     cams = list(cameras)
     obs = observations_from_detections(cams, frames, det, labels, lifted, ALL_JOINTS)
+    if cfg.orient:
+        obs, n = orient_observations(obs, cfg.flip_error_px)
+        log.info("orientation: %d views of a person had left and right swapped", n)
     T, K, V, J = obs.weights.shape
     world = np.full_like(obs.points, np.nan)
     for v, c in enumerate(cams):

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..camera import Camera
-from ..skeleton import COCO17
+from ..skeleton import COCO17_MIRROR
 from .render import Layer
 
 
@@ -116,9 +116,7 @@ DETECTOR_LEVELS = {
     "clean": DetectorNoise(0.002, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 4),
 }
 
-_MIRROR = np.array(
-    [COCO17.index(n.replace("left", "RIGHT").replace("right", "left").replace("RIGHT", "right")) for n in COCO17]
-)
+_MIRROR = np.array(COCO17_MIRROR)
 
 
 def detect(

@@ -1,0 +1,134 @@
+"""Left-right swaps of 2D detections, found and undone before triangulation.
+
+A 2D detector sometimes reports a person's left joints as the right ones (mostly when the
+person is seen from behind); triangulated as they are, such a view bends every limb. For each
+person-frame seen by three views or more, the pair of views that agrees best (as detected)
+is the reference: every other view is compared with the pair's skeleton as it is and
+mirrored, and mirrored when that fits within ``max_error_px`` (median over joints) and at
+least twice as well. A second pass judges every view against all the others' skeleton, with
+the first pass's corrections. Then the person's body decides for all its views at once: a
+skeleton triangulated from mirrored views is itself mirrored
+(:func:`mvdhpe.skeleton.body_chirality`), which is how a reference pair that was swapped,
+or a person seen by two views only, both swapped, is put right.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..calibration.observations import Observations
+from ..skeleton import COCO17_MIRROR, MIRRORED_BELOW, body_chirality
+from ..triangulation import triangulate_linear
+
+MIN_JOINTS = 3  # joints a view must share with the others' skeleton to be judged
+
+
+def orient_observations(obs: Observations, max_error_px: float = 20.0, passes: int = 1) -> tuple[Observations, int]:
+    """Observations with swapped views mirrored back, and how many (person, frame, view) were.
+
+    ``obs.joints`` must hold left and right joints together (e.g. all 17 COCO joints).
+    """
+    joints = [int(j) for j in obs.joints]
+    if any(COCO17_MIRROR[j] not in joints for j in joints):
+        raise ValueError("orientation needs the left and the right joint of every pair in obs.joints")
+    mirror = np.array([joints.index(COCO17_MIRROR[j]) for j in joints])
+    P = np.stack([np.hstack([c.pose.R, c.pose.t[:, None]]) for c in obs.cameras])
+    seen = obs.weights.sum(axis=-1) > 0  # (T, P, V)
+    flip = np.zeros(seen.shape, bool)
+    judged = seen.sum(axis=-1) >= 3  # a view is judged against two others at least
+    if judged.any():
+        sub = _Views(obs.cameras, P, obs.pixels[judged], obs.normalized[judged], obs.weights[judged])
+        e_as, e_mir = sub.core_errors(mirror)
+        f = (e_mir <= max_error_px) & (e_mir < 0.5 * e_as)  # (R, V)
+        for _ in range(passes):
+            e_as, e_mir = sub.mirrored(f, mirror).view_errors(mirror)
+            change = (e_mir <= max_error_px) & (e_mir < 0.5 * e_as)
+            f ^= change
+            if not change.any():
+                break
+        flip[judged] = f
+    now = _mirrored(obs, flip, mirror)
+    full = np.full(seen.shape[:2] + (17, 3), np.nan)
+    norm, w = now.normalized.transpose(0, 1, 3, 2, 4), now.weights.transpose(0, 1, 3, 2)
+    full[:, :, joints] = triangulate_linear(P, norm, w)
+    flip ^= (body_chirality(full) < MIRRORED_BELOW)[..., None] & seen
+    return _mirrored(obs, flip, mirror), int(flip.sum())
+
+
+def _mirrored(obs: Observations, flip: np.ndarray, mirror: np.ndarray) -> Observations:
+    """``obs`` with the joints of the flagged (T, P, V) views swapped left for right."""
+    if not flip.any():
+        return obs
+
+    def swap(a: np.ndarray) -> np.ndarray:
+        f = flip.reshape(flip.shape + (1,) * (a.ndim - 3))
+        return np.where(f, a[:, :, :, mirror], a)
+
+    return replace(obs, pixels=swap(obs.pixels), normalized=swap(obs.normalized), weights=swap(obs.weights),
+                   points=swap(obs.points))  # fmt: skip
+
+
+@dataclass
+class _Views:
+    """R person-frames seen by V cameras: pixels and normalised points (R, V, J, 2), weights (R, V, J)."""
+
+    cameras: list
+    P: np.ndarray  # (V, 3, 4)
+    pixels: np.ndarray
+    normalized: np.ndarray
+    weights: np.ndarray
+
+    def mirrored(self, flip: np.ndarray, mirror: np.ndarray) -> _Views:
+        f = flip[..., None]
+        pick = [np.where(f[..., None], a[:, :, mirror], a) for a in (self.pixels, self.normalized)]
+        return _Views(self.cameras, self.P, pick[0], pick[1], np.where(f, self.weights[:, :, mirror], self.weights))
+
+    def triangulate(self, views: list[int], weights: np.ndarray | None = None) -> np.ndarray:
+        """Joints (R, J, 3) from these views (weights (R, len(views), J) or their own)."""
+        w = self.weights[:, views] if weights is None else weights
+        return triangulate_linear(self.P[views], self.normalized[:, views].swapaxes(1, 2), w.swapaxes(1, 2))
+
+    def error(self, v: int, X: np.ndarray, idx=slice(None), rows=slice(None)) -> np.ndarray:
+        """Median pixel error (R,) of view v's joints (reordered by ``idx``) against skeletons X (R, J, 3).
+
+        With ``rows``, only those person-frames (X holds just them).
+        """
+        px, wv = self.pixels[rows, v][:, idx], self.weights[rows, v][:, idx]
+        err = np.linalg.norm(self.cameras[v].project(X) - px, axis=-1)
+        ok = np.isfinite(err) & (wv > 0)
+        n = ok.sum(-1, keepdims=True)
+        srt = np.sort(np.where(ok, err, np.inf), axis=-1)  # usable errors first
+        lo, hi = (np.take_along_axis(srt, np.maximum(k, 0), axis=-1)[..., 0] for k in ((n - 1) // 2, n // 2))
+        return np.where(n[..., 0] >= MIN_JOINTS, (lo + hi) / 2, np.inf)
+
+    def core_errors(self, mirror: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Errors (R, V) of each view as it is and mirrored against the best-agreeing pair of views.
+
+        The pair's own views get (inf, inf): they are the reference.
+        """
+        R, V, _ = self.weights.shape
+        best = np.full(R, np.inf)
+        e_as, e_mir = np.full((R, V), np.inf), np.full((R, V), np.inf)
+        for a in range(V):
+            for b in range(a + 1, V):
+                X = self.triangulate([a, b])
+                fit = np.maximum(self.error(a, X), self.error(b, X))
+                take = fit < best
+                best[take] = fit[take]
+                for v in set(range(V)) - {a, b}:
+                    Xt = X[take]
+                    e_as[take, v], e_mir[take, v] = self.error(v, Xt, rows=take), self.error(v, Xt, mirror, take)
+                e_as[take, a] = e_as[take, b] = e_mir[take, a] = e_mir[take, b] = np.inf
+        return e_as, e_mir
+
+    def view_errors(self, mirror: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Errors (R, V) of each view as it is and mirrored, against the other views' skeleton."""
+        R, V, _ = self.weights.shape
+        e_as, e_mir = np.full((R, V), np.inf), np.full((R, V), np.inf)
+        for v in range(V):
+            others = [u for u in range(V) if u != v]
+            X = self.triangulate(others)
+            e_as[:, v], e_mir[:, v] = self.error(v, X), self.error(v, X, mirror)
+        return e_as, e_mir

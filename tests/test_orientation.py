@@ -79,8 +79,9 @@ def test_reconstruction_mirrors_swapped_views_back(rig, people, rng):
     assert np.array_equal(with_.joints, without.joints, equal_nan=True)  # nothing mirrored by mistake
 
 
-def test_a_person_seen_by_two_swapped_views_is_put_right(rig, people, rng):
-    swapped = {(t, 1, v) for t in range(12) for v in (0, 1)}
+@pytest.mark.parametrize("view", [0, 1])
+def test_a_person_seen_by_two_views_one_swapped_is_put_right(rig, people, rng, view):
+    swapped = {(t, 1, view) for t in range(12)}
     det, labels = detections(rig, people, rng, swapped=swapped, views_of={1: (0, 1)})
     est = reconstruct_detections(rig, np.arange(12), det, labels, ReconstructionConfig(mode="naive"))
     wrist = COCO17.index("left_wrist")

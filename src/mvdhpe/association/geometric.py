@@ -22,7 +22,8 @@ from ..camera import Camera
 from ..io.keypoints2d import Detections2D
 from ..progress import progress
 from ..skeleton import COCO13_INDICES, COCO17_MIRROR, MIRRORED_BELOW, body_chirality
-from ..triangulation import triangulate_dlt
+from ..stats import masked_median
+from ..triangulation import triangulate_linear
 
 
 @dataclass(frozen=True)
@@ -32,6 +33,7 @@ class GeometricConfig:
     max_error_px: float = 40.0  # median reprojection error for a detection to belong to a person
     min_joints: int = 2  # joints two detections must share (fragments of a person count too)
     min_score: float = 0.1  # keypoints below this confidence are not used
+    min_parallax_deg: float = 15.0  # pairs of views seeing a person under a smaller angle seed persons last
     max_flip_error_px: float = 20.0  # a detection joins left-right mirrored only when it then fits this well
 
 
@@ -86,11 +88,7 @@ def _errors(cameras, X: np.ndarray, pixels: np.ndarray, conf: np.ndarray, views:
         if len(sel) == 0:
             continue
         err = np.linalg.norm(cam.project(X[sel]) - pixels[sel], axis=-1)
-        ok = np.isfinite(err) & (conf[sel] > 0)
-        n = ok.sum(-1)
-        with warnings.catch_warnings():  # all-NaN rows are expected; median: one bad limb does not decide
-            warnings.simplefilter("ignore", RuntimeWarning)
-            med = np.nanmedian(np.where(ok, err, np.nan), axis=-1) if err.size else np.zeros(len(sel))
+        med, n = masked_median(err, np.isfinite(err) & (conf[sel] > 0))  # one bad limb does not decide
         out[sel] = np.where(n >= cfg.min_joints, med, np.inf)
     return out
 
@@ -101,24 +99,73 @@ def _triangulate(P, fr: _Frame, members) -> np.ndarray:
     x = np.full((norm.shape[1], len(P), 2), np.nan)
     w = np.zeros((norm.shape[1], len(P)))
     x[:, views], w[:, views] = norm.transpose(1, 0, 2), conf.T
-    return triangulate_dlt(P, x, w)
+    return triangulate_linear(P, x, w)
 
 
-def _fit_free(cameras, X: np.ndarray, fr: _Frame, free: np.ndarray, cfg) -> tuple[np.ndarray, np.ndarray]:
-    """Error (F,) of free detections against skeleton X (J, 3) and their orientation (F,).
+def _fit_free(
+    cameras, P, fr: _Frame, members: list[int], free: np.ndarray, cfg
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Error (F,) of each free detection joining the person, and its orientation (F,).
 
-    The mirrored orientation is taken only when it fits within ``max_flip_error_px`` and at
-    least twice as well as the detection as it is: in a crowd, the mirror image of a
-    neighbour standing on nearly the same ray fits loosely, a real swap fits tightly.
+    A person seen well from several views has a skeleton to fit: the error is the candidate's
+    against it. A pair of views that see the person almost along one ray triangulates it badly
+    but fits anything; then the person is triangulated again with each candidate and the error
+    is the worst member's (a third view fixes both). The mirrored orientation is taken only when
+    it fits within ``max_flip_error_px`` and at least twice as well as the detection as it is:
+    in a crowd, the mirror image of a neighbour standing on nearly the same ray fits loosely, a
+    real swap fits tightly.
     """
-    Xb = np.broadcast_to(X, (len(free),) + X.shape)
-    e0, e1 = (_errors(cameras, Xb, fr.pixels[o, free], fr.conf[o, free], fr.views[free], cfg) for o in (0, 1))
-    flip = (e1 <= cfg.max_flip_error_px) & (e1 < 0.5 * e0)
-    return np.where(flip, e1, e0), flip.astype(int)
+    X = _triangulate(P, fr, members)
+    toggle = np.zeros(len(free), bool)
+    if len(members) == 2:
+        err = _joint_errors(cameras, P, fr, members, free, cfg)
+        fr.flip[members[1]] ^= 1
+        alt = _joint_errors(cameras, P, fr, members, free, cfg)
+        fr.flip[members[1]] ^= 1
+        toggle = alt.min(axis=0) < 0.5 * err.min(axis=0)
+        err = np.where(toggle, alt, err)
+    elif _parallax(cameras, X, fr.views[members]) < cfg.min_parallax_deg:
+        err = _joint_errors(cameras, P, fr, members, free, cfg)
+    else:
+        Xb = np.broadcast_to(X, (len(free),) + X.shape)
+        err = np.stack([_errors(cameras, Xb, fr.pixels[o, free], fr.conf[o, free], fr.views[free], cfg)
+                        for o in (0, 1)])  # fmt: skip
+    flip = (err[1] <= cfg.max_flip_error_px) & (err[1] < 0.5 * err[0])
+    return np.where(flip, err[1], err[0]), flip.astype(int), toggle
 
 
-def _pair_errors(cameras, P, fr: _Frame, ia: np.ndarray, ib: np.ndarray, cfg) -> np.ndarray:
-    """Worse-member error (D,) of every pair of detections triangulated alone, as detected.
+def _joint_errors(cameras, P, fr: _Frame, members: list[int], free: np.ndarray, cfg) -> np.ndarray:
+    """Worst member's error (2, F) of the person triangulated with each free detection, as it is and mirrored."""
+    V, J, F = len(cameras), fr.norm.shape[2], len(free)
+    norm, conf, pixels, views = fr.members(members)
+    x, w = np.full((2, F, J, V, 2), np.nan), np.zeros((2, F, J, V))
+    x[:, :, :, views], w[:, :, :, views] = norm.transpose(1, 0, 2), conf.T
+    r = np.arange(F)
+    for o in (0, 1):
+        x[o, r, :, fr.views[free]], w[o, r, :, fr.views[free]] = fr.norm[o, free], fr.conf[o, free]
+    X = triangulate_linear(P, x, w)  # (2, F, J, 3)
+    err = np.stack([_errors(cameras, X[o], fr.pixels[o, free], fr.conf[o, free], fr.views[free], cfg) for o in (0, 1)])
+    for m in range(len(members)):  # the members must still fit too
+        px, c = np.broadcast_to(pixels[m], (F,) + pixels[m].shape), np.broadcast_to(conf[m], (F, J))
+        for o in (0, 1):
+            err[o] = np.maximum(err[o], _errors(cameras, X[o], px, c, np.full(F, views[m]), cfg))
+    return err
+
+
+def _parallax(cameras, X: np.ndarray, views: np.ndarray) -> float:
+    """Largest angle in degrees between two of these views' cameras, seen from skeleton X (J, 3)."""
+    with warnings.catch_warnings():  # a skeleton with no joint
+        warnings.simplefilter("ignore", RuntimeWarning)
+        centre = np.nanmedian(X, axis=0)
+    rays = np.stack([cameras[v].center for v in views]) - centre
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    cos = np.nan_to_num(rays @ rays.T, nan=1.0)
+    return float(np.degrees(np.arccos(np.clip(cos.min(), -1.0, 1.0))))
+
+
+def _pair_errors(cameras, P, fr: _Frame, ia: np.ndarray, ib: np.ndarray, cfg) -> tuple[np.ndarray, np.ndarray]:
+    """Worse-member error (D,) of every pair of detections triangulated alone, as detected, and the
+    pair's parallax (D,): the angle in degrees between the two cameras seen from the person.
 
     (Two views alone cannot tell a mirrored detection from a neighbour; orientation is decided
     once a person has a skeleton to fit.)
@@ -128,10 +175,17 @@ def _pair_errors(cameras, P, fr: _Frame, ia: np.ndarray, ib: np.ndarray, cfg) ->
     x, w = np.full((len(ia), J, V, 2), np.nan), np.zeros((len(ia), J, V))
     x[r, :, va], w[r, :, va] = fr.norm[0, ia], fr.conf[0, ia]
     x[r, :, vb], w[r, :, vb] = fr.norm[0, ib], fr.conf[0, ib]
-    X = triangulate_dlt(P, x, w)  # (D, J, 3)
+    X = triangulate_linear(P, x, w)  # (D, J, 3)
     ca, cb = fr.conf[0, ia], fr.conf[0, ib]
     ea = _errors(cameras, X, fr.pixels[0, ia], ca * (cb > 0), va, cfg)
-    return np.maximum(ea, _errors(cameras, X, fr.pixels[0, ib], cb * (ca > 0), vb, cfg))
+    err = np.maximum(ea, _errors(cameras, X, fr.pixels[0, ib], cb * (ca > 0), vb, cfg))
+    with warnings.catch_warnings():  # pairs sharing no joint
+        warnings.simplefilter("ignore", RuntimeWarning)
+        centre = np.nanmedian(X, axis=1)  # (D, 3)
+    C = np.stack([c.center for c in cameras])
+    ra, rb = C[va] - centre, C[vb] - centre
+    cos = np.einsum("di,di->d", ra, rb) / (np.linalg.norm(ra, axis=1) * np.linalg.norm(rb, axis=1))
+    return err, np.degrees(np.arccos(np.clip(np.nan_to_num(cos, nan=1.0), -1.0, 1.0)))
 
 
 def associate_geometric(
@@ -161,10 +215,10 @@ def associate_geometric(
     cross = fr.views[ia] != fr.views[ib]
     ia, ib = ia[cross], ib[cross]
     if len(ia):
-        pair_err = _pair_errors(cameras, P, fr, ia, ib, cfg)
-        for k in np.argsort(pair_err, kind="stable"):
+        pair_err, parallax = _pair_errors(cameras, P, fr, ia, ib, cfg)
+        for k in np.lexsort((pair_err, parallax < cfg.min_parallax_deg)):  # well-conditioned seeds first
             if pair_err[k] > cfg.max_error_px:
-                break
+                continue
             a, b = ia[k], ib[k]
             if label[a] >= 0 or label[b] >= 0:
                 continue
@@ -186,12 +240,15 @@ def _projections(cameras: Sequence[Camera]) -> np.ndarray:
 
 
 def _settle_orientation(P, fr: _Frame, label: np.ndarray) -> None:
-    """Flip every member of a person whose triangulated skeleton is mirrored (left shoulder on its right)."""
+    """Make each person's orientation that of most of its detections; on a tie, its body decides."""
     for g in np.unique(label[label >= 0]):
         members = np.flatnonzero(label == g)
-        X = np.full((17, 3), np.nan)
-        X[_J] = _triangulate(P, fr, members)
-        if body_chirality(X) < MIRRORED_BELOW:
+        flipped = 2 * fr.flip[members].sum()
+        if flipped == len(members) and flipped:
+            X = np.full((17, 3), np.nan)
+            X[_J] = _triangulate(P, fr, members)
+            flipped += 1 if body_chirality(X) < MIRRORED_BELOW else -1
+        if flipped > len(members):
             fr.flip[members] = 1 - fr.flip[members]
 
 
@@ -229,19 +286,19 @@ def _fits(cameras, P, fr: _Frame, members, cfg) -> float:
 
 
 def _grow(cameras, P, fr: _Frame, label, members: list[int], cfg) -> None:
-    """Add, view by view, the free detection (in its better orientation) that fits the person's skeleton best."""
+    """Add, view by view, the free detection (in its better orientation) with which the person fits best."""
     while True:
-        X = _triangulate(P, fr, members)
         taken = set(fr.views[members].tolist())
         free = np.flatnonzero((label < 0) & ~np.isin(fr.views, list(taken)))
         free = np.setdiff1d(free, members)
         if len(free) == 0:
             return
-        err, flip = _fit_free(cameras, X, fr, free, cfg)
+        err, flip, toggle = _fit_free(cameras, P, fr, members, free, cfg)
         best = int(np.argmin(err))
         if err[best] > cfg.max_error_px:
             return
         fr.flip[free[best]] = flip[best]
+        fr.flip[members[1]] ^= toggle[best]
         members.append(int(free[best]))
 
 

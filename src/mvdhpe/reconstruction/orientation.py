@@ -6,10 +6,12 @@ person-frame seen by three views or more, the pair of views that agrees best (as
 is the reference: every other view is compared with the pair's skeleton as it is and
 mirrored, and mirrored when that fits within ``max_error_px`` (median over joints) and at
 least twice as well. A second pass judges every view against all the others' skeleton, with
-the first pass's corrections. Then the person's body decides for all its views at once: a
-skeleton triangulated from mirrored views is itself mirrored
-(:func:`mvdhpe.skeleton.body_chirality`), which is how a reference pair that was swapped,
-or a person seen by two views only, both swapped, is put right.
+the first pass's corrections. Of a person seen by two views, the second is mirrored when the
+pair agrees that much better so. This finds which views disagree with which; a swap is rare,
+so the larger side is taken as right (the reference pair itself may have been swapped). On a
+tie (one of two views) the person's body decides: the skeleton whose left shoulder lies on
+its right is the mirrored one (:func:`mvdhpe.skeleton.body_chirality`; the nose must be
+good for that, so it only breaks ties).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import numpy as np
 
 from ..calibration.observations import Observations
 from ..skeleton import COCO17_MIRROR, MIRRORED_BELOW, body_chirality
+from ..stats import masked_median
 from ..triangulation import triangulate_linear
 
 MIN_JOINTS = 3  # joints a view must share with the others' skeleton to be judged
@@ -49,11 +52,19 @@ def orient_observations(obs: Observations, max_error_px: float = 20.0, passes: i
             if not change.any():
                 break
         flip[judged] = f
-    now = _mirrored(obs, flip, mirror)
-    full = np.full(seen.shape[:2] + (17, 3), np.nan)
-    norm, w = now.normalized.transpose(0, 1, 3, 2, 4), now.weights.transpose(0, 1, 3, 2)
-    full[:, :, joints] = triangulate_linear(P, norm, w)
-    flip ^= (body_chirality(full) < MIRRORED_BELOW)[..., None] & seen
+    pairs = seen.sum(axis=-1) == 2
+    if pairs.any():
+        sub = _Views(obs.cameras, P, obs.pixels[pairs], obs.normalized[pairs], obs.weights[pairs])
+        flip[pairs] = sub.pair_flips(seen[pairs], mirror, max_error_px)
+    n_flip, n_seen = flip.sum(axis=-1), seen.sum(axis=-1)
+    flip ^= (2 * n_flip > n_seen)[..., None] & seen  # most views are the right way round
+    tie = (2 * n_flip == n_seen) & (n_flip > 0)
+    if tie.any():  # the body decides
+        now = _mirrored(obs, flip, mirror)
+        full = np.full(seen.shape[:2] + (17, 3), np.nan)
+        norm, w = now.normalized.transpose(0, 1, 3, 2, 4), now.weights.transpose(0, 1, 3, 2)
+        full[:, :, joints] = triangulate_linear(P, norm, w)
+        flip ^= (tie & (body_chirality(full) < MIRRORED_BELOW))[..., None] & seen
     return _mirrored(obs, flip, mirror), int(flip.sum())
 
 
@@ -97,11 +108,8 @@ class _Views:
         """
         px, wv = self.pixels[rows, v][:, idx], self.weights[rows, v][:, idx]
         err = np.linalg.norm(self.cameras[v].project(X) - px, axis=-1)
-        ok = np.isfinite(err) & (wv > 0)
-        n = ok.sum(-1, keepdims=True)
-        srt = np.sort(np.where(ok, err, np.inf), axis=-1)  # usable errors first
-        lo, hi = (np.take_along_axis(srt, np.maximum(k, 0), axis=-1)[..., 0] for k in ((n - 1) // 2, n // 2))
-        return np.where(n[..., 0] >= MIN_JOINTS, (lo + hi) / 2, np.inf)
+        med, n = masked_median(err, np.isfinite(err) & (wv > 0))
+        return np.where(n >= MIN_JOINTS, med, np.inf)
 
     def core_errors(self, mirror: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Errors (R, V) of each view as it is and mirrored against the best-agreeing pair of views.
@@ -122,6 +130,22 @@ class _Views:
                     e_as[take, v], e_mir[take, v] = self.error(v, Xt, rows=take), self.error(v, Xt, mirror, take)
                 e_as[take, a] = e_as[take, b] = e_mir[take, a] = e_mir[take, b] = np.inf
         return e_as, e_mir
+
+    def pair_flips(self, seen: np.ndarray, mirror: np.ndarray, max_error_px: float) -> np.ndarray:
+        """(R, V) True at the second view of person-frames seen by two views (``seen`` (R, V)) that
+        agree far better with it mirrored (which of the two is swapped, the body decides later)."""
+        out = np.zeros(seen.shape, bool)
+        second = seen.shape[1] - 1 - np.argmax(seen[:, ::-1], axis=1)
+        first = np.argmax(seen, axis=1)
+        for a, b in {(int(x), int(y)) for x, y in zip(first, second, strict=True)}:
+            rows = np.flatnonzero((first == a) & (second == b))
+            fits = []
+            for m in (False, True):
+                one = self.mirrored(np.isin(np.arange(seen.shape[1]), [b])[None] & m, mirror)
+                X = one.triangulate([a, b])
+                fits.append(np.maximum(one.error(a, X), one.error(b, X))[rows])
+            out[rows, b] = (fits[1] <= max_error_px) & (fits[1] < 0.5 * fits[0])
+        return out
 
     def view_errors(self, mirror: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Errors (R, V) of each view as it is and mirrored, against the other views' skeleton."""

@@ -1,0 +1,17 @@
+"""Small robust statistics shared by the geometric steps."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def masked_median(values: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Median over the last axis of ``values`` (..., N) where ``ok`` (..., N), and how many (...).
+
+    Where nothing is ok the median is inf. (A sort: many times faster than ``np.nanmedian``
+    on short rows.)
+    """
+    n = ok.sum(axis=-1, keepdims=True)
+    srt = np.sort(np.where(ok, values, np.inf), axis=-1)  # usable values first
+    lo, hi = (np.take_along_axis(srt, np.maximum(k, 0), axis=-1)[..., 0] for k in ((n - 1) // 2, n // 2))
+    return (lo + hi) / 2, n[..., 0]

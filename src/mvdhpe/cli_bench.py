@@ -99,6 +99,49 @@ def _cmd_bench_table1(args: argparse.Namespace) -> int:
     return 0
 
 
+def _write_tables(out_dir: str, name: str, md: str, results: dict) -> None:
+    from .io.atomic import write_text
+
+    out = Path(out_dir)
+    write_text(out / f"{name}.json", json.dumps(results, indent=2))
+    write_text(out / f"{name}.md", md)  # last: its presence says the tables are complete
+    print(md, end="")
+    print(f"written: {out.resolve() / (name + '.md')}, {out.resolve() / (name + '.json')}")
+
+
+def _reuse(folder: str | None, preset: str) -> tuple[str | None, str | None]:
+    """(session, labels) paths under ``folder/preset`` when they exist."""
+    root = Path(folder) / preset if folder else None
+    if root is None or not root.is_dir():
+        return None, None
+    return str(root), str(root / ASSOCIATIONS_FILE) if (root / ASSOCIATIONS_FILE).is_file() else None
+
+
+def _cmd_bench_table2(args: argparse.Namespace) -> int:
+    from .bench_tables import TABLE2_PRESETS, bench_table, pcp_markdown, table2_rows
+
+    results, md = {}, []
+    for preset in TABLE2_PRESETS:
+        session, labels = _reuse(args.sessions, preset)
+        results[preset] = bench_table(preset, lambda s: table2_rows(args.seed), args.frames, args.size, args.seed,
+                                      args.mocap, session, labels)  # fmt: skip
+        md.append(pcp_markdown(f"{preset} ({results[preset]['cameras']} cameras, {results[preset]['frames']} frames)",
+                               results[preset]["rows"]))  # fmt: skip
+    _write_tables(args.out, "table2", "\n".join(md), results)
+    return 0
+
+
+def _cmd_bench_table3(args: argparse.Namespace) -> int:
+    from .bench_tables import bench_table, pcp_markdown, table3_rows
+
+    session, labels = (args.session, args.labels) if args.session else _reuse(args.sessions, "classroom")
+    res = bench_table("classroom", lambda s: table3_rows(len(s.cameras), args.seed), args.frames, args.size,
+                      args.seed, args.mocap, session, labels)  # fmt: skip
+    md = pcp_markdown(f"classroom ablations ({res['cameras']} cameras, {res['frames']} frames)", res["rows"])
+    _write_tables(args.out, "table3", md, {"classroom": res})
+    return 0
+
+
 def _cmd_bench_detector(args: argparse.Namespace) -> int:
     from .bench_detection import SPEED_RESOLUTIONS, SPEED_SIZES, bench_detector
 
@@ -167,6 +210,22 @@ def add_bench_parsers(sub) -> None:
                      ("--seed", {"type": int, "default": 0}), ("--mocap", {})):  # fmt: skip
         t1.add_argument(flag, **kw)
     t1.set_defaults(func=_cmd_bench_table1)
+
+    for name, func, what in (("paper-table2", _cmd_bench_table2, "PCP of every method on office, garage, "
+                              "classroom and classroom-v2 (the paper's Table 2 and Classroom v2 table)"),
+                             ("paper-table3", _cmd_bench_table3, "classroom ablations: reconstruction modes, "
+                              "calibration without depth / ICP, 2-5 cameras (the paper's Table 3)")):  # fmt: skip
+        tp = bench_sub.add_parser(name, help=what)
+        tp.add_argument("--sessions", help="folder with one session per preset (office/, garage/, ...) to reuse; "
+                        "each may hold associations.json")  # fmt: skip
+        tp.add_argument("--out", default=name.split("-")[1], help="folder for the .md and .json tables")
+        for flag, kw in (("--frames", {"type": int, "default": 200}), ("--size", {"default": "default"}),
+                         ("--seed", {"type": int, "default": 0}), ("--mocap", {})):  # fmt: skip
+            tp.add_argument(flag, **kw)
+        if name == "paper-table3":
+            tp.add_argument("--session", help="the classroom session to use (instead of --sessions)")
+            tp.add_argument("--labels", help="appearance labels of --session (default: associate now)")
+        tp.set_defaults(func=func)
 
     rb = bench_sub.add_parser("reconstruction", help="PCP / MPJPE of the chain on a preset, or Shelf's PCP")
     _bench_session_args(rb)

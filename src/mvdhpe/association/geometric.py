@@ -21,7 +21,7 @@ import numpy as np
 from ..camera import Camera
 from ..io.keypoints2d import Detections2D
 from ..progress import progress
-from ..skeleton import COCO13_INDICES, COCO17_MIRROR, MIRRORED_BELOW, body_chirality
+from ..skeleton import COCO13_INDICES, COCO17_MIRROR, body_chirality
 from ..stats import masked_median
 from ..triangulation import triangulate_linear
 
@@ -247,7 +247,7 @@ def _settle_orientation(P, fr: _Frame, label: np.ndarray) -> None:
         if flipped == len(members) and flipped:
             X = np.full((17, 3), np.nan)
             X[_J] = _triangulate(P, fr, members)
-            flipped += 1 if body_chirality(X) < MIRRORED_BELOW else -1
+            flipped += 1 if body_chirality(X) < 0 else -1
         if flipped > len(members):
             fr.flip[members] = 1 - fr.flip[members]
 

@@ -9,9 +9,9 @@ least twice as well. A second pass judges every view against all the others' ske
 the first pass's corrections. Of a person seen by two views, the second is mirrored when the
 pair agrees that much better so. This finds which views disagree with which; a swap is rare,
 so the larger side is taken as right (the reference pair itself may have been swapped). On a
-tie (one of two views) the person's body decides: the skeleton whose left shoulder lies on
-its right is the mirrored one (:func:`mvdhpe.skeleton.body_chirality`; the nose must be
-good for that, so it only breaks ties).
+tie (one of two views) the person's body decides: of the two ways, the one whose skeleton
+has its left shoulder and hip on its left (:func:`mvdhpe.skeleton.body_chirality`; that
+needs a good nose, so it only breaks ties).
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..calibration.observations import Observations
-from ..skeleton import COCO17_MIRROR, MIRRORED_BELOW, body_chirality
+from ..skeleton import COCO17_MIRROR, body_chirality
 from ..stats import masked_median
 from ..triangulation import triangulate_linear
 
@@ -64,7 +64,7 @@ def orient_observations(obs: Observations, max_error_px: float = 20.0, passes: i
         full = np.full(seen.shape[:2] + (17, 3), np.nan)
         norm, w = now.normalized.transpose(0, 1, 3, 2, 4), now.weights.transpose(0, 1, 3, 2)
         full[:, :, joints] = triangulate_linear(P, norm, w)
-        flip ^= (tie & (body_chirality(full) < MIRRORED_BELOW))[..., None] & seen
+        flip ^= (tie & (body_chirality(full) < 0))[..., None] & seen  # either way: take the likelier
     return _mirrored(obs, flip, mirror), int(flip.sum())
 
 

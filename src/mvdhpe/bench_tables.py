@@ -1,0 +1,122 @@
+"""The paper's PCP tables on simulated recordings: Table 2 (methods per scene), Table 3 (ablations).
+
+Every row runs the same chain on the same session: appearance labels (3D descriptor) feed
+calibration; with the row's cameras the people are associated by geometry and reconstructed.
+PCP follows the COCO-13 protocol (:mod:`mvdhpe.evaluation.pose_metrics`), every true person
+scored (a person nobody reconstructed scores 0); estimates are compared in the camera-0 gauge.
+"""
+
+from __future__ import annotations
+
+import logging
+import tempfile
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from .association.session import associate, associate_with_cameras
+from .calibration.calibrate import CalibrationConfig, calibrate
+from .calibration.observations import lift_detections
+from .evaluation import evaluate_poses, gauge_transform
+from .io.labels import Labels, load_labels
+from .io.session import Session
+from .reconstruction.session import ALL_JOINTS, mode_config, reconstruct
+
+log = logging.getLogger(__name__)
+
+TABLE2_PRESETS = ("office", "garage", "classroom", "classroom-v2")
+
+
+@dataclass(frozen=True)
+class Row:
+    """One table row: which cameras (``"true"`` or a calibration config) and which reconstruction mode."""
+
+    name: str
+    cameras: str | CalibrationConfig
+    mode: str = "selected"
+    n_cameras: int | None = None  # the first n cameras of the session only
+
+
+def table2_rows(seed: int = 0) -> tuple[Row, ...]:
+    ours = CalibrationConfig(seed=seed)
+    return (
+        Row("plain triangulation, true cameras (mvpose-style)", "true", "naive"),
+        Row("RGB-only calibration + plain triangulation (UncaliPose-style)", replace(ours, method="rgb"), "naive"),
+        Row("mvdhpe, estimated cameras", ours),
+        Row("mvdhpe, true cameras", "true"),
+    )
+
+
+def table3_rows(n_cameras: int, seed: int = 0) -> tuple[Row, ...]:
+    ours = CalibrationConfig(seed=seed)
+    rows = [
+        Row("mvdhpe", ours),
+        Row("naive triangulation", ours, "naive"),
+        Row("naive triangulation, true cameras", "true", "naive"),
+        Row("w = 1 for every depth point", ours, "all_depth"),
+        Row("w = 1 for every depth point, true cameras", "true", "all_depth"),
+        Row("calibration w/o depth guidance", replace(ours, depth_guidance=False)),
+        Row("calibration w/o ICP", replace(ours, icp=False)),
+        Row("calibration w/o depth guidance and ICP", replace(ours, depth_guidance=False, icp=False)),
+    ]
+    rows += [Row(f"mvdhpe, {n} cameras", ours, n_cameras=n) for n in range(n_cameras - 1, 1, -1)]
+    return tuple(rows)
+
+
+def with_cameras(session: Session, n: int | None) -> Session:
+    """The session seen by its first ``n`` cameras only (all when None)."""
+    return session if n is None else replace(session, cameras=session.cameras[:n])
+
+
+def run_rows(session: Session, labels: Labels, rows: tuple[Row, ...]) -> dict[str, dict]:
+    """PCP per actor, average PCP and MPJPE of every row on one session."""
+    gt_cams, truth = session.load_gt_cameras(), session.load_gt_poses()
+    lifted = lift_detections(session, joints=ALL_JOINTS)
+    calibrations: dict[tuple, list] = {}
+    out = {}
+    for row in rows:
+        t0 = time.perf_counter()
+        s = with_cameras(session, row.n_cameras)
+        if row.cameras == "true":
+            cams = [c for c in gt_cams if c.name in {k.name for k in s.cameras}]
+        else:
+            key = (repr(row.cameras), row.n_cameras)
+            if key not in calibrations:
+                calibrations[key] = calibrate(s, labels, row.cameras).cameras
+            cams = calibrations[key]
+        geo = associate_with_cameras(s, cams).labels
+        poses = reconstruct(s, geo, cams, mode_config(row.mode), lifted)
+        scores = evaluate_poses(poses.transformed(gauge_transform(cams, gt_cams)), truth).summary()
+        out[row.name] = {k: scores[k] for k in ("pcp.average", "pcp.per_actor", "mpjpe_mm")}
+        out[row.name].update(cameras=len(s.cameras), seconds=time.perf_counter() - t0)
+        log.info("%s: PCP %.2f, MPJPE %.1f mm", row.name, scores["pcp.average"], scores["mpjpe_mm"])
+    return out
+
+
+def session_labels(session: Session, labels: str | Path | None, seed: int) -> Labels:
+    """Appearance labels from a file, or from the 3D descriptor now."""
+    return load_labels(labels) if labels else associate(session, "3d", seed=seed).labels
+
+
+def pcp_markdown(title: str, rows: dict[str, dict], actors: int = 4) -> str:
+    """One markdown table: a row per method, PCP of the first ``actors`` actors, average, MPJPE."""
+    head = " | ".join(f"actor {i + 1}" for i in range(actors))
+    lines = [f"**{title}**", "", f"| method | cameras | {head} | average PCP | MPJPE |", "|---" * (actors + 4) + "|"]
+    for name, r in rows.items():
+        per = [r["pcp.per_actor"].get(str(i)) for i in range(actors)]
+        cells = " | ".join(f"{v:.1f}" if v is not None else "-" for v in per)
+        lines.append(f"| {name} | {r['cameras']} | {cells} | {r['pcp.average']:.1f} | {r['mpjpe_mm']:.0f} mm |")
+    return "\n".join(lines) + "\n"
+
+
+def bench_table(preset: str, rows_for, frames: int, size: str, seed: int, mocap: str | None,
+                session: str | None, labels: str | None) -> dict:  # fmt: skip
+    """``rows_for(session)`` of one preset (simulated now, or an existing session)."""
+    from .bench import _open
+
+    with tempfile.TemporaryDirectory() as tmp:
+        s = _open(preset, frames, size, seed, mocap, session, tmp)
+        lab = session_labels(s, labels, seed)
+        rows = run_rows(s, lab, rows_for(s))
+        return {"preset": preset, "session": str(s.root) if session else None, "frames": len(s.frames),
+                "cameras": len(s.cameras), "rows": rows}  # fmt: skip

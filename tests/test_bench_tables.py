@@ -1,0 +1,34 @@
+"""The paper-table benchmarks' plumbing on a short simulated recording (true cameras: no calibration)."""
+
+import pytest
+
+from mvdhpe.bench_tables import Row, pcp_markdown, run_rows, table3_rows, with_cameras
+from mvdhpe.io.session import load_session
+from mvdhpe.synth.generate import synthesize
+from mvdhpe.synth.presets import get_preset
+
+
+@pytest.fixture(scope="module")
+def office(tmp_path_factory):
+    root = tmp_path_factory.mktemp("tables") / "office"
+    synthesize(get_preset("office"), root, n_frames=8, seed=2, size="small", workers=1)
+    return load_session(root)
+
+
+def test_rows_score_every_method_on_the_same_people(office):
+    rows = (Row("plain", "true", "naive"), Row("ours", "true"), Row("ours, 3 cameras", "true", n_cameras=3))
+    out = run_rows(office, office.load_gt_detection_ids(), rows)
+    assert list(out) == [r.name for r in rows]
+    assert [out[r.name]["cameras"] for r in rows] == [len(office.cameras), len(office.cameras), 3]
+    for r in out.values():
+        assert r["pcp.average"] > 85.0 and 0 < r["mpjpe_mm"] < 80.0
+        assert set(r["pcp.per_actor"]) == {str(k) for k in office.load_gt_poses().ids.ravel() if k >= 0}
+    md = pcp_markdown("office", out)
+    assert md.count("\n| ") == 4 and "| ours, 3 cameras | 3 |" in md
+
+
+def test_camera_subsets_and_ablation_rows(office):
+    assert [c.name for c in with_cameras(office, 2).cameras] == [c.name for c in office.cameras[:2]]
+    assert with_cameras(office, None) is office
+    names = [r.name for r in table3_rows(6)]
+    assert names[-4:] == [f"mvdhpe, {n} cameras" for n in (5, 4, 3, 2)] and len(set(names)) == len(names)

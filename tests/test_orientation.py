@@ -69,12 +69,12 @@ def test_reconstruction_mirrors_swapped_views_back(rig, people, rng):
     frames = np.arange(12)
     err = {}
     for orient in (True, False):
-        est = reconstruct_detections(rig, frames, det, labels, ReconstructionConfig(mode="naive", orient=orient))
+        est = reconstruct_detections(rig, frames, det, labels, ReconstructionConfig(mode="naive", fix_swaps=orient))
         err[orient] = np.nanmean(np.linalg.norm(est.joints - people, axis=-1), axis=(0, 2))  # per person, metres
     assert (err[True] < 1.2 * err[True][1]).all()  # as good as the person never swapped (6.8 mm)
     assert err[False][0] > 2 * err[True][0] and err[False][2] > 1.5 * err[True][2]  # measured 19.5, 13.2 mm
     clean = detections(rig, people, np.random.default_rng(0))
-    with_, without = (reconstruct_detections(rig, frames, *clean, ReconstructionConfig(mode="naive", orient=o))
+    with_, without = (reconstruct_detections(rig, frames, *clean, ReconstructionConfig(mode="naive", fix_swaps=o))
                       for o in (True, False))  # fmt: skip
     assert np.array_equal(with_.joints, without.joints, equal_nan=True)  # nothing mirrored by mistake
 

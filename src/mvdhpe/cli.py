@@ -232,7 +232,8 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
 
     session = load_session(args.session)
     cameras = load_calibration(args.calibration)
-    poses = reconstruct(session, _labels_for(session, args), cameras, mode_config(args.mode))
+    config = mode_config(args.mode, fix_swaps=not args.keep_swaps)
+    poses = reconstruct(session, _labels_for(session, args), cameras, config)
     poses = smooth_poses(poses, session.fps, args.smooth)
     out = Path(args.out)
     save_poses(out / "poses3d.npz", poses)
@@ -390,6 +391,11 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--mode", default="selected", choices=["selected", "all_depth", "naive"],
                      help="depth constraint: selected depth points (default), every depth point, or none")  # fmt: skip
     rec.add_argument("--seed", type=int, default=0)
+    rec.add_argument(
+        "--keep-swaps",
+        action="store_true",
+        help="triangulate left-right swapped 2D detections as they are (default: mirror them back)",
+    )
     rec.add_argument("--smooth", default="none", choices=["none", "savgol", "one_euro"],
                      help="temporal smoothing: savgol (offline, no lag) or one_euro (causal)")  # fmt: skip
     rec.set_defaults(func=_cmd_reconstruct)

@@ -1,13 +1,19 @@
 """Cross-view association from geometry alone, once the cameras are known.
 
 Greedy triangulation, in the spirit of mvpose and Pose2Sim: every pair of detections in two
-views is triangulated (13 joints, DLT) and scored by its mean reprojection error; from the
-best-agreeing pair on (median error over joints, so that a swapped limb does not decide), a
-person grows by the detection of each further view that fits the person's triangulated
-skeleton best, re-triangulating after each addition. Two persons with no view in common whose
-union still fits are merged at the end (a person split by one poor detection). A detection
-never joins a person that already has one from its view; detections that fit nobody stay
-alone. It is the only cue where no images exist (Shelf ships detections without video).
+views is triangulated (13 joints, linear least squares) and scored by its median reprojection
+error over joints (so that a swapped limb does not decide); pairs that see the person under a
+good angle (``min_parallax_deg``) seed persons first, best-agreeing first. A person grows by
+the detection of each further view that fits it best, re-triangulating after each addition.
+A person of two detections is not trusted alone (two views nearly along one ray, or one of
+them mirrored, still agree): it is triangulated again with each candidate third view, with
+its second detection as it is and mirrored. Detectors swap a person's left and right now and
+then (seen from behind, mostly), so every candidate is tried mirrored as well; each person
+then takes the orientation of most of its detections (on a tie, its body decides). Two persons
+with no view in common whose union still fits are merged at the end (a person split by one
+poor detection). A detection never joins a person that already has one from its view;
+detections that fit nobody stay alone. It is the only cue where no images exist (Shelf ships
+detections without video).
 """
 
 from __future__ import annotations
@@ -105,15 +111,16 @@ def _triangulate(P, fr: _Frame, members) -> np.ndarray:
 def _fit_free(
     cameras, P, fr: _Frame, members: list[int], free: np.ndarray, cfg
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Error (F,) of each free detection joining the person, and its orientation (F,).
+    """Error (F,) of each free detection joining the person, its orientation (F,), and (F,) True
+    where the person's second member must be mirrored for it.
 
-    A person seen well from several views has a skeleton to fit: the error is the candidate's
-    against it. A pair of views that see the person almost along one ray triangulates it badly
-    but fits anything; then the person is triangulated again with each candidate and the error
-    is the worst member's (a third view fixes both). The mirrored orientation is taken only when
-    it fits within ``max_flip_error_px`` and at least twice as well as the detection as it is:
-    in a crowd, the mirror image of a neighbour standing on nearly the same ray fits loosely, a
-    real swap fits tightly.
+    A person seen well from three views or more has a skeleton to fit: the error is the
+    candidate's against it. A person of two detections (or seen from nearly one direction) is
+    triangulated again with each candidate, and the error is the worst member's; for two, also
+    with the second member mirrored (taken when that fits twice as well). The mirrored
+    orientation of a candidate is taken only when it fits within ``max_flip_error_px`` and at
+    least twice as well as the detection as it is: in a crowd, the mirror image of a neighbour
+    standing on nearly the same ray fits loosely, a real swap fits tightly.
     """
     X = _triangulate(P, fr, members)
     toggle = np.zeros(len(free), bool)
@@ -194,9 +201,8 @@ def associate_geometric(
 ) -> list[np.ndarray] | tuple[list[np.ndarray], list[np.ndarray]]:  # fmt: skip
     """Person labels of one frame's detections from known cameras.
 
-    A detector sometimes swaps a person's left and right (seen from behind, mostly); every
-    detection is tried both ways, and joins in the orientation that fits. Each person's
-    orientation is then settled by its triangulated body (the nose lies in front).
+    Every detection is tried as it is and left-right mirrored, and joins in the orientation
+    that fits (see the module docstring).
 
     Args:
         cameras: V calibrated cameras.

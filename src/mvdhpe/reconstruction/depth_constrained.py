@@ -37,8 +37,8 @@ class ReconstructionConfig:
     candidate_spread_m: float = 0.10  # pair candidates farther than this from their median are left out
     single_view_depth: bool = True
     limb_tolerance: float | None = 0.2  # body prior: repair limbs this far off their median length; None: off
-    orient: bool = True  # mirror back views whose left and right are swapped (see orientation.py)
-    flip_error_px: float = 20.0  # ... when mirrored, a view must fit the other views' skeleton this well
+    fix_swaps: bool = True  # mirror back views whose left and right are swapped (see swaps.py)
+    swap_error_px: float = 20.0  # ... when mirrored, a view must fit the other views' skeleton this well
 
 
 def _rows(P: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -17,7 +17,7 @@ from ..io.session import Session
 from ..poses import Poses3D
 from .body_priors import repair_limbs
 from .depth_constrained import ReconstructionConfig, triangulate_with_depth
-from .orientation import orient_observations
+from .swaps import unswap_views
 
 log = logging.getLogger(__name__)
 
@@ -60,9 +60,9 @@ def reconstruct_detections(
     cfg = config or ReconstructionConfig()
     cams = list(cameras)
     obs = observations_from_detections(cams, frames, det, labels, lifted, ALL_JOINTS)
-    if cfg.orient:
-        obs, n = orient_observations(obs, cfg.flip_error_px)
-        log.info("orientation: %d views of a person had left and right swapped", n)
+    if cfg.fix_swaps:
+        obs, n = unswap_views(obs, cfg.swap_error_px)
+        log.info("%d views of a person had left and right swapped: mirrored back", n)
     T, K, V, J = obs.weights.shape
     world = np.full_like(obs.points, np.nan)
     for v, c in enumerate(cams):
@@ -83,5 +83,6 @@ def reconstruct_detections(
     return Poses3D(obs.frames, ids, joints, "coco17", confidence=conf, views=views.reshape(T, K, J))
 
 
-def mode_config(mode: str) -> ReconstructionConfig:
-    return replace(ReconstructionConfig(), mode=mode)
+def mode_config(mode: str, fix_swaps: bool = True) -> ReconstructionConfig:
+    """The default settings with this depth mode (and left-right swaps fixed or not)."""
+    return replace(ReconstructionConfig(), mode=mode, fix_swaps=fix_swaps)

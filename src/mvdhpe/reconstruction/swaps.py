@@ -28,14 +28,14 @@ from ..triangulation import triangulate_linear
 MIN_JOINTS = 3  # joints a view must share with the others' skeleton to be judged
 
 
-def orient_observations(obs: Observations, max_error_px: float = 20.0, passes: int = 1) -> tuple[Observations, int]:
+def unswap_views(obs: Observations, max_error_px: float = 20.0, passes: int = 1) -> tuple[Observations, int]:
     """Observations with swapped views mirrored back, and how many (person, frame, view) were.
 
     ``obs.joints`` must hold left and right joints together (e.g. all 17 COCO joints).
     """
     joints = [int(j) for j in obs.joints]
     if any(COCO17_MIRROR[j] not in joints for j in joints):
-        raise ValueError("orientation needs the left and the right joint of every pair in obs.joints")
+        raise ValueError("undoing swaps needs the left and the right joint of every pair in obs.joints")
     mirror = np.array([joints.index(COCO17_MIRROR[j]) for j in joints])
     P = np.stack([np.hstack([c.pose.R, c.pose.t[:, None]]) for c in obs.cameras])
     seen = obs.weights.sum(axis=-1) > 0  # (T, P, V)

@@ -32,3 +32,21 @@ def test_camera_subsets_and_ablation_rows(office):
     assert with_cameras(office, None) is office
     names = [r.name for r in table3_rows(6)]
     assert names[-4:] == [f"mvdhpe, {n} cameras" for n in (5, 4, 3, 2)] and len(set(names)) == len(names)
+
+
+def test_similarity_alignment_undoes_scale_rotation_and_shift(office):
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    from mvdhpe.bench_tables import _similarity_aligned
+    from mvdhpe.camera import Pose
+    from mvdhpe.poses import Poses3D
+
+    gt_cams, truth = office.load_gt_cameras(), office.load_gt_poses()
+    warp = Pose(Rotation.from_euler("xyz", [10, -20, 30], degrees=True).as_matrix(), np.array([0.5, -1.0, 2.0]))
+    s = 0.8  # a world 0.8 times too small, turned and moved
+    cams = [c.with_pose(Pose(c.pose.R @ warp.R.T, s * (c.pose.t - c.pose.R @ warp.R.T @ warp.t))) for c in gt_cams]
+    assert np.allclose(cams[1].center, s * warp.apply(gt_cams[1].center))
+    moved = Poses3D(truth.frames, truth.ids, s * warp.apply(truth.joints), truth.skeleton)
+    back = _similarity_aligned(moved, cams, gt_cams)
+    assert np.nanmax(np.abs(back.joints - truth.joints)) < 1e-6

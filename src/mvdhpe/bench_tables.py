@@ -3,7 +3,8 @@
 Every row runs the same chain on the same session: appearance labels (3D descriptor) feed
 calibration; with the row's cameras the people are associated by geometry and reconstructed.
 PCP follows the COCO-13 protocol (:mod:`mvdhpe.evaluation.pose_metrics`), every true person
-scored (a person nobody reconstructed scores 0); estimates are compared in the camera-0 gauge.
+scored (a person nobody reconstructed scores 0); estimates are compared in the camera-0 gauge
+(rows without metric scale after the similarity that maps their cameras onto the true ones).
 """
 
 from __future__ import annotations
@@ -14,13 +15,17 @@ import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+import numpy as np
+
 from .association.session import associate, associate_with_cameras
 from .calibration.calibrate import CalibrationConfig, calibrate
 from .calibration.observations import lift_detections
 from .evaluation import evaluate_poses, gauge_transform
 from .io.labels import Labels, load_labels
 from .io.session import Session
+from .poses import Poses3D
 from .reconstruction.session import ALL_JOINTS, mode_config, reconstruct
+from .rigid import similarity_transform
 
 log = logging.getLogger(__name__)
 
@@ -35,13 +40,19 @@ class Row:
     cameras: str | CalibrationConfig
     mode: str = "selected"
     n_cameras: int | None = None  # the first n cameras of the session only
+    similarity: bool = False  # scored after the similarity that best maps the cameras onto the true ones
 
 
 def table2_rows(seed: int = 0) -> tuple[Row, ...]:
     ours = CalibrationConfig(seed=seed)
     return (
         Row("plain triangulation, true cameras (mvpose-style)", "true", "naive"),
-        Row("RGB-only calibration + plain triangulation (UncaliPose-style)", replace(ours, method="rgb"), "naive"),
+        Row(
+            "RGB-only calibration + plain triangulation (UncaliPose-style), similarity-aligned",
+            replace(ours, method="rgb"),
+            "naive",
+            similarity=True,
+        ),
         Row("mvdhpe, estimated cameras", ours),
         Row("mvdhpe, true cameras", "true"),
     )
@@ -86,11 +97,26 @@ def run_rows(session: Session, labels: Labels, rows: tuple[Row, ...]) -> dict[st
             cams = calibrations[key]
         geo = associate_with_cameras(s, cams).labels
         poses = reconstruct(s, geo, cams, mode_config(row.mode), lifted)
-        scores = evaluate_poses(poses.transformed(gauge_transform(cams, gt_cams)), truth).summary()
+        if row.similarity:
+            poses = _similarity_aligned(poses, cams, gt_cams)
+        else:
+            poses = poses.transformed(gauge_transform(cams, gt_cams))  # camera-0 gauge
+        scores = evaluate_poses(poses, truth).summary()
         out[row.name] = {k: scores[k] for k in ("pcp.average", "pcp.per_actor", "mpjpe_mm")}
         out[row.name].update(cameras=len(s.cameras), seconds=time.perf_counter() - t0)
         log.info("%s: PCP %.2f, MPJPE %.1f mm", row.name, scores["pcp.average"], scores["mpjpe_mm"])
     return out
+
+
+def _similarity_aligned(poses: Poses3D, cams: list, gt_cams: list) -> Poses3D:
+    """Poses mapped into the true world by the Umeyama similarity from the cameras' centres to the
+    true ones: the fair comparison for calibrations without metric scale."""
+    by_name = {c.name: c for c in gt_cams}
+    src = np.stack([c.center for c in cams])
+    dst = np.stack([by_name[c.name].center for c in cams])
+    s, pose = similarity_transform(src, dst)
+    return Poses3D(poses.frames, poses.ids, pose.apply(s * poses.joints), poses.skeleton, poses.confidence,
+                   poses.views)  # fmt: skip
 
 
 def session_labels(session: Session, labels: str | Path | None, seed: int) -> Labels:

@@ -21,6 +21,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..calibration.observations import Observations
+from ..errors import InputError
 from ..skeleton import COCO17_MIRROR, body_chirality
 from ..stats import masked_median
 from ..triangulation import triangulate_linear
@@ -35,10 +36,26 @@ def unswap_views(obs: Observations, max_error_px: float = 20.0, passes: int = 1)
     """
     joints = [int(j) for j in obs.joints]
     if any(COCO17_MIRROR[j] not in joints for j in joints):
-        raise ValueError("undoing swaps needs the left and the right joint of every pair in obs.joints")
+        raise InputError("undoing swaps needs the left and the right joint of every pair in obs.joints")
     mirror = np.array([joints.index(COCO17_MIRROR[j]) for j in joints])
     P = np.stack([np.hstack([c.pose.R, c.pose.t[:, None]]) for c in obs.cameras])
     seen = obs.weights.sum(axis=-1) > 0  # (T, P, V)
+    flip = _disagreeing(obs, P, seen, mirror, max_error_px, passes)
+    n_flip, n_seen = flip.sum(axis=-1), seen.sum(axis=-1)
+    flip ^= (2 * n_flip > n_seen)[..., None] & seen  # most views are the right way round
+    tie = (2 * n_flip == n_seen) & (n_flip > 0)
+    if tie.any():  # the body decides
+        now = _mirrored(obs, flip, mirror)
+        full = np.full(seen.shape[:2] + (17, 3), np.nan)
+        norm, w = now.normalized.transpose(0, 1, 3, 2, 4), now.weights.transpose(0, 1, 3, 2)
+        full[:, :, joints] = triangulate_linear(P, norm, w)
+        flip ^= (tie & (body_chirality(full) < 0))[..., None] & seen  # either way: take the likelier
+    return _mirrored(obs, flip, mirror), int(flip.sum())
+
+
+def _disagreeing(obs: Observations, P, seen: np.ndarray, mirror: np.ndarray, max_error_px: float,
+                 passes: int) -> np.ndarray:  # fmt: skip
+    """(T, P, V) True at the views that agree with the person's others only when mirrored."""
     flip = np.zeros(seen.shape, bool)
     judged = seen.sum(axis=-1) >= 3  # a view is judged against two others at least
     if judged.any():
@@ -56,16 +73,7 @@ def unswap_views(obs: Observations, max_error_px: float = 20.0, passes: int = 1)
     if pairs.any():
         sub = _Views(obs.cameras, P, obs.pixels[pairs], obs.normalized[pairs], obs.weights[pairs])
         flip[pairs] = sub.pair_flips(seen[pairs], mirror, max_error_px)
-    n_flip, n_seen = flip.sum(axis=-1), seen.sum(axis=-1)
-    flip ^= (2 * n_flip > n_seen)[..., None] & seen  # most views are the right way round
-    tie = (2 * n_flip == n_seen) & (n_flip > 0)
-    if tie.any():  # the body decides
-        now = _mirrored(obs, flip, mirror)
-        full = np.full(seen.shape[:2] + (17, 3), np.nan)
-        norm, w = now.normalized.transpose(0, 1, 3, 2, 4), now.weights.transpose(0, 1, 3, 2)
-        full[:, :, joints] = triangulate_linear(P, norm, w)
-        flip ^= (tie & (body_chirality(full) < 0))[..., None] & seen  # either way: take the likelier
-    return _mirrored(obs, flip, mirror), int(flip.sum())
+    return flip
 
 
 def _mirrored(obs: Observations, flip: np.ndarray, mirror: np.ndarray) -> Observations:

@@ -60,14 +60,20 @@ def _disagreeing(obs: Observations, P, seen: np.ndarray, mirror: np.ndarray, max
     judged = seen.sum(axis=-1) >= 3  # a view is judged against two others at least
     if judged.any():
         sub = _Views(obs.cameras, P, obs.pixels[judged], obs.normalized[judged], obs.weights[judged])
-        e_as, e_mir = sub.core_errors(mirror)
-        f = (e_mir <= max_error_px) & (e_mir < 0.5 * e_as)  # (R, V)
-        for _ in range(passes):
-            e_as, e_mir = sub.mirrored(f, mirror).view_errors(mirror)
-            change = (e_mir <= max_error_px) & (e_mir < 0.5 * e_as)
-            f ^= change
-            if not change.any():
-                break
+        e_as, e_mir = sub.view_errors(mirror)
+        odd = (e_mir < e_as).any(axis=1)  # a view that fits better mirrored: look closer (few do)
+        f = np.zeros(e_as.shape, bool)
+        if odd.any():
+            sub = sub.rows(odd)
+            e_as, e_mir = sub.core_errors(mirror)
+            g = (e_mir <= max_error_px) & (e_mir < 0.5 * e_as)  # (R, V)
+            for _ in range(passes):
+                e_as, e_mir = sub.mirrored(g, mirror).view_errors(mirror)
+                change = (e_mir <= max_error_px) & (e_mir < 0.5 * e_as)
+                g ^= change
+                if not change.any():
+                    break
+            f[odd] = g
         flip[judged] = f
     pairs = seen.sum(axis=-1) == 2
     if pairs.any():
@@ -98,6 +104,9 @@ class _Views:
     pixels: np.ndarray
     normalized: np.ndarray
     weights: np.ndarray
+
+    def rows(self, keep: np.ndarray) -> _Views:
+        return _Views(self.cameras, self.P, self.pixels[keep], self.normalized[keep], self.weights[keep])
 
     def mirrored(self, flip: np.ndarray, mirror: np.ndarray) -> _Views:
         f = flip[..., None]

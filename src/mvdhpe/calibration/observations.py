@@ -146,20 +146,23 @@ def observations_from_detections(
     px = np.full((T, P, V, J, 2), np.nan)
     w = np.zeros((T, P, V, J))
     points = np.full((T, P, V, J, 3), np.nan)
-    slot = {int(p): i for i, p in enumerate(persons)}
+    jl = list(joints)
     for t, frame in enumerate(frames):
         for v, cam in enumerate(cameras):
             key = (cam.name, int(frame))
             kp, ids = det.get(*key), labels.get(key, np.zeros(0, int))
-            for n, (k, person) in enumerate(zip(kp, ids[: len(kp)], strict=False)):
-                if person < 0 or w[t, slot[int(person)], v].sum() > 0:  # first detection per view wins
-                    continue
-                kj = k[list(joints)]
-                good = np.isfinite(kj[:, :2]).all(axis=1) & (kj[:, 2] >= min_score)
-                px[t, slot[int(person)], v] = np.where(good[:, None], kj[:, :2], np.nan)
-                w[t, slot[int(person)], v] = np.where(good, kj[:, 2], 0.0)
-                if lifted is not None and key in lifted:
-                    points[t, slot[int(person)], v] = np.where(good[:, None], lifted[key][n], np.nan)
+            ids = np.asarray(ids[: len(kp)], int)
+            person, n = np.unique(ids, return_index=True)  # the first detection per view wins
+            n = n[person >= 0]
+            if len(n) == 0:
+                continue
+            slots = np.searchsorted(persons, ids[n])
+            kj = kp[n][:, jl]
+            good = np.isfinite(kj[..., :2]).all(axis=-1) & (kj[..., 2] >= min_score)
+            px[t, slots, v] = np.where(good[..., None], kj[..., :2], np.nan)
+            w[t, slots, v] = np.where(good, kj[..., 2], 0.0)
+            if lifted is not None and key in lifted:
+                points[t, slots, v] = np.where(good[..., None], lifted[key][n], np.nan)
     norm = np.stack([cam.color.normalize(px[:, :, v]) for v, cam in enumerate(cameras)], axis=2)
     return Observations(list(cameras), np.asarray(frames), persons, np.asarray(joints), px, norm, w, points)
 

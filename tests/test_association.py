@@ -260,3 +260,24 @@ def test_geometric_tracks_keep_their_ids_through_a_crossing(rig, rng):
     for person in (0, 1):  # one track id per person over the whole crossing
         got = {int(labels[key][j]) for key in kps for j in np.flatnonzero(truth[key] == person)}
         assert len(got - {-1}) == 1
+
+
+def test_a_person_seen_by_one_camera_keeps_its_track(rig, rng):
+    from mvdhpe.association.geometric import track_frames
+    from mvdhpe.io.keypoints2d import Detections2D
+    from mvdhpe.synth.procedural import walking_people
+
+    people = walking_people(2, 14, rng=np.random.default_rng(6)).joints  # (T, 2, 17, 3)
+    kps, truth = {}, {}
+    for t in range(len(people)):
+        views, ids = _views_of(rig, people[t], rng)
+        for v, (cam, k, i) in enumerate(zip(rig, views, ids, strict=True)):
+            keep = np.ones(len(i), bool) if t < 10 or v == 0 else i != 0  # person 0: camera 0 only from frame 10
+            kps[(cam.name, t)], truth[(cam.name, t)] = k[keep], i[keep]
+    labels = track_frames(Detections2D("coco17", kps), rig, range(len(people)))
+    key = (rig[0].name, 11)
+    lone = int(labels[key][list(truth[key]).index(0)])
+    before = {int(labels[(rig[1].name, 5)][j]) for j in np.flatnonzero(truth[(rig[1].name, 5)] == 0)}
+    assert lone >= 0 and before == {lone}
+    other = {int(labels[k][j]) for k in kps for j in np.flatnonzero(truth[k] == 1)}
+    assert lone not in other

@@ -275,7 +275,8 @@ def bench_reconstruction(
 ) -> dict:  # fmt: skip
     """PCP and MPJPE of the whole chain on a simulated session: with the cameras that calibration
     estimates (top-level keys) and with the true cameras (``gt_cameras.*``); people associated by
-    geometry with those cameras in both cases (appearance labels only feed calibration)."""
+    geometry with those cameras in both cases (appearance labels only feed calibration).
+    ``speed.reconstruct_fps``: reconstruction alone (association and reading depth excluded)."""
     from .association.session import associate_with_cameras
     from .calibration.calibrate import calibrate
     from .evaluation import evaluate_poses, gauge_transform
@@ -291,8 +292,11 @@ def bench_reconstruction(
         for prefix, cams in (("", est_cams), ("gt_cameras.", gt_cams)):
             t0 = time.perf_counter()
             geo = associate_with_cameras(s, cams).labels
+            t1 = time.perf_counter()
             poses = reconstruct(s, geo, cams, mode_config(mode), lifted)
+            t2 = time.perf_counter()
             scores = evaluate_poses(poses.transformed(gauge_transform(cams, gt_cams)), truth).summary()
             out.update({prefix + k: scores[k] for k in ("pcp.average", "pcp.per_actor", "mpjpe_mm")})
             out[prefix + "seconds"] = time.perf_counter() - t0
+            out[prefix + "speed.reconstruct_fps"] = len(s.frames) / (t2 - t1)  # depth read beforehand
     return out

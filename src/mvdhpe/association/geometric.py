@@ -326,24 +326,24 @@ class TrackConfig:
 
     max_step_m: float = 0.5  # largest move of a person's centre between two frames it is seen in
     max_gap: int = 15  # frames a track may go unseen before it ends
+    single_view_px: float = 60.0  # a lone detection joins the track whose last skeleton projects this close
 
 
-def _centres(
-    cameras, P, det_kps: list[np.ndarray], labels: list[np.ndarray], flips: list[np.ndarray], cfg: GeometricConfig
-) -> dict[int, np.ndarray]:
-    """Triangulated centre (3,) (median of the joints) of every label seen by two or more views."""
-    fr = _prepare(cameras, det_kps, cfg)
-    fr.flip = np.concatenate(flips).astype(int) if flips else fr.flip
-    lab = np.concatenate(labels) if labels else np.zeros(0, int)
+def _skeletons(cameras, P, fr: _Frame, label: np.ndarray) -> dict[int, np.ndarray]:
+    """Triangulated skeleton (J, 3) of every label seen by two or more views (three joints at least)."""
     out = {}
-    for g in np.unique(lab):
-        members = np.flatnonzero(lab == g)
+    for g in np.unique(label):
+        members = np.flatnonzero(label == g)
         if len(members) < 2:
             continue
         X = _triangulate(P, fr, members)
         if np.isfinite(X).all(axis=1).sum() >= 3:
-            out[int(g)] = np.nanmedian(X, axis=0)
+            out[int(g)] = X
     return out
+
+
+def _centre(X: np.ndarray) -> np.ndarray:
+    return np.nanmedian(X, axis=0)
 
 
 def track_frames(
@@ -354,32 +354,64 @@ def track_frames(
 
     Each frame's persons seen by two or more views are matched to the live tracks by the
     distance of their triangulated centres (Hungarian, gated at ``max_step_m``); unmatched
-    persons start tracks. Detections seen by one view only get -1 (no 3D position to follow).
+    persons start tracks. A detection seen by one view only joins the track (not seen in this
+    frame) whose last skeleton projects within ``single_view_px`` of it, so that its depth can
+    still place the person; otherwise it gets -1 (no 3D position to follow).
     """
-    from scipy.optimize import linear_sum_assignment
-
-    tcfg = track or TrackConfig()
+    cfg, tcfg = config or GeometricConfig(), track or TrackConfig()
     coco = det.to_skeleton("coco17")
     P = _projections(cameras)
-    live: dict[int, tuple[np.ndarray, int]] = {}  # track -> (last centre, last frame index)
+    live: dict[int, tuple[np.ndarray, int]] = {}  # track -> (last skeleton (J, 3), last frame index)
     out, next_id = {}, 0
     for t, frame in progress(enumerate(frames), "reassociate", total=len(frames)):
         kps = [coco.get(c.name, int(frame)) for c in cameras]
-        labels, flips = associate_geometric(cameras, kps, config, return_flips=True)
-        centres = _centres(cameras, P, kps, labels, flips, config or GeometricConfig())
+        labels, flips = associate_geometric(cameras, kps, cfg, return_flips=True)
+        fr = _prepare(cameras, kps, cfg)
+        fr.flip = np.concatenate(flips).astype(int) if flips else fr.flip
+        label = np.concatenate(labels) if labels else np.zeros(0, int)
+        skeletons = _skeletons(cameras, P, fr, label)
         live = {k: v for k, v in live.items() if t - v[1] <= tcfg.max_gap}
-        keys, tracks = list(centres), list(live)
-        assign: dict[int, int] = {}
-        if keys and tracks:
-            now, last = np.stack([centres[k] for k in keys]), np.stack([live[k][0] for k in tracks])
-            cost = np.linalg.norm(now[:, None] - last[None], axis=-1)
-            for r, c in zip(*linear_sum_assignment(cost), strict=True):
-                if cost[r, c] < tcfg.max_step_m:
-                    assign[keys[r]] = tracks[c]
-        for k in keys:
+        assign = _match_tracks(skeletons, live, tcfg)
+        for k, X in skeletons.items():
             if k not in assign:
                 assign[k], next_id = next_id, next_id + 1
-            live[assign[k]] = (centres[k], t)
+            live[assign[k]] = (X, t)
+        assign.update(_match_lone(cameras, fr, label, skeletons, live, set(assign.values()), tcfg, cfg))
         for c, lab in zip(cameras, labels, strict=True):
             out[(c.name, int(frame))] = np.array([assign.get(int(g), -1) for g in lab], dtype=np.int64)
     return out
+
+
+def _match_tracks(skeletons: dict[int, np.ndarray], live: dict, tcfg: TrackConfig) -> dict[int, int]:
+    """Persons of this frame -> live tracks, by the distance of their centres (Hungarian, gated)."""
+    from scipy.optimize import linear_sum_assignment
+
+    keys, tracks = list(skeletons), list(live)
+    if not keys or not tracks:
+        return {}
+    now = np.stack([_centre(skeletons[k]) for k in keys])
+    last = np.stack([_centre(live[k][0]) for k in tracks])
+    cost = np.linalg.norm(now[:, None] - last[None], axis=-1)
+    pairs = zip(*linear_sum_assignment(cost), strict=True)
+    return {keys[r]: tracks[c] for r, c in pairs if cost[r, c] < tcfg.max_step_m}
+
+
+def _match_lone(cameras, fr: _Frame, label: np.ndarray, skeletons: dict, live: dict, taken: set[int],
+                tcfg: TrackConfig, cfg: GeometricConfig) -> dict[int, int]:  # fmt: skip
+    """Labels of detections no other view shares -> tracks not seen in this frame (Hungarian on
+    the median pixel distance to the track's last skeleton, either orientation, gated)."""
+    from scipy.optimize import linear_sum_assignment
+
+    lone = [int(g) for g in np.unique(label) if g not in skeletons and (label == g).sum() == 1]
+    tracks = [k for k in live if k not in taken]
+    if not lone or not tracks:
+        return {}
+    idx = np.array([np.flatnonzero(label == g)[0] for g in lone])
+    cost = np.full((len(lone), len(tracks)), np.inf)
+    for j, k in enumerate(tracks):
+        X = np.broadcast_to(live[k][0], (len(idx),) + live[k][0].shape)
+        cost[:, j] = np.minimum(*(_errors(cameras, X, fr.pixels[o, idx], fr.conf[o, idx], fr.views[idx], cfg)
+                                  for o in (0, 1)))  # fmt: skip
+    gated = np.where(cost <= tcfg.single_view_px, cost, 1e9)
+    rows, cols = linear_sum_assignment(gated)
+    return {lone[r]: tracks[c] for r, c in zip(rows, cols, strict=True) if gated[r, c] < 1e9}

@@ -113,9 +113,9 @@ class _Views:
         pick = [np.where(f[..., None], a[:, :, mirror], a) for a in (self.pixels, self.normalized)]
         return _Views(self.cameras, self.P, pick[0], pick[1], np.where(f, self.weights[:, :, mirror], self.weights))
 
-    def triangulate(self, views: list[int], weights: np.ndarray | None = None) -> np.ndarray:
-        """Joints (R, J, 3) from these views (weights (R, len(views), J) or their own)."""
-        w = self.weights[:, views] if weights is None else weights
+    def triangulate(self, views: list[int]) -> np.ndarray:
+        """Joints (R, J, 3) from these views."""
+        w = self.weights[:, views]
         return triangulate_linear(self.P[views], self.normalized[:, views].swapaxes(1, 2), w.swapaxes(1, 2))
 
     def error(self, v: int, X: np.ndarray, idx=slice(None), rows=slice(None)) -> np.ndarray:
@@ -156,11 +156,11 @@ class _Views:
         first = np.argmax(seen, axis=1)
         for a, b in {(int(x), int(y)) for x, y in zip(first, second, strict=True)}:
             rows = np.flatnonzero((first == a) & (second == b))
-            fits = []
+            sub, fits = self.rows(rows), []
             for m in (False, True):
-                one = self.mirrored(np.isin(np.arange(seen.shape[1]), [b])[None] & m, mirror)
+                one = sub.mirrored(np.isin(np.arange(seen.shape[1]), [b])[None] & m, mirror)
                 X = one.triangulate([a, b])
-                fits.append(np.maximum(one.error(a, X), one.error(b, X))[rows])
+                fits.append(np.maximum(one.error(a, X), one.error(b, X)))
             out[rows, b] = (fits[1] <= max_error_px) & (fits[1] < 0.5 * fits[0])
         return out
 

@@ -39,9 +39,12 @@ class ClusterConfig:
 
 
 def _assign(
-    features: Features, views: np.ndarray, centres: Features, open_cost: float, order
+    features: Features, views: np.ndarray, centres: Features, open_cost: float, order, pair: np.ndarray
 ) -> tuple[np.ndarray, float]:
-    """One assignment step -> labels (N,) and objective; may open clusters (labels >= len(centres))."""
+    """One assignment step -> labels (N,) and objective; may open clusters (labels >= len(centres)).
+
+    ``pair`` (N, N): distances between the detections (computed once per frame).
+    """
     labels = np.full(len(features), -1)
     n_centres = len(centres)
     cost = 0.0
@@ -53,10 +56,7 @@ def _assign(
             continue
         # columns: existing centres, clusters opened earlier in this step (by the detections in
         # ``extra``), then one new cluster per detection
-        if extra:
-            d_open = distance_matrix(features.take(idx), features.take(np.array(extra)))
-        else:
-            d_open = np.zeros((len(idx), 0))
+        d_open = pair[np.ix_(idx, extra)] if extra else np.zeros((len(idx), 0))
         m = np.concatenate([dist[idx], d_open, np.full((len(idx), len(idx)), open_cost)], axis=1)
         m = np.where(np.isfinite(m), m, BIG)
         rows, cols = linear_sum_assignment(m)
@@ -89,6 +89,7 @@ def constrained_clusters(
         return np.zeros(0, int)
     unique_views, counts = np.unique(views, return_counts=True)
     best, best_cost = None, np.inf
+    pair = distance_matrix(features, features)
     for r in range(cfg.restarts if init is None else 1):
         order = list(unique_views[np.argsort(-counts, kind="stable")])
         if r > 0:
@@ -100,7 +101,7 @@ def constrained_clusters(
             centres = features.take(first)
         labels = None
         for _ in range(cfg.iterations):
-            new, cost = _assign(features, views, centres, cfg.open_cost, order)
+            new, cost = _assign(features, views, centres, cfg.open_cost, order, pair)
             n = int(new.max()) + 1
             cost += cfg.open_cost * len(np.unique(new))
             if labels is not None and np.array_equal(new, labels):

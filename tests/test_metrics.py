@@ -92,14 +92,21 @@ def test_camera_rotation_error_of_one_camera(rig):
     assert np.isclose(e.pairwise_rotation_deg, 2.0).sum() == 3  # the three pairs with camera 1
 
 
-def test_shelf_head_convention_of_published_results(truth):
-    from mvdhpe.evaluation.pose_metrics import shelf_from_coco
+def test_shelf_head_from_the_ears_along_the_trunk(truth):
+    from mvdhpe.evaluation.pose_metrics import SHELF_HEAD_TOP_ABOVE_EARS_M, shelf_from_coco
     from mvdhpe.skeleton import COCO17, SHELF15
 
-    shelf = shelf_from_coco(truth)
     j = truth.joints
-    m = (j[..., COCO17.index("left_shoulder"), :] + j[..., COCO17.index("right_shoulder"), :]) / 2
-    n = j[..., COCO17.index("nose"), :]
-    np.testing.assert_allclose(shelf.joints[..., SHELF15.index("neck"), :], (m + n) / 2)
-    np.testing.assert_allclose(shelf.joints[..., SHELF15.index("head_top"), 2], m[..., 2] + 1.5 * (n - m)[..., 2])
-    np.testing.assert_allclose(shelf.joints[..., SHELF15.index("left_knee"), :], j[..., COCO17.index("left_knee"), :])
+    idx = COCO17.index
+    m = (j[..., idx("left_shoulder"), :] + j[..., idx("right_shoulder"), :]) / 2
+    hips = (j[..., idx("left_hip"), :] + j[..., idx("right_hip"), :]) / 2
+    ears = (j[..., idx("left_ear"), :] + j[..., idx("right_ear"), :]) / 2
+    up = (m - hips) / np.linalg.norm(m - hips, axis=-1, keepdims=True)
+    shelf = shelf_from_coco(truth)
+    np.testing.assert_allclose(shelf.joints[..., SHELF15.index("neck"), :], (m + j[..., idx("nose"), :]) / 2)
+    np.testing.assert_allclose(shelf.joints[..., SHELF15.index("head_top"), :], ears + SHELF_HEAD_TOP_ABOVE_EARS_M * up)
+    np.testing.assert_allclose(shelf.joints[..., SHELF15.index("left_knee"), :], j[..., idx("left_knee"), :])
+    one_ear = truth.joints.copy()
+    one_ear[..., idx("right_ear"), :] = np.nan  # the other ear stands in
+    top = shelf_from_coco(type(truth)(truth.frames, truth.ids, one_ear)).joints[..., SHELF15.index("head_top"), :]
+    np.testing.assert_allclose(top, j[..., idx("left_ear"), :] + SHELF_HEAD_TOP_ABOVE_EARS_M * up)

@@ -64,7 +64,7 @@ def test_shelf_pcp_with_true_cameras():
 
     out = bench_reconstruction_shelf(shared("shelf"))
     assert out["pcp.protocol"] == "shelf10"
-    assert out["pcp.average"] > 93.0  # measured 94.9 (actors 1-3; published mvpose 96.9)
+    assert out["pcp.average"] > 95.5  # measured 96.3 (actors 1-3; published mvpose 96.9)
 
 
 def test_body_prior_repairs_a_misplaced_wrist(rng):
@@ -84,3 +84,26 @@ def test_body_prior_repairs_a_misplaced_wrist(rng):
     untouched = np.ones(truth.shape[:3], bool)
     untouched[7, 1, wrist] = False
     assert n == 1 and np.array_equal(fixed[untouched], joints[untouched])  # nothing else moved
+
+
+def test_a_lone_joint_off_its_body_is_put_back_on_its_viewing_ray(rng):
+    from mvdhpe.reconstruction.body_priors import place_on_rays
+    from mvdhpe.skeleton import COCO17
+    from mvdhpe.synth.procedural import walking_people
+
+    truth = walking_people(2, 30, rng=np.random.default_rng(4)).joints  # (T, K, 17, 3)
+    centre = truth.reshape(-1, 3).mean(axis=0) + [0.0, -4.0, 0.0]  # one camera 4 m away
+    ray = truth - centre
+    direction = ray / np.linalg.norm(ray, axis=-1, keepdims=True)
+    origin = np.broadcast_to(centre, truth.shape).copy()
+    knee, ankle, wrist = (COCO17.index(n) for n in ("left_knee", "right_ankle", "left_wrist"))
+    joints = truth.copy()
+    lone = np.zeros(truth.shape[:3], bool)
+    lone[10, 0, knee] = lone[11, 1, ankle] = lone[12, 0, wrist] = True
+    joints[10, 0, knee] += 1.0 * direction[10, 0, knee]  # its depth pixel saw the wall 1 m behind
+    joints[11, 1, ankle] = np.nan  # seen, but no depth
+    fixed, moved = place_on_rays(joints, lone, origin, direction)
+    assert np.linalg.norm(fixed[10, 0, knee] - truth[10, 0, knee]) < 0.01
+    assert np.linalg.norm(fixed[11, 1, ankle] - truth[11, 1, ankle]) < 0.01
+    assert moved.sum() == 2 and not moved[12, 0, wrist]  # a lone joint that fits its bone stays
+    assert np.array_equal(fixed[~moved], joints[~moved], equal_nan=True)

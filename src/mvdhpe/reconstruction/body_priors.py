@@ -4,6 +4,11 @@ A limb whose length in a frame departs from the person's median length (over the
 sequence) by more than ``tolerance`` has a misplaced distal joint (elbow, wrist, knee or
 ankle, repaired from the trunk outward); among that joint's pair candidates the one that
 restores the length best replaces it, when one does so within the tolerance.
+
+A joint that only one view sees keeps that view's 2D ray, which is reliable, while its
+depth pixel may have hit what is behind or in front of the person: when it has no estimate or
+breaks its bone length, :func:`place_on_rays` puts it on the ray at the person's bone length
+from a neighbouring joint (lengths of a side never measured are taken from the other side).
 """
 
 from __future__ import annotations
@@ -12,7 +17,7 @@ import warnings
 
 import numpy as np
 
-from ..skeleton import COCO17, LIMBS
+from ..skeleton import COCO17, COCO17_BONES, COCO17_SYMMETRIC_BONES, LIMBS
 
 # limbs ordered from the trunk outward, so a repaired elbow is used to check the wrist
 _ORDER = ("upper_arm", "lower_arm", "upper_leg", "lower_leg")
@@ -44,3 +49,91 @@ def repair_limbs(joints: np.ndarray, candidates: np.ndarray, tolerance: float = 
         out[t, k, b] = candidates[best[t, k], t, k, b]
         repaired += len(t)
     return out, repaired
+
+
+def _bone_chain() -> list[tuple[int, int, int]]:
+    """(anchor joint, joint placed from it, bone index) in the order joints are placed: trunk, then outward."""
+    index = {name: i for i, (name, _, _) in enumerate(COCO17_BONES)}
+    torso = [(a, b, index[n]) for n, a, b in COCO17_BONES[len(LIMBS) :]]
+    torso += [(b, a, k) for a, b, k in torso]
+    limbs = [(a, b, index[n]) for n, a, b in sorted(LIMBS, key=lambda limb: _ORDER.index(limb[0].split("_", 1)[1]))]
+    return [(COCO17.index(a), COCO17.index(b), k) for a, b, k in torso + limbs]
+
+
+def _reference_lengths(joints: np.ndarray, good: np.ndarray) -> np.ndarray:
+    """Median bone lengths (K, B) over frames of joints (T, K, 17, 3) where both ends are ``good`` (T, K, 17).
+
+    A bone never measured takes its mirror bone's length (left-right symmetry).
+    """
+    ends = np.array([(COCO17.index(a), COCO17.index(b)) for _, a, b in COCO17_BONES])
+    length = np.linalg.norm(joints[..., ends[:, 1], :] - joints[..., ends[:, 0], :], axis=-1)  # (T, K, B)
+    length = np.where(good[..., ends[:, 0]] & good[..., ends[:, 1]], length, np.nan)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        ref = np.nanmedian(length, axis=0)
+    names = [n for n, _, _ in COCO17_BONES]
+    for left, right in COCO17_SYMMETRIC_BONES:
+        i, j = names.index(left), names.index(right)
+        ref[:, i] = np.where(np.isnan(ref[:, i]), ref[:, j], ref[:, i])
+        ref[:, j] = np.where(np.isnan(ref[:, j]), ref[:, i], ref[:, j])
+    return ref
+
+
+def _ray_sphere(origin: np.ndarray, direction: np.ndarray, centre: np.ndarray, radius: np.ndarray) -> np.ndarray:
+    """Ray parameters (M, 2) where rays (M, 3) + s (M, 3) meet spheres; the nearest point twice when they miss."""
+    s0 = np.einsum("mi,mi->m", centre - origin, direction)
+    d2 = np.sum((origin + s0[:, None] * direction - centre) ** 2, axis=1)
+    half = np.sqrt(np.maximum(radius**2 - d2, 0.0))
+    return np.stack([s0 - half, s0 + half], axis=1)
+
+
+def _predicted(joints: np.ndarray, good: np.ndarray, t: int, k: int, a: int, b: int, window: int) -> np.ndarray | None:
+    """Joint b of person k at frame t from its offset to joint a in the nearest frame (within ``window``) seeing both."""
+    T = joints.shape[0]
+    for dt in range(1, window + 1):
+        for u in (t - dt, t + dt):
+            if 0 <= u < T and good[u, k, a] and good[u, k, b]:
+                return joints[t, k, a] + joints[u, k, b] - joints[u, k, a]
+    return None
+
+
+def place_on_rays(
+    joints: np.ndarray, lone: np.ndarray, origin: np.ndarray, direction: np.ndarray, tolerance: float = 0.2,
+    window: int = 5,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Joints seen by one view placed on that view's ray at the person's bone length from a neighbour joint.
+
+    A joint that one view sees (``lone`` (T, K, 17); ray ``origin``/``direction`` (T, K, 17, 3),
+    unit direction) and that has no 3D estimate, or one from depth that makes a bone more than
+    ``tolerance`` off its median length (the depth pixel hit what is behind or in front of the
+    person), is moved to where its ray meets the sphere of that length around an anchor joint
+    (trunk first, then outward). Of the two crossings, the one nearer the bone's direction in
+    the nearest frame (within ``window``) that sees both joints is taken; without one, the
+    point of the ray nearest the anchor. Returns the joints and a (T, K, 17) mask of those moved.
+    """
+    out = joints.copy()
+    good = np.isfinite(out).all(axis=-1) & ~lone
+    ref = _reference_lengths(out, good)
+    moved = np.zeros(lone.shape, bool)
+    checked = ~lone
+    for a, b, bone in _bone_chain():
+        L = np.broadcast_to(ref[None, :, bone], lone.shape[:2])
+        length = np.linalg.norm(out[..., b, :] - out[..., a, :], axis=-1)
+        with np.errstate(invalid="ignore"):
+            off = ~(np.abs(length / L - 1.0) <= tolerance)
+        now = ~checked[..., b] & (good[..., a] | moved[..., a]) & np.isfinite(L)
+        checked[..., b] |= now
+        t, k = np.nonzero(now & off)
+        if len(t) == 0:
+            continue
+        s = _ray_sphere(origin[t, k, b], direction[t, k, b], out[t, k, a], L[t, k])  # (M, 2)
+        pick = np.full(len(t), 0.5)  # midpoint of the crossings: the point nearest the anchor
+        for m in range(len(t)):
+            pred = _predicted(out, good, t[m], k[m], a, b, window)
+            if pred is not None:
+                ends = origin[t[m], k[m], b] + s[m][:, None] * direction[t[m], k[m], b]
+                pick[m] = float(np.argmin(np.linalg.norm(ends - pred, axis=1)))
+        s_best = s[:, 0] + pick * (s[:, 1] - s[:, 0])
+        out[t, k, b] = origin[t, k, b] + s_best[:, None] * direction[t, k, b]
+        moved[t, k, b] = True
+    return out, moved

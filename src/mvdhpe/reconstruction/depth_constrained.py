@@ -36,7 +36,8 @@ class ReconstructionConfig:
     max_reprojection_px: float = 25.0
     candidate_spread_m: float = 0.10  # pair candidates farther than this from their median are left out
     single_view_depth: bool = True
-    limb_tolerance: float | None = 0.2  # body prior: repair limbs this far off their median length; None: off
+    # body prior: repair limbs this far off their median length, and place joints one view sees on its ray; None: off
+    limb_tolerance: float | None = 0.2
     fix_swaps: bool = True  # mirror back views whose left and right are swapped (see swaps.py)
     swap_error_px: float = 20.0  # ... when mirrored, a view must fit the other views' skeleton this well
 

@@ -15,7 +15,7 @@ from ..io.keypoints2d import Detections2D
 from ..io.labels import Labels
 from ..io.session import Session
 from ..poses import Poses3D
-from .body_priors import repair_limbs
+from .body_priors import place_on_rays, repair_limbs
 from .depth_constrained import ReconstructionConfig, triangulate_with_depth
 from .swaps import unswap_views
 
@@ -71,16 +71,46 @@ def reconstruct_detections(
     x = obs.normalized.transpose(tr + (4,)).reshape(-1, V, 2)
     w = obs.weights.transpose(tr).reshape(-1, V)
     d = world.transpose(tr + (4,)).reshape(-1, V, 3)
-    joints, views, _, cand = triangulate_with_depth(cams, x, w, d, cfg, return_candidates=True)
+    joints, views, single, cand = triangulate_with_depth(cams, x, w, d, cfg, return_candidates=True)
     joints = joints.reshape(T, K, J, 3)
     if cfg.limb_tolerance is not None:
         joints, n = repair_limbs(joints, cand.reshape(len(cand), T, K, J, 3), cfg.limb_tolerance)
         log.info("body prior: %d limbs repaired", n)
+        if J == 17:
+            lone, origin, direction = _lone_rays(cams, x, w, d, single, np.isfinite(joints).all(-1).reshape(-1))
+            sh = (T, K, J)
+            joints, moved = place_on_rays(
+                joints, lone.reshape(sh), origin.reshape(sh + (3,)), direction.reshape(sh + (3,)), cfg.limb_tolerance
+            )
+            views = np.where(moved.reshape(-1), 1, views)
+            log.info("body prior: %d joints seen by one view placed on their rays", int(moved.sum()))
     seen = np.isfinite(joints).all(axis=-1).any(axis=-1)
     ids = np.where(seen, obs.persons[None, :], -1)
     log.info("reconstructed %d person-frames over %d frames", int(seen.sum()), T)
     conf = np.where(np.isfinite(joints).all(-1), obs.weights.max(axis=2), 0.0)
     return Poses3D(obs.frames, ids, joints, "coco17", confidence=conf, views=views.reshape(T, K, J))
+
+
+def _lone_rays(
+    cameras: Sequence[Camera], x: np.ndarray, w: np.ndarray, d: np.ndarray, single: np.ndarray, placed: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """Joints at most one view places (Q,) and the viewing ray of that view: origins and unit directions (Q, 3).
+
+    From normalised points x (Q, V, 2), weights w (Q, V), world depth points d (Q, V, 3), the
+    single-view flags (Q,) and which joints have a 3D estimate (Q,): a single-view joint's ray
+    is that of the view whose depth placed it, a joint without estimate takes its most
+    confident view.
+    """
+    has_d = np.isfinite(d).all(axis=-1) & (w > 0)
+    lone = single | (~placed & (w > 0).any(axis=1))
+    view = np.where(single, np.argmax(has_d, axis=1), np.argmax(w, axis=1))
+    R = np.stack([c.pose.R for c in cameras])  # (V, 3, 3) world -> camera
+    centre = np.stack([c.pose.inverse().t for c in cameras])  # (V, 3)
+    xn = np.take_along_axis(x, view[:, None, None], axis=1)[:, 0]  # (Q, 2)
+    ray = np.einsum("qji,qj->qi", R[view], np.concatenate([xn, np.ones((len(xn), 1))], axis=1))
+    with np.errstate(invalid="ignore"):
+        ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+    return lone & np.isfinite(ray).all(axis=1), centre[view], ray
 
 
 def mode_config(mode: str, fix_swaps: bool = True) -> ReconstructionConfig:

@@ -46,21 +46,25 @@ def _open(preset: str, frames: int, size: str, seed: int, mocap: str | None, ses
 
 def bench_association(
     preset: str = "office", frames: int = 200, size: str = "default", seed: int = 0, mocap: str | None = None,
-    session: str | None = None, calibration: str | None = None,
+    session: str | None = None, calibration: str | None = None, embedding: bool = False,
 ) -> dict:  # fmt: skip
     """Association scores of the 3D descriptor (top-level keys) and the RGB baseline (``rgb.*``),
-    and with a ``calibration`` file of the geometric association (``geometric.*``).
+    with ``embedding`` also of the MobileNetV2 embedding alone and appended to the 3D descriptor
+    (``embedding.*``, ``3d+embedding.*``; needs ``mvdhpe[embedding]``), and with a ``calibration``
+    file of the geometric association (``geometric.*``).
 
     Simulates ``preset`` into a temporary folder unless an existing ``session`` is given.
     """
-    from .association.session import associate_with_cameras
+    from .association.embedding import MobileNetV2Embedder
+    from .association.session import EMBEDDING_METHODS, associate_with_cameras
     from .io.calibration import load_calibration
 
+    embedder = MobileNetV2Embedder() if embedding else None
     with tempfile.TemporaryDirectory() as tmp:
         s = _open(preset, frames, size, seed, mocap, session, tmp)
         out: dict = {"preset": str(s.root) if session else preset, "frames": len(s.frames), "cameras": len(s.cameras)}
-        for method in METHODS:
-            scores = score(s, associate(s, method, seed=seed))
+        for method in METHODS + (EMBEDDING_METHODS if embedding else ()):
+            scores = score(s, associate(s, method, seed=seed, embedder=embedder))
             prefix = "" if method == "3d" else f"{method}."
             out.update({prefix + k: v for k, v in scores.items()})
         if calibration:

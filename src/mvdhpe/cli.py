@@ -349,7 +349,8 @@ def build_parser() -> argparse.ArgumentParser:
     aso = sub.add_parser("associate", help="match people across views and track them; writes associations.json")
     aso.add_argument("session")
     aso.add_argument("--out", required=True, help="output folder")
-    aso.add_argument("--method", default="3d", choices=["3d", "rgb"], help="appearance descriptor")
+    aso.add_argument("--method", default="3d", choices=["3d", "rgb", "embedding", "3d+embedding"],
+                     help="appearance descriptor (embedding: MobileNetV2, needs mvdhpe[embedding])")  # fmt: skip
     aso.add_argument("--calibration", help="calibration.toml: associate by geometry and track in 3D instead")
     aso.add_argument("--seed", type=int, default=0)
     aso.set_defaults(func=_cmd_associate)

@@ -49,16 +49,17 @@ def _cmd_bench(args: argparse.Namespace) -> int:
               f"recall {out['matching.recall']:.3f}), {out['speed.associate_fps']:.0f} frames/s")  # fmt: skip
         return 0
     out = bench_association(args.preset, args.frames, args.size, args.seed, args.mocap, args.session,
-                            args.calibration)  # fmt: skip
+                            args.calibration, args.embedding)  # fmt: skip
     if args.json:
         print(json.dumps(out, indent=2))
         return 0
     print(f"association on {out['preset']}: {out['frames']} frames, {out['cameras']} cameras")
-    geo = "geometric.matching.f1" in out
-    print(f"  {'':24s} {'3D descriptor':>14s} {'RGB baseline':>14s}" + (f" {'geometric':>14s}" if geo else ""))
+    columns = [("3D descriptor", ""), ("RGB baseline", "rgb.")]
+    optional = (("MobileNetV2", "embedding."), ("3D + MobileNetV2", "3d+embedding."), ("geometric", "geometric."))
+    columns += [(name, prefix) for name, prefix in optional if prefix + "matching.f1" in out]
+    print(f"  {'':24s}" + "".join(f" {name:>16s}" for name, _ in columns))
     for key in ("matching.precision", "matching.recall", "matching.f1", "tracking.id_switches", "speed.associate_fps"):
-        row = f"  {key:24s} {out[key]:14.3f} {out['rgb.' + key]:14.3f}"
-        print(row + (f" {out['geometric.' + key]:14.3f}" if geo else ""))
+        print(f"  {key:24s}" + "".join(f" {out[prefix + key]:16.3f}" for _, prefix in columns))
     return 0
 
 
@@ -194,6 +195,9 @@ def add_bench_parsers(sub) -> None:
     _bench_session_args(assoc)
     assoc.add_argument("--dataset", metavar="SHELF", help="the Shelf folder: geometric association with its cameras")
     assoc.add_argument("--calibration", help="also score the geometric association with these cameras")
+    assoc.add_argument("--embedding", action="store_true",
+                       help="also score the MobileNetV2 embedding, alone and with the 3D descriptor "
+                       "(needs: pip install 'mvdhpe[embedding]')")  # fmt: skip
     assoc.set_defaults(func=_cmd_bench)
 
     cal = bench_sub.add_parser("calibration", help="camera errors of every Table-1 method on one simulated preset")

@@ -34,7 +34,7 @@ class DetectSettings:
 class AssociateSettings:
     """``[associate]``: cross-view matching by appearance before the cameras are known."""
 
-    method: str = "auto"  # auto (3d with depth, rgb without) | 3d | rgb
+    method: str = "auto"  # auto (3d with depth, rgb without) | 3d | rgb | embedding | 3d+embedding (MobileNetV2)
 
 
 @dataclass(frozen=True)
@@ -84,7 +84,7 @@ class RunConfig:
 
 CHOICES = {
     ("detect", "backend"): ("movenet", "yolo"),
-    ("associate", "method"): ("auto", "3d", "rgb"),
+    ("associate", "method"): ("auto", "3d", "rgb", "embedding", "3d+embedding"),
     ("calibrate", "method"): ("auto", "ours", "paper", "rgb"),
     ("calibrate", "reassociate"): ("auto", "yes", "no"),
     ("reconstruct", "mode"): ("selected", "all_depth", "naive"),

@@ -7,15 +7,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import DataError
+from ..errors import DataError, InputError
 from ..io.session import Session
 from ..progress import progress
 from .descriptors import describe_3d, describe_rgb
+from .embedding import EMBEDDING_IMPORTANCE, Embedder, MobileNetV2Embedder, append_blocks, describe_embedding
 from .features import Features
 from .metrics import id_switches, matching_scores
 from .tracking import Tracker, TrackerConfig
 
 METHODS = ("3d", "rgb")
+#: Methods with a learned embedding (see :mod:`.embedding`): alone, or appended to the 3D descriptor.
+EMBEDDING_METHODS = ("embedding", "3d+embedding")
 
 
 @dataclass
@@ -29,17 +32,21 @@ class FrameDetections:
     keys: list[tuple[str, int]] = field(default_factory=list)  # (camera, index in that camera's list)
 
 
-def describe_frame(session: Session, frame: int, method: str) -> FrameDetections:
-    """Descriptors of every detection of one frame (``method``: "3d" or "rgb")."""
+def describe_frame(session: Session, frame: int, method: str, embedder: Embedder | None = None) -> FrameDetections:
+    """Descriptors of every detection of one frame (``method``: one of METHODS or EMBEDDING_METHODS)."""
     det = session.load_keypoints_cached()
     parts, views, kps, keys, boxes = [], [], [], [], []
     for v, cam in enumerate(session.cameras):
         kp = det.get(cam.name, frame)
         color = session.color_image(cam.name, frame)
-        if method == "3d":
+        if method.startswith("3d"):
             parts.append(describe_3d(kp, color, session.registered_depth(cam.name, frame), cam.color))
-        else:
+        elif method == "rgb":
             parts.append(describe_rgb(kp, color))
+        if method == "embedding":
+            parts.append(describe_embedding(kp, color, embedder))
+        elif method == "3d+embedding":
+            parts[-1] = append_blocks(parts[-1], describe_embedding(kp, color, embedder, EMBEDDING_IMPORTANCE))
         views += [v] * len(kp)
         kps.append(kp)
         boxes.append(
@@ -61,15 +68,24 @@ class AssociationResult:
 
 
 def associate(
-    session: Session, method: str = "3d", config: TrackerConfig | None = None, seed: int = 0
-) -> AssociationResult:
-    """Describe and track the detections of every frame of a session."""
+    session: Session, method: str = "3d", config: TrackerConfig | None = None, seed: int = 0,
+    embedder: Embedder | None = None,
+) -> AssociationResult:  # fmt: skip
+    """Describe and track the detections of every frame of a session.
+
+    ``method`` "embedding" / "3d+embedding" use ``embedder`` (default: :class:`MobileNetV2Embedder`).
+    """
+    if method not in METHODS + EMBEDDING_METHODS:
+        choices = ", ".join(METHODS + EMBEDDING_METHODS)
+        raise InputError(f"unknown association method {method!r}; choose one of {choices}")
+    if method in EMBEDDING_METHODS and embedder is None:
+        embedder = MobileNetV2Embedder()
     tracker = Tracker(config, np.random.default_rng(seed))
     labels: dict[tuple[str, int], np.ndarray] = {}
     t_desc = t_assoc = 0.0
     for frame in progress(session.frames, "associate"):
         t0 = time.perf_counter()
-        fd = describe_frame(session, frame, method)
+        fd = describe_frame(session, frame, method, embedder)
         t1 = time.perf_counter()
         ids = tracker.step(fd.features, fd.views, fd.boxes)
         t_assoc += time.perf_counter() - t1

@@ -88,7 +88,7 @@ def _ray_sphere(origin: np.ndarray, direction: np.ndarray, centre: np.ndarray, r
 
 
 def _predicted(joints: np.ndarray, good: np.ndarray, t: int, k: int, a: int, b: int, window: int) -> np.ndarray | None:
-    """Joint b of person k at frame t from its offset to joint a in the nearest frame (within ``window``) seeing both."""
+    """Joint b of person k at frame t from its offset to joint a in the nearest frame (within ``window``) with both."""
     T = joints.shape[0]
     for dt in range(1, window + 1):
         for u in (t - dt, t + dt):

@@ -51,7 +51,8 @@ def bench_association(
     """Association scores of the 3D descriptor (top-level keys) and the RGB baseline (``rgb.*``),
     with ``embedding`` also of the MobileNetV2 embedding alone and appended to the 3D descriptor
     (``embedding.*``, ``3d+embedding.*``; needs ``mvdhpe[embedding]``), and with a ``calibration``
-    file of the geometric association (``geometric.*``).
+    file of the geometric association (``geometric.*``) and of the 3D descriptor joined with where
+    each person stands (``3d+position.*``, depth sessions).
 
     Simulates ``preset`` into a temporary folder unless an existing ``session`` is given.
     """
@@ -68,8 +69,12 @@ def bench_association(
             prefix = "" if method == "3d" else f"{method}."
             out.update({prefix + k: v for k, v in scores.items()})
         if calibration:
-            scores = score(s, associate_with_cameras(s, load_calibration(calibration)))
+            cams = load_calibration(calibration)
+            scores = score(s, associate_with_cameras(s, cams))
             out.update({"geometric." + k: v for k, v in scores.items() if not k.startswith("speed.describe")})
+            if all(c.is_rgbd for c in s.cameras):
+                joined = score(s, associate(s, "3d", seed=seed, cameras=cams))
+                out.update({"3d+position." + k: v for k, v in joined.items()})
     return out
 
 

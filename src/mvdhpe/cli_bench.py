@@ -55,7 +55,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         return 0
     print(f"association on {out['preset']}: {out['frames']} frames, {out['cameras']} cameras")
     columns = [("3D descriptor", ""), ("RGB baseline", "rgb.")]
-    optional = (("MobileNetV2", "embedding."), ("3D + MobileNetV2", "3d+embedding."), ("geometric", "geometric."))
+    optional = (("MobileNetV2", "embedding."), ("3D + MobileNetV2", "3d+embedding."), ("geometric", "geometric."),
+                ("3D + position", "3d+position."))  # fmt: skip
     columns += [(name, prefix) for name, prefix in optional if prefix + "matching.f1" in out]
     print(f"  {'':24s}" + "".join(f" {name:>16s}" for name, _ in columns))
     for key in ("matching.precision", "matching.recall", "matching.f1", "tracking.id_switches", "speed.associate_fps"):

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..camera import Camera
 from ..errors import DataError, InputError
 from ..io.session import Session
 from ..progress import progress
@@ -14,6 +16,7 @@ from .descriptors import describe_3d, describe_rgb
 from .embedding import EMBEDDING_IMPORTANCE, Embedder, MobileNetV2Embedder, append_blocks, describe_embedding
 from .features import Features
 from .metrics import id_switches, matching_scores
+from .position import describe_position
 from .tracking import Tracker, TrackerConfig
 
 METHODS = ("3d", "rgb")
@@ -32,8 +35,15 @@ class FrameDetections:
     keys: list[tuple[str, int]] = field(default_factory=list)  # (camera, index in that camera's list)
 
 
-def describe_frame(session: Session, frame: int, method: str, embedder: Embedder | None = None) -> FrameDetections:
-    """Descriptors of every detection of one frame (``method``: one of METHODS or EMBEDDING_METHODS)."""
+def describe_frame(
+    session: Session, frame: int, method: str, embedder: Embedder | None = None,
+    cameras: Sequence[Camera] | None = None,
+) -> FrameDetections:  # fmt: skip
+    """Descriptors of every detection of one frame (``method``: one of METHODS or EMBEDDING_METHODS).
+
+    With ``cameras`` (calibrated, in the session's order) and depth, each descriptor also
+    holds where the person stands (:mod:`.position`).
+    """
     det = session.load_keypoints_cached()
     parts, views, kps, keys, boxes = [], [], [], [], []
     for v, cam in enumerate(session.cameras):
@@ -47,6 +57,9 @@ def describe_frame(session: Session, frame: int, method: str, embedder: Embedder
             parts.append(describe_embedding(kp, color, embedder))
         elif method == "3d+embedding":
             parts[-1] = append_blocks(parts[-1], describe_embedding(kp, color, embedder, EMBEDDING_IMPORTANCE))
+        if cameras is not None:
+            where = describe_position(kp, session.registered_depth(cam.name, frame), cameras[v])
+            parts[-1] = append_blocks(parts[-1], where)
         views += [v] * len(kp)
         kps.append(kp)
         boxes.append(
@@ -69,23 +82,29 @@ class AssociationResult:
 
 def associate(
     session: Session, method: str = "3d", config: TrackerConfig | None = None, seed: int = 0,
-    embedder: Embedder | None = None,
+    embedder: Embedder | None = None, cameras: Sequence[Camera] | None = None,
 ) -> AssociationResult:  # fmt: skip
     """Describe and track the detections of every frame of a session.
 
     ``method`` "embedding" / "3d+embedding" use ``embedder`` (default: :class:`MobileNetV2Embedder`).
+    With calibrated ``cameras`` (any order; matched by name) and depth, where each person
+    stands joins appearance in the descriptor distance (:mod:`.position`).
     """
     if method not in METHODS + EMBEDDING_METHODS:
         choices = ", ".join(METHODS + EMBEDDING_METHODS)
         raise InputError(f"unknown association method {method!r}; choose one of {choices}")
     if method in EMBEDDING_METHODS and embedder is None:
         embedder = MobileNetV2Embedder()
+    if cameras is not None:
+        cameras = _in_session_order(session, cameras)
+        if not all(c.is_rgbd for c in session.cameras):
+            raise InputError("appearance with position needs depth in every camera; use the geometric association")
     tracker = Tracker(config, np.random.default_rng(seed))
     labels: dict[tuple[str, int], np.ndarray] = {}
     t_desc = t_assoc = 0.0
     for frame in progress(session.frames, "associate"):
         t0 = time.perf_counter()
-        fd = describe_frame(session, frame, method, embedder)
+        fd = describe_frame(session, frame, method, embedder, cameras)
         t1 = time.perf_counter()
         ids = tracker.step(fd.features, fd.views, fd.boxes)
         t_assoc += time.perf_counter() - t1
@@ -95,6 +114,15 @@ def associate(
     return AssociationResult(labels, t_desc, t_assoc)
 
 
+def _in_session_order(session: Session, cameras: Sequence[Camera]) -> list[Camera]:
+    """The calibrated ``cameras`` in the order of the session's (matched by name)."""
+    by_name = {c.name: c for c in cameras}
+    missing = [c.name for c in session.cameras if c.name not in by_name]
+    if missing:
+        raise DataError(f"the calibration has no camera named {', '.join(missing)} of {session.root}")
+    return [by_name[c.name] for c in session.cameras]
+
+
 def associate_with_cameras(session: Session, cameras) -> AssociationResult:
     """Geometric association and 3D tracking with known cameras (see :mod:`.geometric`)."""
     from .geometric import track_frames
@@ -102,12 +130,9 @@ def associate_with_cameras(session: Session, cameras) -> AssociationResult:
     det = session.load_keypoints_cached()
     if det is None:
         raise DataError(f"{session.root} has no 2D detections (keypoints2d.json per camera)")
-    by_name = {c.name: c for c in cameras}
-    missing = [c.name for c in session.cameras if c.name not in by_name]
-    if missing:
-        raise DataError(f"the calibration has no camera named {', '.join(missing)} of {session.root}")
+    ordered = _in_session_order(session, cameras)
     t0 = time.perf_counter()
-    labels = track_frames(det, [by_name[c.name] for c in session.cameras], session.frames)
+    labels = track_frames(det, ordered, session.frames)
     return AssociationResult(labels, 0.0, time.perf_counter() - t0)
 
 

@@ -2,6 +2,8 @@
 
 Every row runs the same chain on the same session: appearance labels (3D descriptor) feed
 calibration; with the row's cameras the people are associated by geometry and reconstructed.
+The baseline rows (mvpose- and UncaliPose-style) triangulate the 2D detections of two or
+more views and nothing else: no depth, no body priors, no left-right swap fixing.
 PCP follows the COCO-13 protocol (:mod:`mvdhpe.evaluation.pose_metrics`), every true person
 scored (a person nobody reconstructed scores 0); estimates are compared in the camera-0 gauge
 (rows without metric scale after the similarity that maps their cameras onto the true ones).
@@ -24,6 +26,7 @@ from .evaluation import evaluate_poses, gauge_transform
 from .io.labels import Labels, load_labels
 from .io.session import Session
 from .poses import Poses3D
+from .reconstruction.depth_constrained import ReconstructionConfig
 from .reconstruction.session import ALL_JOINTS, mode_config, reconstruct
 from .rigid import similarity_transform
 
@@ -38,7 +41,7 @@ class Row:
 
     name: str
     cameras: str | CalibrationConfig
-    mode: str = "selected"
+    mode: str = "selected"  # a reconstruction mode, or "plain" (the baselines, see plain_config)
     n_cameras: int | None = None  # the first n cameras of the session only
     similarity: bool = False  # scored after the similarity that best maps the cameras onto the true ones
 
@@ -46,11 +49,11 @@ class Row:
 def table2_rows(seed: int = 0) -> tuple[Row, ...]:
     ours = CalibrationConfig(seed=seed)
     return (
-        Row("plain triangulation, true cameras (mvpose-style)", "true", "naive"),
+        Row("plain triangulation, true cameras (mvpose-style)", "true", "plain"),
         Row(
             "RGB-only calibration + plain triangulation (UncaliPose-style), similarity-aligned",
             replace(ours, method="rgb"),
-            "naive",
+            "plain",
             similarity=True,
         ),
         Row("mvdhpe, estimated cameras", ours),
@@ -72,6 +75,11 @@ def table3_rows(n_cameras: int, seed: int = 0) -> tuple[Row, ...]:
     ]
     rows += [Row(f"mvdhpe, {n} cameras", ours, n_cameras=n) for n in range(n_cameras - 1, 1, -1)]
     return tuple(rows)
+
+
+def plain_config() -> ReconstructionConfig:
+    """The baselines' reconstruction: multi-view triangulation only (no depth, body priors or swap fixing)."""
+    return ReconstructionConfig(mode="naive", single_view_depth=False, limb_tolerance=None, fix_swaps=False)
 
 
 def with_cameras(session: Session, n: int | None) -> Session:
@@ -96,7 +104,8 @@ def run_rows(session: Session, labels: Labels, rows: tuple[Row, ...]) -> dict[st
                 calibrations[key] = calibrate(s, labels, row.cameras).cameras
             cams = calibrations[key]
         geo = associate_with_cameras(s, cams).labels
-        poses = reconstruct(s, geo, cams, mode_config(row.mode), lifted)
+        config = plain_config() if row.mode == "plain" else mode_config(row.mode)
+        poses = reconstruct(s, geo, cams, config, lifted)
         if row.similarity:
             poses = _similarity_aligned(poses, cams, gt_cams)
         else:

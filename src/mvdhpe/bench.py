@@ -204,6 +204,12 @@ def shelf_labels(cameras, truth, det) -> dict:
     return labels
 
 
+def _shelf_calibration_config(cameras, seed: int) -> CalibrationConfig:
+    """RGB-only calibration (Shelf has no depth) with real-detector pixel tolerances."""
+    return CalibrationConfig(method="rgb", icp=False, floor=False, seed=seed,
+                             tolerance_scale=real_detector_tolerance(cameras))  # fmt: skip
+
+
 def bench_calibration_shelf(root: str | Path, seed: int = 0) -> dict:
     """RGB-only calibration of the five Shelf cameras from its grouped OpenPose detections,
     matched to true identities, with real-detector pixel tolerances; errors after similarity
@@ -219,9 +225,7 @@ def bench_calibration_shelf(root: str | Path, seed: int = 0) -> dict:
     obs = observations_from_detections(unknown, truth.frames, det, labels)
     t_obs = time.perf_counter() - t0
     t0 = time.perf_counter()
-    cfg = CalibrationConfig(method="rgb", icp=False, floor=False, seed=seed,
-                            tolerance_scale=real_detector_tolerance(gt_cams))  # fmt: skip
-    res = calibrate_observations(obs, cfg)
+    res = calibrate_observations(obs, _shelf_calibration_config(gt_cams, seed))
     e = evaluate_cameras(res.cameras, gt_cams).summary()
     labelled = int(sum((v >= 0).sum() for v in labels.values()))
     return {"dataset": "shelf", "cameras": len(gt_cams), "frames": len(truth.frames), "labelled_detections": labelled,
@@ -259,10 +263,17 @@ def bench_association_shelf(root: str | Path) -> dict:
     return out
 
 
-def bench_reconstruction_shelf(root: str | Path, mode: str = "naive") -> dict:
+def bench_reconstruction_shelf(root: str | Path, mode: str = "naive", estimated: bool = False, seed: int = 0) -> dict:
     """Shelf PCP (actors 1-3, frames 300-600) of the grouped OpenPose detections, associated by
-    geometry and triangulated with Shelf's true cameras (no depth: ``naive`` triangulation)."""
+    geometry and triangulated with Shelf's true cameras (no depth: ``naive`` triangulation).
+
+    With ``estimated`` also with cameras calibrated from those detections (``estimated_cameras.*``:
+    RGB-only, from the detections matched to true identities as Shelf has no images to match
+    people by appearance; scored after the similarity that maps the cameras onto the true ones).
+    """
     from .association.geometric import label_frames
+    from .bench_tables import _similarity_aligned
+    from .calibration.observations import observations_from_detections
     from .evaluation import evaluate_poses
     from .io.shelf import load_shelf_cameras, load_shelf_detections, load_shelf_gt
     from .reconstruction.session import mode_config, reconstruct_detections
@@ -275,6 +286,14 @@ def bench_reconstruction_shelf(root: str | Path, mode: str = "naive") -> dict:
     seconds = time.perf_counter() - t0
     out = {"dataset": "shelf", "frames": len(truth.frames), **evaluate_poses(est, truth, actors=[0, 1, 2]).summary()}
     out["speed.reconstruct_fps"] = len(truth.frames) / seconds if seconds else float("inf")
+    if estimated:
+        unknown = [c.with_pose(Pose()) for c in cams]
+        obs = observations_from_detections(unknown, truth.frames, det, shelf_labels(cams, truth, det))
+        calibrated = calibrate_observations(obs, _shelf_calibration_config(cams, seed)).cameras
+        geo = label_frames(det, calibrated, truth.frames)
+        poses = reconstruct_detections(calibrated, truth.frames, det, geo, mode_config(mode))
+        scores = evaluate_poses(_similarity_aligned(poses, calibrated, cams), truth, actors=[0, 1, 2]).summary()
+        out.update({"estimated_cameras." + k: v for k, v in scores.items()})
     return out
 
 

@@ -32,10 +32,12 @@ def _cmd_bench_reconstruction(args: argparse.Namespace) -> int:
               f"cameras; PCP {out['gt_cameras.pcp.average']:.1f} %, MPJPE {out['gt_cameras.mpjpe_mm']:.1f} mm "
               "with the true ones")  # fmt: skip
         return 0
-    out = bench_reconstruction_shelf(args.dataset)
+    out = bench_reconstruction_shelf(args.dataset, estimated=True, seed=args.seed)
     per_actor = ", ".join(f"actor {int(k) + 1} {v:.1f}" for k, v in out["pcp.per_actor"].items())
     print(json.dumps(out, indent=2) if args.json else f"Shelf PCP {out['pcp.average']:.1f} % ({per_actor}), "
-          f"MPJPE {out['mpjpe_mm']:.1f} mm, {out['speed.reconstruct_fps']:.0f} frames/s")  # fmt: skip
+          f"MPJPE {out['mpjpe_mm']:.1f} mm, {out['speed.reconstruct_fps']:.0f} frames/s with the true cameras; "
+          f"PCP {out['estimated_cameras.pcp.average']:.1f} %, MPJPE {out['estimated_cameras.mpjpe_mm']:.1f} mm "
+          "with estimated ones (similarity-aligned)")  # fmt: skip
     return 0
 
 
@@ -236,7 +238,7 @@ def add_bench_parsers(sub) -> None:
     _bench_session_args(rb)
     rb.add_argument("--labels", help="appearance labels of --session for calibration (default: associate now)")
     rb.add_argument("--mode", default="selected", choices=["selected", "all_depth", "naive"])
-    rb.add_argument("--dataset", metavar="SHELF", help="the Shelf folder: PCP with its true cameras")
+    rb.add_argument("--dataset", metavar="SHELF", help="the Shelf folder: PCP with its true and estimated cameras")
     rb.set_defaults(func=_cmd_bench_reconstruction)
 
     dt = bench_sub.add_parser("detector", help="milliseconds per image of the detector at several input sizes")

@@ -3,7 +3,8 @@ shape, from RGBD) and the RGB-only baseline (colour histograms of the 2D crop).
 
 3D descriptor (:data:`DEPTH_LAYOUT`):
 - The detection's keypoints are lifted to 3D with the registered depth (window median,
-  joints far from the person's median depth dropped).
+  joints far from the person's median depth dropped). A lifted skeleton much smaller than
+  a person's (its depth came from a desk or a person in front) is treated as no depth.
 - The person's points: pixels of the box whose back-projected depth lies within
   ``PART_RADIUS`` of the lifted skeleton's segments (this removes background, the floor and
   other people); each point takes the body part of its nearest segment.
@@ -38,6 +39,11 @@ SPREAD_WEIGHT = 0.5  # the colour spread (texture) counts half as much as the me
 CROP_IMPORTANCE = 0.5  # weight of each 2D-crop histogram block in the 3D descriptor
 IMAGE_TRUST = 0.5  # weight of part colours taken from 2D bones where the part has no depth
 LENGTHS = ("stature", "shoulders", "hips", "upper_arm", "forearm", "thigh", "shank")
+# an adult's lengths (metres, as _lengths measures them; the widths depend on the view and are left out)
+TYPICAL_LENGTHS = {"stature": 1.6, "upper_arm": 0.30, "forearm": 0.24, "thigh": 0.44, "shank": 0.44}
+# a lifted skeleton under this share of an adult's size took its depth from something in front of
+# the person (a desk, another person); rejecting too large ones as well lost more than it gained
+MIN_BODY_SCALE = 0.7
 
 
 def _layout_3d() -> Layout:
@@ -150,6 +156,15 @@ def image_points(kp: np.ndarray, lab: np.ndarray, stride: int = 2) -> tuple[np.n
     return lab[v.ravel()[inside], u.ravel()[inside]], part[inside]
 
 
+def plausible_body(lengths: np.ndarray) -> bool:
+    """Whether (len(LENGTHS),) lifted lengths fit a person: their median ratio to an adult's is at
+    least MIN_BODY_SCALE (a skeleton lifted with an occluder's depth shrinks by the depth ratio).
+    True when fewer than two of the lengths tell."""
+    ratios = np.array([lengths[LENGTHS.index(k)] / v for k, v in TYPICAL_LENGTHS.items()])
+    ratios = ratios[np.isfinite(ratios)]
+    return len(ratios) < 2 or float(np.median(ratios)) >= MIN_BODY_SCALE
+
+
 def _lengths(joints: np.ndarray) -> np.ndarray:
     """(len(LENGTHS),) metric body lengths; NaN where a joint is missing."""
     n = _named(joints)
@@ -178,6 +193,8 @@ def describe_3d(kps: np.ndarray, color: np.ndarray, depth: np.ndarray, intr: Int
     weights = np.zeros((len(kps), len(DEPTH_LAYOUT.blocks) - len(RGB_LAYOUT.blocks)))
     for n, kp in enumerate(kps):
         joints = lift(kp, depth, intr)
+        if not plausible_body(_lengths(joints)):  # colours then come from the 2D bones, as without depth
+            joints = np.full_like(joints, np.nan)
         if (kp[:, 2] >= MIN_SCORE).sum() >= 2:
             _, colors, part = person_points(kp, joints, depth, lab, intr)
             flat_colors = flat_part = None

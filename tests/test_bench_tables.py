@@ -16,7 +16,7 @@ def office(tmp_path_factory):
 
 
 def test_rows_score_every_method_on_the_same_people(office):
-    rows = (Row("plain", "true", "naive"), Row("ours", "true"), Row("ours, 3 cameras", "true", n_cameras=3))
+    rows = (Row("plain", "true", "plain"), Row("ours", "true"), Row("ours, 3 cameras", "true", n_cameras=3))
     out = run_rows(office, office.load_gt_detection_ids(), rows)
     assert list(out) == [r.name for r in rows]
     assert [out[r.name]["cameras"] for r in rows] == [len(office.cameras), len(office.cameras), 3]

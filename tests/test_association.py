@@ -257,15 +257,15 @@ def test_where_people_stand_joins_their_appearance(office):
 
 
 def test_a_skeleton_lifted_with_an_occluders_depth_is_not_a_body():
-    from mvdhpe.association.descriptors import _lengths, plausible_body
+    from mvdhpe.association.descriptors import plausible_body, shape_lengths
     from mvdhpe.synth.procedural import walking_people
 
     person = walking_people(1, 1, rng=np.random.default_rng(2)).joints[0, 0] + [0.0, 0.0, 3.0]  # (17, 3), 3 m away
-    assert plausible_body(_lengths(person))
-    assert not plausible_body(_lengths(0.5 * person))  # every depth pixel on a desk at half the distance
+    assert plausible_body(shape_lengths(person))
+    assert not plausible_body(shape_lengths(0.5 * person))  # every depth pixel on a desk at half the distance
     legs_only = person.copy()
     legs_only[:13] = np.nan
-    assert plausible_body(_lengths(0.5 * legs_only))  # one limb length cannot tell
+    assert plausible_body(shape_lengths(0.5 * legs_only))  # one limb length cannot tell
 
 
 def _views_of(cams, joints, rng, noise=2.0):

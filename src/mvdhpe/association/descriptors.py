@@ -39,7 +39,7 @@ SPREAD_WEIGHT = 0.5  # the colour spread (texture) counts half as much as the me
 CROP_IMPORTANCE = 0.5  # weight of each 2D-crop histogram block in the 3D descriptor
 IMAGE_TRUST = 0.5  # weight of part colours taken from 2D bones where the part has no depth
 LENGTHS = ("stature", "shoulders", "hips", "upper_arm", "forearm", "thigh", "shank")
-# an adult's lengths (metres, as _lengths measures them; the widths depend on the view and are left out)
+# an adult's lengths (metres, as shape_lengths measures them; the widths depend on the view and are left out)
 TYPICAL_LENGTHS = {"stature": 1.6, "upper_arm": 0.30, "forearm": 0.24, "thigh": 0.44, "shank": 0.44}
 # a lifted skeleton under this share of an adult's size took its depth from something in front of
 # the person (a desk, another person); rejecting too large ones as well lost more than it gained
@@ -165,7 +165,7 @@ def plausible_body(lengths: np.ndarray) -> bool:
     return len(ratios) < 2 or float(np.median(ratios)) >= MIN_BODY_SCALE
 
 
-def _lengths(joints: np.ndarray) -> np.ndarray:
+def shape_lengths(joints: np.ndarray) -> np.ndarray:
     """(len(LENGTHS),) metric body lengths; NaN where a joint is missing."""
     n = _named(joints)
 
@@ -193,7 +193,7 @@ def describe_3d(kps: np.ndarray, color: np.ndarray, depth: np.ndarray, intr: Int
     weights = np.zeros((len(kps), len(DEPTH_LAYOUT.blocks) - len(RGB_LAYOUT.blocks)))
     for n, kp in enumerate(kps):
         joints = lift(kp, depth, intr)
-        if not plausible_body(_lengths(joints)):  # colours then come from the 2D bones, as without depth
+        if not plausible_body(shape_lengths(joints)):  # colours then come from the 2D bones, as without depth
             joints = np.full_like(joints, np.nan)
         if (kp[:, 2] >= MIN_SCORE).sum() >= 2:
             _, colors, part = person_points(kp, joints, depth, lab, intr)
@@ -207,7 +207,7 @@ def describe_3d(kps: np.ndarray, color: np.ndarray, depth: np.ndarray, intr: Int
                 if len(c) >= 5:
                     values[n, 6 * p : 6 * p + 6] = np.concatenate([c.mean(axis=0), SPREAD_WEIGHT * c.std(axis=0)])
                     weights[n, p] = trust * min(1.0, len(c) / MIN_POINTS)
-        lengths = _lengths(joints)
+        lengths = shape_lengths(joints)
         values[n, 6 * len(PARTS) :] = np.nan_to_num(lengths)
         weights[n, len(PARTS) :] = np.isfinite(lengths)
     return Features(DEPTH_LAYOUT, np.hstack([crop.values, values]), np.hstack([crop.weights, weights]))

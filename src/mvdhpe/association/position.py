@@ -2,7 +2,8 @@
 
 With the cameras known and registered depth, every detection's shoulders and hips are
 lifted with its camera's depth, moved from the body surface to the joint centres and into
-the world; the midpoints of the shoulders and of the hips say where the person stands.
+the world; the midpoints of the shoulders and of the hips say where the person stands (not
+said when the lifted skeleton is too small for a person: its depth was an occluder's).
 Appended to an appearance descriptor as two blocks, it joins appearance and geometry in the one distance
 that the constrained clustering and the tracker already use: two views of one person stand
 within a few centimetres, two people rarely within ``POSITION_SCALE``.
@@ -15,7 +16,7 @@ import numpy as np
 from ..calibration.observations import surface_to_centre
 from ..camera import Camera
 from ..skeleton import COCO17
-from .descriptors import lift
+from .descriptors import lift, plausible_body, shape_lengths
 from .features import Block, Features, Layout
 
 #: Distance between two positions (metres) that counts as 1 in the descriptor distance.
@@ -39,7 +40,10 @@ def describe_position(kps: np.ndarray, depth: np.ndarray, camera: Camera) -> Fea
     values, weights = np.zeros((len(kps), 6)), np.zeros((len(kps), 2))
     to_world = camera.pose.inverse()
     for n, kp in enumerate(kps):
-        joints = surface_to_centre(lift(kp, depth, camera.color), np.arange(len(COCO17)))
+        joints = lift(kp, depth, camera.color)
+        if not plausible_body(shape_lengths(joints)):  # lifted with the depth of something in front
+            continue
+        joints = surface_to_centre(joints, np.arange(len(COCO17)))
         for k, (_, left, right) in enumerate(_PAIRS):
             ends = joints[[COCO17.index(left), COCO17.index(right)]]
             ends = ends[np.isfinite(ends).all(axis=1)]

@@ -268,3 +268,13 @@ def test_bench_reconstruction_on_a_session(office_small, capsys):
     out = json.loads(capsys.readouterr().out)
     assert {"pcp.average", "pcp.per_actor", "mpjpe_mm", "gt_cameras.pcp.average", "gt_cameras.mpjpe_mm"} <= set(out)
     assert out["gt_cameras.pcp.average"] > 90 and out["pcp.average"] > 90  # measured 94.7 and 94.5
+
+
+def test_bench_association_chain_calibrates_from_appearance(office_small, capsys):
+    assert main(["bench", "association", "--session", str(office_small), "--chain", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    # cameras calibrated from the appearance labels make the geometric association better (measured 0.984
+    # from both, against 0.974 / 0.956 for the 3D / RGB descriptors on this small, low-resolution session)
+    assert out["chain.matching.f1"] > 0.98 and out["rgb.chain.matching.f1"] > 0.98
+    assert out["chain.matching.f1"] > out["matching.f1"]
+    assert out["chain.calibrate_seconds"] > 0

@@ -46,13 +46,17 @@ def _open(preset: str, frames: int, size: str, seed: int, mocap: str | None, ses
 
 def bench_association(
     preset: str = "office", frames: int = 200, size: str = "default", seed: int = 0, mocap: str | None = None,
-    session: str | None = None, calibration: str | None = None, embedding: bool = False,
+    session: str | None = None, calibration: str | None = None, embedding: bool = False, chain: bool = False,
 ) -> dict:  # fmt: skip
     """Association scores of the 3D descriptor (top-level keys) and the RGB baseline (``rgb.*``),
     with ``embedding`` also of the MobileNetV2 embedding alone and appended to the 3D descriptor
     (``embedding.*``, ``3d+embedding.*``; needs ``mvdhpe[embedding]``), and with a ``calibration``
     file of the geometric association (``geometric.*``) and of the 3D descriptor joined with where
     each person stands (``3d+position.*``, depth sessions).
+
+    With ``chain``, what ``mvdhpe run`` does without any calibration: cameras calibrated from the
+    appearance labels, then geometric association with them (``chain.*`` from the 3D descriptor's
+    labels, ``rgb.chain.*`` from the RGB baseline's; ``*.calibrate_seconds``).
 
     Simulates ``preset`` into a temporary folder unless an existing ``session`` is given.
     """
@@ -65,9 +69,11 @@ def bench_association(
         s = _open(preset, frames, size, seed, mocap, session, tmp)
         out: dict = {"preset": str(s.root) if session else preset, "frames": len(s.frames), "cameras": len(s.cameras)}
         for method in METHODS + (EMBEDDING_METHODS if embedding else ()):
-            scores = score(s, associate(s, method, seed=seed, embedder=embedder))
+            result = associate(s, method, seed=seed, embedder=embedder)
             prefix = "" if method == "3d" else f"{method}."
-            out.update({prefix + k: v for k, v in scores.items()})
+            out.update({prefix + k: v for k, v in score(s, result).items()})
+            if chain and method in METHODS:
+                out.update({f"{prefix}chain.{k}": v for k, v in _chain_scores(s, result, seed).items()})
         if calibration:
             cams = load_calibration(calibration)
             scores = score(s, associate_with_cameras(s, cams))
@@ -76,6 +82,23 @@ def bench_association(
                 joined = score(s, associate(s, "3d", seed=seed, cameras=cams))
                 out.update({"3d+position." + k: v for k, v in joined.items()})
     return out
+
+
+def _chain_scores(session: Session, appearance, seed: int) -> dict:
+    """Scores of the geometric association with cameras calibrated from ``appearance`` labels
+    (the defaults of ``mvdhpe run`` on a simulated session); ``{"error": why}`` when calibration fails."""
+    from .association.session import associate_with_cameras
+    from .calibration.calibrate import calibrate
+
+    t0 = time.perf_counter()
+    try:
+        cams = calibrate(session, appearance.labels, CalibrationConfig(seed=seed)).cameras
+    except CalibrationError as err:
+        log.warning("calibration from the appearance labels failed: %s", err)
+        return {"error": str(err)}
+    seconds = time.perf_counter() - t0
+    scores = score(session, associate_with_cameras(session, cams))
+    return {**{k: v for k, v in scores.items() if not k.startswith("speed.describe")}, "calibrate_seconds": seconds}
 
 
 # Rows of the paper's Table 1: (name, labels "assoc"/"gt"/None for SIFT, config changes, compared after similarity).

@@ -51,14 +51,15 @@ def _cmd_bench(args: argparse.Namespace) -> int:
               f"recall {out['matching.recall']:.3f}), {out['speed.associate_fps']:.0f} frames/s")  # fmt: skip
         return 0
     out = bench_association(args.preset, args.frames, args.size, args.seed, args.mocap, args.session,
-                            args.calibration, args.embedding)  # fmt: skip
+                            args.calibration, args.embedding, args.chain)  # fmt: skip
     if args.json:
         print(json.dumps(out, indent=2))
         return 0
     print(f"association on {out['preset']}: {out['frames']} frames, {out['cameras']} cameras")
     columns = [("3D descriptor", ""), ("RGB baseline", "rgb.")]
     optional = (("MobileNetV2", "embedding."), ("3D + MobileNetV2", "3d+embedding."), ("geometric", "geometric."),
-                ("3D + position", "3d+position."))  # fmt: skip
+                ("3D + position", "3d+position."), ("3D -> calibrated", "chain."),
+                ("RGB -> calibrated", "rgb.chain."))  # fmt: skip
     columns += [(name, prefix) for name, prefix in optional if prefix + "matching.f1" in out]
     print(f"  {'':24s}" + "".join(f" {name:>16s}" for name, _ in columns))
     for key in ("matching.precision", "matching.recall", "matching.f1", "tracking.id_switches", "speed.associate_fps"):
@@ -201,6 +202,9 @@ def add_bench_parsers(sub) -> None:
     assoc.add_argument("--embedding", action="store_true",
                        help="also score the MobileNetV2 embedding, alone and with the 3D descriptor "
                        "(needs: pip install 'mvdhpe[embedding]')")  # fmt: skip
+    assoc.add_argument("--chain", action="store_true",
+                       help="also calibrate from the 3D and RGB labels and score the geometric association "
+                       "with those cameras, as mvdhpe run does")  # fmt: skip
     assoc.set_defaults(func=_cmd_bench)
 
     cal = bench_sub.add_parser("calibration", help="camera errors of every Table-1 method on one simulated preset")

@@ -31,7 +31,9 @@ def test_camera_subsets_and_ablation_rows(office):
     assert [c.name for c in with_cameras(office, 2).cameras] == [c.name for c in office.cameras[:2]]
     assert with_cameras(office, None) is office
     names = [r.name for r in table3_rows(6)]
-    assert names[-4:] == [f"mvdhpe, {n} cameras" for n in (5, 4, 3, 2)] and len(set(names)) == len(names)
+    assert names[-6:-2] == [f"mvdhpe, {n} cameras" for n in (5, 4, 3, 2)] and len(set(names)) == len(names)
+    assert names[-2:] == ["mvdhpe + pictorial structure", "mvdhpe + pictorial structure, 3 cameras"]
+    assert "mvdhpe + pictorial structure, 3 cameras" not in [r.name for r in table3_rows(3)]
 
 
 def test_similarity_alignment_undoes_scale_rotation_and_shift(office):

@@ -165,7 +165,13 @@ def test_reconstruct_command_writes_poses(office_small, tmp_path, capsys):
     assert poses.num_frames == 24 and poses.views is not None
     assert main(["eval", str(out / "poses3d.npz"), str(office_small), "--json"]) == 0
     metrics = json.loads(capsys.readouterr().out)
-    assert metrics["pcp.average"] > 93 and metrics["mpjpe_mm"] < 60  # measured 95.0, 45 mm (24 small frames)
+    assert metrics["pcp.average"] > 93 and metrics["mpjpe_mm"] < 60  # measured 99.4 %, 29.5 mm (24 small frames)
+    assert main(["reconstruct", str(office_small), "--calibration", str(gt / "calibration.toml"), "--out",
+                 str(tmp_path / "ps"), "--labels", str(gt / "detection_ids.json"), "--pictorial"]) == 0  # fmt: skip
+    capsys.readouterr()
+    assert main(["eval", str(tmp_path / "ps" / "poses3d.npz"), str(office_small), "--json"]) == 0
+    chosen = json.loads(capsys.readouterr().out)
+    assert chosen["pcp.average"] > 93 and chosen["mpjpe_mm"] < metrics["mpjpe_mm"]  # measured 27.8 mm
 
 
 def test_run_resumes_and_reruns_what_changed(office_small, tmp_path, capsys):

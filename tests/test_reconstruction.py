@@ -107,3 +107,31 @@ def test_a_lone_joint_off_its_body_is_put_back_on_its_viewing_ray(rng):
     assert np.linalg.norm(fixed[11, 1, ankle] - truth[11, 1, ankle]) < 0.01
     assert moved.sum() == 2 and not moved[12, 0, wrist]  # a lone joint that fits its bone stays
     assert np.array_equal(fixed[~moved], joints[~moved], equal_nan=True)
+
+
+def test_pictorial_structure_picks_the_candidate_that_fits_the_views_and_the_bones(rig):
+    from mvdhpe.reconstruction.pictorial import select_pictorial
+    from mvdhpe.skeleton import COCO17
+    from mvdhpe.synth.procedural import walking_people
+
+    truth = walking_people(2, 20, rng=np.random.default_rng(4)).joints  # (T, K, 17, 3)
+    T, K = truth.shape[:2]
+    x = np.stack([c.color.normalize(c.project(truth)) for c in rig], axis=-2)  # (T, K, 17, V, 2)
+    w = np.ones(x.shape[:-1])
+    elbow, wrist = COCO17.index("left_elbow"), COCO17.index("right_wrist")
+    joints = truth.copy()
+    joints[5, 0, elbow] += [0.12, 0.0, 0.0]  # the average was pulled 12 cm by a wrongly matched pair
+    wrong = truth.copy()
+    wrong[5, 0, elbow] += [0.12, 0.0, 0.0]
+    # the wrist seen by camera 0 alone: both candidates lie on its ray, only the forearm's length tells
+    w[8, 1, wrist, 1:] = 0.0
+    ray = truth[8, 1, wrist] - rig[0].center
+    joints[8, 1, wrist] = wrong[8, 1, wrist] = truth[8, 1, wrist] + 0.15 * ray / np.linalg.norm(ray)
+    candidates = np.stack([truth, wrong])
+    fixed, changed = select_pictorial(joints, candidates, rig, x, w)
+    np.testing.assert_allclose(fixed[5, 0, elbow], truth[5, 0, elbow], atol=1e-12)
+    np.testing.assert_allclose(fixed[8, 1, wrist], truth[8, 1, wrist], atol=1e-12)
+    assert changed == 2
+    kept = np.ones((T, K, 17), bool)
+    kept[5, 0, elbow] = kept[8, 1, wrist] = False
+    assert np.array_equal(fixed[kept], joints[kept])  # correct joints stay as they were

@@ -286,7 +286,9 @@ def bench_association_shelf(root: str | Path) -> dict:
     return out
 
 
-def bench_reconstruction_shelf(root: str | Path, mode: str = "naive", estimated: bool = False, seed: int = 0) -> dict:
+def bench_reconstruction_shelf(
+    root: str | Path, mode: str = "naive", estimated: bool = False, seed: int = 0, pictorial: bool = False,
+) -> dict:  # fmt: skip
     """Shelf PCP (actors 1-3, frames 300-600) of the grouped OpenPose detections, associated by
     geometry and triangulated with Shelf's true cameras (no depth: ``naive`` triangulation).
 
@@ -305,7 +307,7 @@ def bench_reconstruction_shelf(root: str | Path, mode: str = "naive", estimated:
     det = load_shelf_detections(root, cams)
     labels = label_frames(det, cams, truth.frames)
     t0 = time.perf_counter()
-    est = reconstruct_detections(cams, truth.frames, det, labels, mode_config(mode))
+    est = reconstruct_detections(cams, truth.frames, det, labels, mode_config(mode, pictorial=pictorial))
     seconds = time.perf_counter() - t0
     out = {"dataset": "shelf", "frames": len(truth.frames), **evaluate_poses(est, truth, actors=[0, 1, 2]).summary()}
     out["speed.reconstruct_fps"] = len(truth.frames) / seconds if seconds else float("inf")
@@ -314,7 +316,7 @@ def bench_reconstruction_shelf(root: str | Path, mode: str = "naive", estimated:
         obs = observations_from_detections(unknown, truth.frames, det, shelf_labels(cams, truth, det))
         calibrated = calibrate_observations(obs, _shelf_calibration_config(cams, seed)).cameras
         geo = label_frames(det, calibrated, truth.frames)
-        poses = reconstruct_detections(calibrated, truth.frames, det, geo, mode_config(mode))
+        poses = reconstruct_detections(calibrated, truth.frames, det, geo, mode_config(mode, pictorial=pictorial))
         scores = evaluate_poses(_similarity_aligned(poses, calibrated, cams), truth, actors=[0, 1, 2]).summary()
         out.update({"estimated_cameras." + k: v for k, v in scores.items()})
     return out
@@ -322,7 +324,7 @@ def bench_reconstruction_shelf(root: str | Path, mode: str = "naive", estimated:
 
 def bench_reconstruction(
     preset: str = "office", frames: int = 200, size: str = "default", seed: int = 0, mocap: str | None = None,
-    session: str | None = None, labels: str | None = None, mode: str = "selected",
+    session: str | None = None, labels: str | None = None, mode: str = "selected", pictorial: bool = False,
 ) -> dict:  # fmt: skip
     """PCP and MPJPE of the whole chain on a simulated session: with the cameras that calibration
     estimates (top-level keys) and with the true cameras (``gt_cameras.*``); people associated by
@@ -344,7 +346,7 @@ def bench_reconstruction(
             t0 = time.perf_counter()
             geo = associate_with_cameras(s, cams).labels
             t1 = time.perf_counter()
-            poses = reconstruct(s, geo, cams, mode_config(mode), lifted)
+            poses = reconstruct(s, geo, cams, mode_config(mode, pictorial=pictorial), lifted)
             t2 = time.perf_counter()
             scores = evaluate_poses(poses.transformed(gauge_transform(cams, gt_cams)), truth).summary()
             out.update({prefix + k: scores[k] for k in ("pcp.average", "pcp.per_actor", "mpjpe_mm")})

@@ -41,7 +41,7 @@ class Row:
 
     name: str
     cameras: str | CalibrationConfig
-    mode: str = "selected"  # a reconstruction mode, or "plain" (the baselines, see plain_config)
+    mode: str = "selected"  # a reconstruction mode, "plain" (the baselines, see plain_config) or "pictorial"
     n_cameras: int | None = None  # the first n cameras of the session only
     similarity: bool = False  # scored after the similarity that best maps the cameras onto the true ones
 
@@ -74,12 +74,20 @@ def table3_rows(n_cameras: int, seed: int = 0) -> tuple[Row, ...]:
         Row("calibration w/o depth guidance and ICP", replace(ours, depth_guidance=False, icp=False)),
     ]
     rows += [Row(f"mvdhpe, {n} cameras", ours, n_cameras=n) for n in range(n_cameras - 1, 1, -1)]
+    rows += [Row("mvdhpe + pictorial structure", ours, "pictorial")]
+    rows += [Row("mvdhpe + pictorial structure, 3 cameras", ours, "pictorial", n_cameras=3)] if n_cameras > 3 else []
     return tuple(rows)
 
 
 def plain_config() -> ReconstructionConfig:
     """The baselines' reconstruction: multi-view triangulation only (no depth, body priors or swap fixing)."""
     return ReconstructionConfig(mode="naive", single_view_depth=False, limb_tolerance=None, fix_swaps=False)
+
+
+def _row_config(mode: str) -> ReconstructionConfig:
+    if mode == "plain":
+        return plain_config()
+    return mode_config("selected", pictorial=True) if mode == "pictorial" else mode_config(mode)
 
 
 def with_cameras(session: Session, n: int | None) -> Session:
@@ -104,7 +112,7 @@ def run_rows(session: Session, labels: Labels, rows: tuple[Row, ...]) -> dict[st
                 calibrations[key] = calibrate(s, labels, row.cameras).cameras
             cams = calibrations[key]
         geo = associate_with_cameras(s, cams).labels
-        config = plain_config() if row.mode == "plain" else mode_config(row.mode)
+        config = _row_config(row.mode)
         poses = reconstruct(s, geo, cams, config, lifted)
         if row.similarity:
             poses = _similarity_aligned(poses, cams, gt_cams)

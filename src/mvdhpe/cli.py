@@ -232,7 +232,7 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
 
     session = load_session(args.session)
     cameras = load_calibration(args.calibration)
-    config = mode_config(args.mode, fix_swaps=not args.keep_swaps)
+    config = mode_config(args.mode, fix_swaps=not args.keep_swaps, pictorial=args.pictorial)
     poses = reconstruct(session, _labels_for(session, args), cameras, config)
     poses = smooth_poses(poses, session.fps, args.smooth)
     out = Path(args.out)
@@ -397,6 +397,9 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="triangulate left-right swapped 2D detections as they are (default: mirror them back)",
     )
+    rec.add_argument("--pictorial", action="store_true",
+                     help="choose each body joint among its pair candidates by a pictorial-structure score "
+                     "(reprojection in every view + the person's bone lengths; about 20 %% slower)")  # fmt: skip
     rec.add_argument("--smooth", default="none", choices=["none", "savgol", "one_euro"],
                      help="temporal smoothing: savgol (offline, no lag) or one_euro (causal)")  # fmt: skip
     rec.set_defaults(func=_cmd_reconstruct)

@@ -26,13 +26,13 @@ def _cmd_bench_reconstruction(args: argparse.Namespace) -> int:
 
     if not args.dataset:
         out = bench_reconstruction(args.preset, args.frames, args.size, args.seed, args.mocap, args.session,
-                                   args.labels, args.mode)  # fmt: skip
+                                   args.labels, args.mode, args.pictorial)  # fmt: skip
         print(json.dumps(out, indent=2) if args.json else
               f"{out['preset']}: PCP {out['pcp.average']:.1f} %, MPJPE {out['mpjpe_mm']:.1f} mm with estimated "
               f"cameras; PCP {out['gt_cameras.pcp.average']:.1f} %, MPJPE {out['gt_cameras.mpjpe_mm']:.1f} mm "
               "with the true ones")  # fmt: skip
         return 0
-    out = bench_reconstruction_shelf(args.dataset, estimated=True, seed=args.seed)
+    out = bench_reconstruction_shelf(args.dataset, estimated=True, seed=args.seed, pictorial=args.pictorial)
     per_actor = ", ".join(f"actor {int(k) + 1} {v:.1f}" for k, v in out["pcp.per_actor"].items())
     print(json.dumps(out, indent=2) if args.json else f"Shelf PCP {out['pcp.average']:.1f} % ({per_actor}), "
           f"MPJPE {out['mpjpe_mm']:.1f} mm, {out['speed.reconstruct_fps']:.0f} frames/s with the true cameras; "
@@ -242,6 +242,7 @@ def add_bench_parsers(sub) -> None:
     _bench_session_args(rb)
     rb.add_argument("--labels", help="appearance labels of --session for calibration (default: associate now)")
     rb.add_argument("--mode", default="selected", choices=["selected", "all_depth", "naive"])
+    rb.add_argument("--pictorial", action="store_true", help="choose body joints by a pictorial-structure score")
     rb.add_argument("--dataset", metavar="SHELF", help="the Shelf folder: PCP with its true and estimated cameras")
     rb.set_defaults(func=_cmd_bench_reconstruction)
 

@@ -55,6 +55,7 @@ class ReconstructSettings:
     mode: str = "selected"  # selected | all_depth | naive
     smoothing: str = "none"  # none | savgol (offline, no lag) | one_euro (causal, under a frame of lag)
     fix_swaps: bool = True  # mirror back 2D detections whose left and right are swapped
+    pictorial: bool = False  # choose body joints among the candidates by a pictorial-structure score
 
 
 @dataclass(frozen=True)

@@ -149,7 +149,7 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
 
     def do_reconstruct():
         labels, cams = load_labels(out / "associations.json"), load_calibration(out / "calibration.toml")
-        rc = mode_config(cfg.reconstruct.mode, cfg.reconstruct.fix_swaps)
+        rc = mode_config(cfg.reconstruct.mode, cfg.reconstruct.fix_swaps, cfg.reconstruct.pictorial)
         poses = reconstruct(s(), labels, cams, rc)
         poses = smooth_poses(poses, s().fps, cfg.reconstruct.smoothing)
         save_poses(out / "poses3d.npz", poses)

@@ -39,6 +39,7 @@ class ReconstructionConfig:
     # body prior: repair limbs this far off their median length, and place joints one view sees on its ray; None: off
     limb_tolerance: float | None = 0.2
     fix_swaps: bool = True  # mirror back views whose left and right are swapped (see swaps.py)
+    pictorial: bool = False  # choose body joints among the candidates by a pictorial-structure score (pictorial.py)
     swap_error_px: float = 20.0  # ... when mirrored, a view must fit the other views' skeleton this well
 
 

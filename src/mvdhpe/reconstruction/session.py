@@ -17,6 +17,7 @@ from ..io.session import Session
 from ..poses import Poses3D
 from .body_priors import place_on_rays, repair_limbs
 from .depth_constrained import ReconstructionConfig, triangulate_with_depth
+from .pictorial import select_pictorial
 from .swaps import unswap_views
 
 log = logging.getLogger(__name__)
@@ -73,6 +74,10 @@ def reconstruct_detections(
     d = world.transpose(tr + (4,)).reshape(-1, V, 3)
     joints, views, single, cand = triangulate_with_depth(cams, x, w, d, cfg, return_candidates=True)
     joints = joints.reshape(T, K, J, 3)
+    if cfg.pictorial and J == 17:
+        joints, n = select_pictorial(joints, cand.reshape(len(cand), T, K, J, 3), cams, x.reshape(T, K, J, V, 2),
+                                     w.reshape(T, K, J, V))  # fmt: skip
+        log.info("pictorial structure: %d joints changed", n)
     if cfg.limb_tolerance is not None:
         joints, n = repair_limbs(joints, cand.reshape(len(cand), T, K, J, 3), cfg.limb_tolerance)
         log.info("body prior: %d limbs repaired", n)
@@ -113,6 +118,6 @@ def _lone_rays(
     return lone & np.isfinite(ray).all(axis=1), centre[view], ray
 
 
-def mode_config(mode: str, fix_swaps: bool = True) -> ReconstructionConfig:
-    """The default settings with this depth mode (and left-right swaps fixed or not)."""
-    return replace(ReconstructionConfig(), mode=mode, fix_swaps=fix_swaps)
+def mode_config(mode: str, fix_swaps: bool = True, pictorial: bool = False) -> ReconstructionConfig:
+    """The default settings with this depth mode (left-right swaps fixed or not, pictorial structure or not)."""
+    return replace(ReconstructionConfig(), mode=mode, fix_swaps=fix_swaps, pictorial=pictorial)

@@ -29,8 +29,13 @@ def test_a_file_changes_only_its_keys(tmp_path):
     cfg = load_config(path)
     assert cfg.seed == 3 and cfg.reconstruct.mode == "naive" and cfg.calibrate.tolerance_scale == 2.0
     assert cfg.calibrate.icp and cfg.detect == RunConfig().detect
-    assert cfg.stage_settings("reconstruct") == {"seed": 3, "mode": "naive", "smoothing": "none", "fix_swaps": True,
-                                                     "pictorial": False}
+    assert cfg.stage_settings("reconstruct") == {
+        "seed": 3,
+        "mode": "naive",
+        "smoothing": "none",
+        "fix_swaps": True,
+        "pictorial": False,
+    }
 
 
 @pytest.mark.parametrize(

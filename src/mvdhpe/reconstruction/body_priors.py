@@ -60,7 +60,7 @@ def _bone_chain() -> list[tuple[int, int, int]]:
     return [(COCO17.index(a), COCO17.index(b), k) for a, b, k in torso + limbs]
 
 
-def _reference_lengths(joints: np.ndarray, good: np.ndarray) -> np.ndarray:
+def reference_lengths(joints: np.ndarray, good: np.ndarray) -> np.ndarray:
     """Median bone lengths (K, B) over frames of joints (T, K, 17, 3) where both ends are ``good`` (T, K, 17).
 
     A bone never measured takes its mirror bone's length (left-right symmetry).
@@ -113,7 +113,7 @@ def place_on_rays(
     """
     out = joints.copy()
     good = np.isfinite(out).all(axis=-1) & ~lone
-    ref = _reference_lengths(out, good)
+    ref = reference_lengths(out, good)
     moved = np.zeros(lone.shape, bool)
     checked = ~lone
     for a, b, bone in _bone_chain():

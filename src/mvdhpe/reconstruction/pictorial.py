@@ -8,7 +8,8 @@ pair candidates, so that the whole body minimises
   + sum over bones  of   min(((|X_a - X_b| - L) / (length_tolerance L))^2, 9)  (body prior)
 
 where e_v is the state's reprojection error in view v (pixels) against that view's keypoint
-of confidence w_v, and L is the person's median length of that bone over the sequence. The
+of confidence w_v, and L is the person's median length of that bone over the sequence (the
+mirror bone's where it was never measured). The
 bones form a tree (hips, flanks, upper and lower limbs; the shoulder bar would close a loop
 and is left out), so the minimum is exact by dynamic programming over the tree (min-sum
 belief propagation). Face joints keep their estimates.
@@ -16,14 +17,14 @@ belief propagation). Face joints keep their estimates.
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..camera import Camera
-from ..skeleton import COCO17
+from ..skeleton import COCO17, COCO17_BONES
+from .body_priors import reference_lengths
 
 BONE_CAP = 9.0  # a bone's prior cost saturates here (3 tolerances off), so one bad length cannot dominate
 
@@ -37,8 +38,8 @@ class PictorialConfig:
     length_tolerance: float = 0.2
 
 
-def _tree() -> list[tuple[int, int]]:
-    """(parent, child) edges in top-down order, rooted at the left hip."""
+def _tree() -> tuple[list[tuple[int, int]], list[int]]:
+    """(parent, child) edges in top-down order, rooted at the left hip, and their COCO17_BONES index."""
     names = [
         ("left_hip", "right_hip"), ("left_hip", "left_shoulder"), ("right_hip", "right_shoulder"),
         ("left_shoulder", "left_elbow"), ("left_elbow", "left_wrist"),
@@ -46,10 +47,11 @@ def _tree() -> list[tuple[int, int]]:
         ("left_hip", "left_knee"), ("left_knee", "left_ankle"),
         ("right_hip", "right_knee"), ("right_knee", "right_ankle"),
     ]  # fmt: skip
-    return [(COCO17.index(a), COCO17.index(b)) for a, b in names]
+    bones = [{a, b} for _, a, b in COCO17_BONES]
+    return [(COCO17.index(a), COCO17.index(b)) for a, b in names], [bones.index({a, b}) for a, b in names]
 
 
-TREE = _tree()
+TREE, TREE_BONES = _tree()
 ROOT = COCO17.index("left_hip")
 
 
@@ -65,15 +67,6 @@ def _data_cost(cams: Sequence[Camera], states: np.ndarray, x: np.ndarray, w: np.
         wv = w[None, ..., v]
         cost += np.where(wv > 0, wv * np.minimum(err2, 1.0), 0.0)
     return cost
-
-
-def _reference_lengths(joints: np.ndarray) -> np.ndarray:
-    """Per person the median length of every tree bone over the frames: (K, len(TREE)) (NaN: never seen)."""
-    a, b = np.array(TREE).T
-    length = np.linalg.norm(joints[..., b, :] - joints[..., a, :], axis=-1)  # (T, K, E)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        return np.nanmedian(length, axis=0)
 
 
 def select_pictorial(
@@ -96,7 +89,8 @@ def select_pictorial(
     u = np.where(valid[:, :, body], u, np.inf)
     u[0][~valid[:, :, body].any(axis=0)] = 0.0  # a joint nobody placed: one free state, no constraint
     unary = {j: u[:, :, i].T for i, j in enumerate(body)}  # (P, S) each
-    ref = np.repeat(_reference_lengths(joints)[None], T, axis=0).reshape(P, len(TREE))
+    ref = reference_lengths(joints, np.isfinite(joints).all(axis=-1))[:, TREE_BONES]  # (K, E)
+    ref = np.repeat(ref[None], T, axis=0).reshape(P, len(TREE))
     choice = _min_sum(states, valid, unary, ref, cfg.length_tolerance)
     out = states[0].copy()
     for j, c in choice.items():

@@ -9,10 +9,10 @@ pair candidates, so that the whole body minimises
 
 where e_v is the state's reprojection error in view v (pixels) against that view's keypoint
 of confidence w_v, and L is the person's median length of that bone over the sequence (the
-mirror bone's where it was never measured). The
-bones form a tree (hips, flanks, upper and lower limbs; the shoulder bar would close a loop
-and is left out), so the minimum is exact by dynamic programming over the tree (min-sum
-belief propagation). Face joints keep their estimates.
+mirror bone's where it was never measured). The bones form a tree (hips, flanks, upper and
+lower limbs; the shoulder bar would close a loop and is left out), so the minimum is exact
+by dynamic programming over the tree (min-sum belief propagation). Face joints keep their
+estimates.
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .association.session import METHODS, associate, score
+from .association.session import METHODS, AssociationResult, associate, score
 from .calibration.calibrate import (
     CalibrationConfig,
     CalibrationResult,
@@ -84,7 +84,7 @@ def bench_association(
     return out
 
 
-def _chain_scores(session: Session, appearance, seed: int) -> dict:
+def _chain_scores(session: Session, appearance: AssociationResult, seed: int) -> dict:
     """Scores of the geometric association with cameras calibrated from ``appearance`` labels
     (the defaults of ``mvdhpe run`` on a simulated session); ``{"error": why}`` when calibration fails."""
     from .association.session import associate_with_cameras

@@ -149,7 +149,7 @@ def test_metrics_by_hand():
     assert s["matching.precision"] == 0.25 and s["matching.recall"] == 0.5
     assert id_switches([(np.array([0, 1]), np.array([3, 4])), (np.array([0, 1]), np.array([4, 3]))]) == 2
     np.testing.assert_allclose(
-        box_iou(np.array([[0, 0, 2, 2.0]]), np.array([[1, 1, 3, 3.0], [5, 5, 6, 6]])), [[1 / 7, 0]]
+        box_iou(np.array([[0, 0, 2, 2.0]]), np.array([[1, 1, 3, 3.0], [5, 5, 6, 6]])), [[1 / 7, 0]], atol=1e-9
     )
 
 
@@ -173,7 +173,7 @@ def test_3d_descriptors_of_a_simulated_session(office):
     seen = fd.features.weights[:, k] > 0
     assert np.all((stature[seen] > 1.0) & (stature[seen] < 2.2))
     rgb = describe_rgb(office.load_keypoints().get("kinect_0", 2), office.color_image("kinect_0", 2))
-    np.testing.assert_allclose(rgb.values[rgb.weights[:, 0] > 0, :32].sum(axis=1), 1.0)
+    np.testing.assert_allclose(rgb.values[rgb.weights[:, 0] > 0, :32].sum(axis=1), 1.0, atol=1e-9)
     empty = describe_3d(np.zeros((0, 17, 3)), office.color_image("kinect_0", 2), office.registered_depth("kinect_0", 2),
                         office.camera("kinect_0").color)  # fmt: skip
     assert len(empty) == 0

@@ -50,7 +50,7 @@ def test_file_from_another_tool_loads(tmp_path):
     )
     (cam,) = load_calibration(tmp_path / "c.toml")
     assert cam.name == "A" and not cam.is_rgbd
-    np.testing.assert_allclose(cam.pose.rvec, [0, 0.1, 0])
+    np.testing.assert_allclose(cam.pose.rvec, [0, 0.1, 0], atol=1e-9)
 
 
 def test_edited_rotation_wins_over_stale_matrix(tmp_path, rig):
@@ -59,7 +59,7 @@ def test_edited_rotation_wins_over_stale_matrix(tmp_path, rig):
     edited = text.replace(str(doc["cam_0"]["rotation"][0]), str(doc["cam_0"]["rotation"][0] + 0.1), 1)
     (tmp_path / "c.toml").write_text(edited)
     (cam,) = load_calibration(tmp_path / "c.toml")
-    np.testing.assert_allclose(cam.pose.rvec[0], doc["cam_0"]["rotation"][0] + 0.1)
+    np.testing.assert_allclose(cam.pose.rvec[0], doc["cam_0"]["rotation"][0] + 0.1, atol=1e-9)
 
 
 @pytest.mark.parametrize(

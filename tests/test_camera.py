@@ -25,7 +25,7 @@ def test_project_then_backproject_recovers_points(rng, dist, fisheye):
 
 def test_pinhole_projection_matches_formula():
     intr = Intrinsics(K, 640, 480)
-    np.testing.assert_allclose(intr.project(np.array([0.5, -0.2, 2.0])), [320 + 150, 240 - 59])
+    np.testing.assert_allclose(intr.project(np.array([0.5, -0.2, 2.0])), [320 + 150, 240 - 59], atol=1e-9)
 
 
 def test_points_behind_camera_are_nan():

@@ -14,8 +14,8 @@ def test_coco_round_trip(tmp_path, rng):
     path = save_coco_keypoints(tmp_path / "k.json", det)
     back = load_coco_keypoints(path)
     assert sorted(back.keypoints) == [("a", 4), ("b", 4), ("b", 5)]
-    np.testing.assert_allclose(back.get("a", 4), kp, equal_nan=True)
-    np.testing.assert_allclose(back.boxes[("a", 4)], det.boxes[("a", 4)], equal_nan=True)
+    np.testing.assert_allclose(back.get("a", 4), kp, equal_nan=True, atol=1e-9)
+    np.testing.assert_allclose(back.boxes[("a", 4)], det.boxes[("a", 4)], equal_nan=True, atol=1e-9)
     assert back.get("b", 5).shape == (0, 17, 3)
 
 

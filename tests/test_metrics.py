@@ -103,10 +103,12 @@ def test_shelf_head_from_the_ears_along_the_trunk(truth):
     ears = (j[..., idx("left_ear"), :] + j[..., idx("right_ear"), :]) / 2
     up = (m - hips) / np.linalg.norm(m - hips, axis=-1, keepdims=True)
     shelf = shelf_from_coco(truth)
-    np.testing.assert_allclose(shelf.joints[..., SHELF15.index("neck"), :], (m + j[..., idx("nose"), :]) / 2)
-    np.testing.assert_allclose(shelf.joints[..., SHELF15.index("head_top"), :], ears + SHELF_HEAD_TOP_ABOVE_EARS_M * up)
-    np.testing.assert_allclose(shelf.joints[..., SHELF15.index("left_knee"), :], j[..., idx("left_knee"), :])
+    np.testing.assert_allclose(shelf.joints[..., SHELF15.index("neck"), :], (m + j[..., idx("nose"), :]) / 2, atol=1e-9)
+    np.testing.assert_allclose(
+        shelf.joints[..., SHELF15.index("head_top"), :], ears + SHELF_HEAD_TOP_ABOVE_EARS_M * up, atol=1e-9
+    )
+    np.testing.assert_allclose(shelf.joints[..., SHELF15.index("left_knee"), :], j[..., idx("left_knee"), :], atol=1e-9)
     one_ear = truth.joints.copy()
     one_ear[..., idx("right_ear"), :] = np.nan  # the other ear stands in
     top = shelf_from_coco(type(truth)(truth.frames, truth.ids, one_ear)).joints[..., SHELF15.index("head_top"), :]
-    np.testing.assert_allclose(top, j[..., idx("left_ear"), :] + SHELF_HEAD_TOP_ABOVE_EARS_M * up)
+    np.testing.assert_allclose(top, j[..., idx("left_ear"), :] + SHELF_HEAD_TOP_ABOVE_EARS_M * up, atol=1e-9)

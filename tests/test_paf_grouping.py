@@ -17,9 +17,9 @@ def test_two_people_are_separated_by_affinities(rng):
     persons = group_body25(cands, pafs)
     assert persons.shape == (2, 25, 3)
     order = np.argsort(persons[:, 1, 0])
-    np.testing.assert_allclose(persons[order[0], :, :2], people[0])
+    np.testing.assert_allclose(persons[order[0], :, :2], people[0], atol=1e-9)
     assert np.isnan(persons[order[1], 4, 0]) and persons[order[1], 4, 2] == 0
-    np.testing.assert_allclose(persons[order[1], 5:, :2], people[1, 5:])
+    np.testing.assert_allclose(persons[order[1], 5:, :2], people[1, 5:], atol=1e-9)
 
 
 def test_fragments_below_min_joints_are_dropped():

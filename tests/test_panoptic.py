@@ -48,7 +48,7 @@ def test_demo_images_become_a_colour_only_session(tmp_path):
     truth = {c.camera.name: c.camera for c in load_panoptic_cameras(find_calibration(root))}
     for cam in session.load_gt_cameras():
         np.testing.assert_allclose(cam.pose.matrix, truth[cam.name].pose.matrix, atol=1e-9)
-        np.testing.assert_allclose(session.camera(cam.name).color.K, truth[cam.name].color.K)
+        np.testing.assert_allclose(session.camera(cam.name).color.K, truth[cam.name].color.K, atol=1e-9)
     with pytest.raises(DataError, match="already holds a session"):
         panoptic_images_session(root, tmp_path / "s")
 

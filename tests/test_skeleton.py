@@ -39,19 +39,19 @@ def test_virtual_joints_of_shelf():
     x[idx["left_ear"]], x[idx["right_ear"]] = [0.08, 0, 1.6], [-0.08, 0, 1.6]
     x[idx["left_hip"]], x[idx["right_hip"]] = [0.1, 0, 0.9], [-0.1, 0, 0.9]
     s = convert(x, "coco17", "shelf15")
-    np.testing.assert_allclose(s[SHELF15.index("neck")], [0, 0, 1.5])
-    np.testing.assert_allclose(s[SHELF15.index("head_top")], [0, 0, 1.7])
-    np.testing.assert_allclose(s[SHELF15.index("pelvis")], [0, 0, 0.9])
+    np.testing.assert_allclose(s[SHELF15.index("neck")], [0, 0, 1.5], atol=1e-9)
+    np.testing.assert_allclose(s[SHELF15.index("head_top")], [0, 0, 1.7], atol=1e-9)
+    np.testing.assert_allclose(s[SHELF15.index("pelvis")], [0, 0, 0.9], atol=1e-9)
     x[idx["left_ear"]] = np.nan  # ears missing: falls back to the eyes, then the nose
     x[idx["left_eye"]] = np.nan
     x[idx["nose"]] = [0, 0.05, 1.6]
-    np.testing.assert_allclose(convert(x, "coco17", "shelf15")[SHELF15.index("neck")], [0, 0.025, 1.5])
+    np.testing.assert_allclose(convert(x, "coco17", "shelf15")[SHELF15.index("neck")], [0, 0.025, 1.5], atol=1e-9)
 
 
 def test_body25_mapping_and_missing_joints(rng):
     x = coco_person(rng)
     b = convert(x, "coco17", "body25")
-    np.testing.assert_allclose(b[BODY25.index("neck")], (x[5] + x[6]) / 2)
+    np.testing.assert_allclose(b[BODY25.index("neck")], (x[5] + x[6]) / 2, atol=1e-9)
     assert np.isnan(b[BODY25.index("left_heel")]).all()
     assert np.isnan(convert(convert(x, "coco17", "shelf15"), "shelf15", "coco17")[COCO17.index("nose")]).all()
 
@@ -73,8 +73,8 @@ def test_pcp_tables_and_bones(rng):
     assert len(SHELF_PCP.parts) == 10
     x = coco_person(rng)
     ends = COCO13_PCP.endpoints(x)
-    np.testing.assert_allclose(ends[-1, 0], (x[5] + x[6]) / 2)  # torso starts at mid-shoulder
-    np.testing.assert_allclose(ends[-1, 1], (x[11] + x[12]) / 2)
+    np.testing.assert_allclose(ends[-1, 0], (x[5] + x[6]) / 2, atol=1e-9)  # torso starts at mid-shoulder
+    np.testing.assert_allclose(ends[-1, 1], (x[11] + x[12]) / 2, atol=1e-9)
     lengths = bone_lengths(x[None])
     assert lengths.shape == (1, 12)
     assert np.linalg.norm(x[5] - x[7]) == pytest.approx(lengths[0, 0])

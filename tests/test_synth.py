@@ -51,7 +51,7 @@ def test_bvh_forward_kinematics(tmp_path):
     pos = forward_kinematics(m)
     np.testing.assert_allclose(pos[0], [[1, 2, 3], [1, 12, 3], [1, 17, 3]], atol=1e-12)
     np.testing.assert_allclose(pos[1], [[0, 0, 0], [-10, 0, 0], [-15, 0, 0]], atol=1e-12)  # 90 deg about z
-    np.testing.assert_allclose(to_z_up(pos[0, 1]), [1, -3, 12])
+    np.testing.assert_allclose(to_z_up(pos[0, 1]), [1, -3, 12], atol=1e-9)
 
 
 def test_bvh_errors(tmp_path):

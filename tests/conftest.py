@@ -30,3 +30,13 @@ def rng() -> np.random.Generator:
 @pytest.fixture
 def rig():
     return ring_rig(4, rng=np.random.default_rng(7))
+
+
+@pytest.fixture(scope="session")
+def office_small(tmp_path_factory) -> Path:
+    """A simulated 24-frame office (4 RGBD cameras, 320x180, ground truth), shared read-only: copy it to damage it."""
+    from mvdhpe.cli import main
+
+    root = tmp_path_factory.mktemp("cal") / "office"
+    assert main(["-q", "synth", "--preset", "office", "--frames", "24", "--size", "small", "--out", str(root)]) == 0
+    return root

@@ -177,6 +177,7 @@ def _labels_for(session, args: argparse.Namespace):
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
     from .calibration.calibrate import CalibrationConfig, calibrate, real_detector_tolerance
+    from .calibration.checks import enforce
     from .io.atomic import write_text
     from .io.calibration import save_calibration
     from .io.session import load_session
@@ -200,6 +201,8 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
 
         report["ground_truth"] = evaluate_cameras(res.cameras, gt).summary()
     write_text(out / "calibration_report.json", json.dumps(report, indent=2))
+    _print_checks(report["checks"])
+    enforce(report["checks"], args.accept_doubtful)
     save_calibration(out / "calibration.toml", res.cameras, {"source": f"mvdhpe calibrate ({args.method})",
                      "world": report.get("world", {}).get("frame", "reference camera")})  # fmt: skip
     _print_calibration(report, res, out)
@@ -221,6 +224,16 @@ def _print_calibration(report: dict, res, out: Path) -> None:
               f"position {g['camera.position_mm_mean']:.1f} mm (camera-0 gauge)")  # fmt: skip
     print("  time " + ", ".join(f"{k} {v:.1f} s" for k, v in res.timings.items()))
     print(f"  results: {out.resolve() / 'calibration.toml'}")
+
+
+def _print_checks(checks: dict) -> None:
+    """Self-check verdict of the rig and each camera, with the checks that are not ok."""
+    from .calibration.checks import failures
+
+    print(f"  self-checks: {checks['verdict']}  (" + ", ".join(f"{n} {c['verdict']}" for n, c in
+                                                      checks["cameras"].items()) + ")")  # fmt: skip
+    for line in failures(checks, "doubtful"):
+        print(f"    {line}")
 
 
 def _cmd_reconstruct(args: argparse.Namespace) -> int:
@@ -254,10 +267,12 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
 def _cmd_run(args: argparse.Namespace) -> int:
     from .pipeline import run
 
-    res = run(args.session, args.out, args.from_stage, args.seed, args.config)
+    res = run(args.session, args.out, args.from_stage, args.seed, args.config, args.accept_doubtful or None)
     print(f"mvdhpe run: {Path(args.session)} -> {Path(args.out).resolve()}")
     for stage, info in res.stages.items():
         print(f"  {stage:12s} " + ("up to date, skipped" if info["skipped"] else f"{info['seconds']:7.1f} s"))
+    if res.checks:
+        _print_checks(res.checks)
     m = res.metrics
     if m:
         rot, pos = m["camera.rotation_deg_mean"], m["camera.position_mm_mean"]
@@ -367,6 +382,11 @@ def build_parser() -> argparse.ArgumentParser:
     calib.add_argument("--tolerance-scale", default="1", help="multiply every pixel threshold: 1 for simulated "
                        "detections, 'real' for a real 2D detector's (4 at 1920 px wide, in proportion)")  # fmt: skip
     calib.add_argument("--seed", type=int, default=0)
+    calib.add_argument(
+        "--accept-doubtful",
+        action="store_true",
+        help="go on with a calibration whose self-checks are doubtful (never with a failed one)",
+    )
     calib.set_defaults(func=_cmd_calibrate)
 
     runp = sub.add_parser("run", help="every stage on a session, resuming what is still valid")
@@ -376,6 +396,11 @@ def build_parser() -> argparse.ArgumentParser:
                       "detect, associate, calibrate, reassociate, reconstruct, export or evaluate")  # fmt: skip
     runp.add_argument("--config", help="mvdhpe.toml with the settings to change (mvdhpe config --print-defaults)")
     runp.add_argument("--seed", type=int, help="seed of every random choice (overrides the config's; default 0)")
+    runp.add_argument(
+        "--accept-doubtful",
+        action="store_true",
+        help="go on with a calibration whose self-checks are doubtful (never with a failed one)",
+    )
     runp.set_defaults(func=_cmd_run)
 
     conf = sub.add_parser("config", help="the settings file of mvdhpe run: print the defaults or check a file")
@@ -427,7 +452,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     except (MvdhpeError, OSError) as exc:  # OSError: permissions, full disk, ...
         print(f"mvdhpe: error: {exc}", file=sys.stderr)
-        return 2
+        return getattr(exc, "exit_status", 2)
 
 
 if __name__ == "__main__":

@@ -41,6 +41,14 @@ def _cmd_bench_reconstruction(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_sweep(args: argparse.Namespace) -> int:
+    from .bench_sweep import run_sweep, sweep_markdown
+
+    cells = run_sweep(args.out, args.grid, tuple(p for p in args.presets.split(",") if p), args.mocap)
+    print(sweep_markdown(cells), end="")
+    return 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from .bench import bench_association, bench_association_shelf
 
@@ -212,6 +220,16 @@ def add_bench_parsers(sub) -> None:
     cal.add_argument("--labels", help="association labels of --session (default: associate now)")
     cal.add_argument("--dataset", metavar="SHELF", help="the Shelf folder: RGB-only calibration of its five cameras")
     cal.set_defaults(func=_cmd_bench_calibration)
+
+    sw = bench_sub.add_parser("calibration-sweep", help="calibration success, flagged and silent failures over "
+                              "presets, seeds and lengths (simulated; markdown + JSON, resumable)")  # fmt: skip
+    sw.add_argument("--grid", default="small", choices=["small", "default", "rgb"],
+                    help="small: 4 presets x 5 seeds x 30/60/150/300 frames at 320x180; default: 2 seeds x 60/150 "
+                    "at 1280x720; rgb: the colour-only route, 2 seeds x 60/150 at 320x180")  # fmt: skip
+    sw.add_argument("--presets", default="office,garage,classroom,classroom-v2", help="comma-separated presets")
+    sw.add_argument("--out", default="calibration-sweep", help="folder for sweep.md, sweep.json and the sessions")
+    sw.add_argument("--mocap", help="CMU motion-capture BVH folder for the people (default: procedural gait)")
+    sw.set_defaults(func=_cmd_bench_sweep)
 
     t1 = bench_sub.add_parser("paper-table1", help="the paper's Table 1 on office, garage and classroom")
     t1.add_argument("--sessions", help="folder with office/, garage/, classroom/ sessions to reuse "

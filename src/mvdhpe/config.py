@@ -46,6 +46,7 @@ class CalibrateSettings:
     icp: bool = True  # scene ICP refinement (depth only; kept when it passes its checks)
     floor: bool = True  # floor-aligned world, z up (depth only)
     reassociate: str = "auto"  # second round with geometric labels: auto (for real detections) | yes | no
+    accept_doubtful: bool = False  # go on with a calibration whose self-checks are doubtful (never failed)
 
 
 @dataclass(frozen=True)

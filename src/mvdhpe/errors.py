@@ -4,7 +4,10 @@ from __future__ import annotations
 
 
 class MvdhpeError(Exception):
-    """Base class of every error the package raises on purpose; the CLI prints its message."""
+    """Base class of every error the package raises on purpose; the CLI prints its message and
+    exits with ``exit_status``."""
+
+    exit_status = 2
 
 
 class InputError(MvdhpeError, ValueError):
@@ -17,3 +20,9 @@ class DataError(MvdhpeError):
 
 class CalibrationError(MvdhpeError):
     """Cameras cannot be related (no shared view, degenerate geometry)."""
+
+
+class CalibrationRejected(CalibrationError):
+    """The calibration failed its self-checks (exit status 3): no later stage may use it."""
+
+    exit_status = 3

@@ -35,7 +35,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from .config import RunConfig, load_config
-from .errors import InputError
+from .errors import CalibrationRejected, InputError
 from .io.atomic import write_text
 from .io.keypoints2d import load_coco_keypoints
 from .io.session import CAMERAS_FILE, KEYPOINTS_FILE, Session, load_session
@@ -45,6 +45,7 @@ log = logging.getLogger(__name__)
 STAGES = ("detect", "associate", "calibrate", "reassociate", "reconstruct", "export", "evaluate", "report")
 DETECTIONS = "detections2d.json"
 RECORD = "stages.json"
+REJECTED = "calibration_rejected.toml"  # cameras that failed their self-checks, for inspection only
 OUTPUTS = {
     "detect": (DETECTIONS,),
     "associate": ("associations_appearance.json",),
@@ -74,6 +75,7 @@ class RunResult:
     out_dir: Path
     stages: dict[str, dict] = field(default_factory=dict)
     metrics: dict = field(default_factory=dict)
+    checks: dict = field(default_factory=dict)  # the calibration's self-checks (see calibration.checks)
 
 
 def _file_digest(path: Path) -> str:
@@ -99,6 +101,7 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
     detections once it has run), ``ctx["detected"]`` whether those came from the detect stage."""
     from .association.session import associate, associate_with_cameras
     from .calibration.calibrate import CalibrationConfig, calibrate, real_detector_tolerance
+    from .calibration.checks import enforce
     from .detection import RefineConfig, TopDownRefiner, detect_images
     from .detection.run import build_detector
     from .evaluation import evaluate_cameras, evaluate_poses, gauge_transform
@@ -141,6 +144,13 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
                                    tolerance_scale=tolerance, seed=cfg.seed)  # fmt: skip
         res = calibrate(s(), load_labels(out / "associations_appearance.json"), config)
         write_text(out / "calibration_report.json", json.dumps({**res.report, "timings_s": res.timings}, indent=2))
+        try:
+            enforce(res.report["checks"], c.accept_doubtful)
+        except CalibrationRejected:
+            (out / "calibration.toml").unlink(missing_ok=True)  # no later stage may use an older one
+            save_calibration(out / REJECTED, res.cameras, {"source": "mvdhpe run (rejected by its self-checks)"})
+            raise
+        (out / REJECTED).unlink(missing_ok=True)
         save_calibration(out / "calibration.toml", res.cameras, {"source": "mvdhpe run"})
 
     def do_reassociate():
@@ -196,17 +206,21 @@ def _run_stage(stage: str, runner, record: dict, record_path: Path, result: RunR
 
 def run(
     session_path: str | Path, out_dir: str | Path, from_stage: str | None = None, seed: int | None = None,
-    config: RunConfig | str | Path | None = None,
+    config: RunConfig | str | Path | None = None, accept_doubtful: bool | None = None,
 ) -> RunResult:  # fmt: skip
     """Run (or resume) every stage on a session; see the module docstring.
 
     Args:
         config: settings (a :class:`~mvdhpe.config.RunConfig` or an ``mvdhpe.toml`` path);
-            default: every default. ``seed`` overrides its seed.
+            default: every default. ``seed`` and ``accept_doubtful`` override its values.
+    Raises:
+        CalibrationRejected: the calibration failed its self-checks; later stages did not run.
     """
     cfg = config if isinstance(config, RunConfig) else load_config(config) if config else RunConfig()
     if seed is not None:
         cfg = replace(cfg, seed=seed)
+    if accept_doubtful is not None:
+        cfg = replace(cfg, calibrate=replace(cfg.calibrate, accept_doubtful=accept_doubtful))
     if from_stage is not None and from_stage not in STAGES:
         raise InputError(f"unknown stage {from_stage!r}; stages are {', '.join(STAGES)}")
     session = load_session(session_path)
@@ -240,4 +254,6 @@ def run(
             ctx["session"] = session.with_detections(load_coco_keypoints(out / DETECTIONS))
     if (out / "metrics.json").is_file() and has_gt:
         result.metrics = json.loads((out / "metrics.json").read_text())
+    report = out / "calibration_report.json"
+    result.checks = json.loads(report.read_text()).get("checks", {}) if report.is_file() else {}
     return result

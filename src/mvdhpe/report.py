@@ -127,6 +127,29 @@ def _calibration_table(report: dict) -> str:
     return _table(rows, ["camera"] + [label for _, label in keys])
 
 
+def _checks_banner(report: dict) -> str:
+    """A red banner naming every check that is not ok (empty when all are, or none were run)."""
+    from .calibration.checks import failures
+
+    checks = report.get("checks")
+    if not checks or checks.get("verdict") == "ok":
+        return ""
+    items = "".join(f"<li>{html.escape(line)}</li>" for line in failures(checks, "doubtful"))
+    return (f'<div class="banner" id="checks-banner"><b>Calibration self-checks: {html.escape(checks["verdict"])}'
+            f"</b> - do not trust these results without a look:<ul>{items}</ul></div>")  # fmt: skip
+
+
+def _checks_table(report: dict) -> str:
+    checks = report.get("checks")
+    if not checks:
+        return "<p>No self-checks were recorded.</p>"
+    rows = [[f"camera {n}", k, f"{e['value']:.3g}", e["ok"], e["failed"], e["verdict"]]
+            for n, c in checks["cameras"].items() for k, e in c["checks"].items()]  # fmt: skip
+    rows += [["rig", k, f"{e['value']:.3g}", e["ok"], e["failed"], e["verdict"]]
+             for k, e in checks["rig"]["checks"].items()]  # fmt: skip
+    return _table(rows, ["scope", "check", "value", "ok bound", "failed bound", "verdict"])
+
+
 def _metrics_table(metrics: dict) -> str:
     rows = [[k, v] for k, v in metrics.items() if isinstance(v, int | float)]
     return _table(rows, ["metric", "value"]) if rows else "<p>No ground truth: nothing to score against.</p>"
@@ -148,6 +171,7 @@ show(0);
 
 STYLE = """body{font-family:sans-serif;margin:1.5em;max-width:1200px}table{border-collapse:collapse;margin:.5em 0}
 td,th{border:1px solid #ccc;padding:2px 8px;text-align:right}th{background:#eee}
+.banner{background:#fdd;border:2px solid #c00;padding:6px 12px;margin:8px 0}
 figure{display:inline-block;margin:4px}figcaption{font-size:80%}#frame{width:60%}"""
 
 
@@ -179,6 +203,7 @@ def build_report(
 <html><head><meta charset="utf-8"><title>mvdhpe report: {html.escape(session.root.name)}</title>
 <style>{STYLE}</style><script>{get_plotlyjs()}</script></head><body>
 <h1>mvdhpe report: {html.escape(str(session.root))}</h1>
+{_checks_banner(calibration_report)}
 <p>{len(cameras)} cameras, {len(poses.frames)} frames, {n_persons} persons. World frame: {world}.</p>
 <h2>Cameras and people in 3D</h2>
 <div><input type="range" id="frame" min="0" max="{max(len(shown) - 1, 0)}" value="0" step="1">
@@ -188,6 +213,8 @@ def build_report(
 <div>{overlays or "<p>No 2D detections in the session.</p>"}</div>
 <h2>Calibration per camera</h2>
 {_calibration_table(calibration_report)}
+<h2>Calibration self-checks: {html.escape(calibration_report.get("checks", {}).get("verdict", "not run"))}</h2>
+{_checks_table(calibration_report)}
 <h2>Scores against ground truth</h2>
 {_metrics_table(metrics)}
 <h2>Stage timings (s)</h2>

@@ -41,6 +41,7 @@ class GeometricConfig:
     min_score: float = 0.1  # keypoints below this confidence are not used
     min_parallax_deg: float = 15.0  # pairs of views seeing a person under a smaller angle seed persons last
     max_flip_error_px: float = 20.0  # a detection joins left-right mirrored only when it then fits this well
+    reference_focal_px: float = 605.0  # focal length the pixel thresholds are meant for (Azure Kinect 720p colour)
 
 
 _J = list(COCO13_INDICES)
@@ -87,13 +88,19 @@ def _prepare(cameras: Sequence[Camera], keypoints: Sequence[np.ndarray], cfg: Ge
 
 
 def _errors(cameras, X: np.ndarray, pixels: np.ndarray, conf: np.ndarray, views: np.ndarray, cfg) -> np.ndarray:
-    """Median reprojection error (D,) of skeletons X (D, J, 3) against detections (D, J, 2) of their views."""
+    """Median reprojection error (D,) of skeletons X (D, J, 3) against detections (D, J, 2) of their views.
+
+    Errors are in pixels of a camera with ``reference_focal_px``: a camera of smaller focal length
+    (a smaller image) has its errors scaled up, so that a threshold keeps its angle; larger ones
+    keep their pixels (detector errors do not shrink with the image).
+    """
     out = np.full(len(X), np.inf)
     for v, cam in enumerate(cameras):
         sel = np.flatnonzero(views == v)
         if len(sel) == 0:
             continue
-        err = np.linalg.norm(cam.project(X[sel]) - pixels[sel], axis=-1)
+        gain = max(1.0, cfg.reference_focal_px / float(cam.color.K[0, 0]))
+        err = gain * np.linalg.norm(cam.project(X[sel]) - pixels[sel], axis=-1)
         med, n = masked_median(err, np.isfinite(err) & (conf[sel] > 0))  # one bad limb does not decide
         out[sel] = np.where(n >= cfg.min_joints, med, np.inf)
     return out

@@ -22,6 +22,7 @@ from ..io.labels import Labels
 from ..io.session import Session
 from ..skeleton import COCO17
 from .bundle import BundleConfig, BundleResult, bundle_adjust
+from .checks import VERDICTS, check_calibration, failures
 from .floor import cameras_up, fit_floor, floor_frame, to_frame
 from .icp import ICPConfig, refine_with_icp
 from .observations import Observations, gather_observations, lift_detections
@@ -57,6 +58,7 @@ class CalibrationConfig:
     reference: int = 0
     seed: int = 0
     tolerance_scale: float = 1.0  # multiplies every pixel threshold (see real_detector_tolerance)
+    recover: bool = True  # when a self-check is not ok, try the alternatives of recovery_variants
     pair: PairConfig = field(default_factory=PairConfig)
     bundle_config: BundleConfig = field(default_factory=BundleConfig)
     icp_config: ICPConfig = field(default_factory=ICPConfig)
@@ -165,7 +167,12 @@ def _pair_report(graph, obs: Observations) -> dict:
 
 
 def calibrate(session: Session, labels: Labels, config: CalibrationConfig | None = None) -> CalibrationResult:
-    """Estimate every camera's pose from people seen across views.
+    """Estimate every camera's pose from people seen across views, checked by :mod:`.checks`.
+
+    When a self-check is not ok, the alternatives of :func:`recovery_variants` are tried and the
+    first that passes every check is kept (else the best one); ``report["checks"]`` holds the
+    verdicts, ``report["recovery"]`` what was tried. The caller decides what a failed verdict
+    means (:func:`.checks.enforce`).
 
     Args:
         session: the recording (intrinsics, colour, depth, 2D detections).
@@ -180,16 +187,75 @@ def calibrate(session: Session, labels: Labels, config: CalibrationConfig | None
     lifted = lift_detections(session, cfg.surface_correction) if use_depth else None
     obs = gather_observations(session, labels, use_depth, cfg.surface_correction, lifted)
     t_obs = time.perf_counter() - t0
-    res = calibrate_observations(obs, cfg)
-    res.timings = {"observations": t_obs, **res.timings}
-    if cfg.reassociate:
-        res, obs = second_round(session, res, obs, lifted, cfg)
+    clouds = None
     if use_depth and (cfg.icp or cfg.floor):
         t0 = time.perf_counter()
         clouds = scene_clouds(session)
-        res.timings["scene clouds"] = time.perf_counter() - t0
-        refine_with_scene(res, clouds, cfg, obs)
+        t_obs += time.perf_counter() - t0
+    res = _attempt(session, obs, lifted, clouds, cfg)
+    if res.report["checks"]["verdict"] != "ok" and cfg.recover:
+        res = _recover(session, obs, lifted, clouds, cfg, res)
+    res.timings = {"observations": t_obs, **res.timings}
     return res
+
+
+def _attempt(session: Session, obs: Observations, lifted, clouds, cfg: CalibrationConfig) -> CalibrationResult:
+    """One calibration (both rounds, scene refinement) with its self-checks in ``report["checks"]``."""
+    res = calibrate_observations(obs, cfg)
+    if cfg.reassociate:
+        res, obs = second_round(session, res, obs, lifted, cfg)
+    if clouds is not None:
+        refine_with_scene(res, clouds, cfg, obs)
+    t0 = time.perf_counter()
+    use_depth = cfg.method != "rgb" and any(c.is_rgbd for c in obs.cameras)
+    res.report["checks"] = check_calibration(obs, res.cameras, res.report, cfg.tolerance_scale, use_depth)
+    res.timings["checks"] = time.perf_counter() - t0
+    return res
+
+
+def recovery_variants(cfg: CalibrationConfig, obs: Observations):
+    """(name, config, observations) alternatives to try when a calibration fails its checks:
+    other random samples, depth for the metric scale only (the RGB route), each half of the frames."""
+    yield "seed + 1", replace(cfg, seed=cfg.seed + 1), obs
+    yield "seed + 2", replace(cfg, seed=cfg.seed + 2), obs
+    if cfg.depth_guidance and cfg.method != "rgb" and np.isfinite(obs.points).any():
+        yield "depth for the scale only", replace(cfg, depth_guidance=False), obs
+    T = len(obs.frames)
+    if T >= 20:
+        yield "first half of the frames", cfg, obs.window(0, T // 2)
+        yield "second half of the frames", cfg, obs.window(T // 2, T)
+
+
+def _rank(res: CalibrationResult) -> tuple[int, int, int]:
+    """Sort key: verdict, then number of failed, then doubtful checks (lower is better)."""
+    checks = res.report["checks"]
+    entries = [e for c in checks["cameras"].values() for e in c["checks"].values()]
+    entries += list(checks["rig"]["checks"].values())
+    count = {v: sum(e["verdict"] == v for e in entries) for v in VERDICTS}
+    return VERDICTS.index(checks["verdict"]), count["failed"], count["doubtful"]
+
+
+def _recover(session, obs, lifted, clouds, cfg: CalibrationConfig, first: CalibrationResult) -> CalibrationResult:
+    """Try :func:`recovery_variants` until one passes every check; keep it, or the best of all."""
+    tried = [{"variant": "as configured", "verdict": first.report["checks"]["verdict"],
+              "failed": failures(first.report["checks"], "doubtful")}]  # fmt: skip
+    best, best_name, t0 = first, "as configured", time.perf_counter()
+    for name, vcfg, vobs in recovery_variants(cfg, obs):
+        log.warning("calibration self-checks: %s; trying %s", tried[-1]["verdict"], name)
+        try:
+            res = _attempt(session, vobs, lifted, clouds, vcfg)
+        except CalibrationError as exc:
+            tried.append({"variant": name, "verdict": "failed", "failed": [str(exc)]})
+            continue
+        tried.append({"variant": name, "verdict": res.report["checks"]["verdict"],
+                      "failed": failures(res.report["checks"], "doubtful")})  # fmt: skip
+        if _rank(res) < _rank(best):
+            best, best_name = res, name
+        if res.report["checks"]["verdict"] == "ok":
+            break
+    best.report["recovery"] = {"tried": tried, "kept": best_name}
+    best.timings["recovery"] = time.perf_counter() - t0
+    return best
 
 
 def second_round(session: Session, first: CalibrationResult, obs: Observations, lifted, cfg: CalibrationConfig):

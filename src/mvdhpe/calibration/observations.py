@@ -97,6 +97,12 @@ class Observations:
             a, b, x[idx, a], x[idx, b], np.sqrt(w[idx, a] * w[idx, b]), p[idx, a], p[idx, b], idx
         )
 
+    def window(self, start: int, stop: int) -> Observations:
+        """The frames ``start:stop`` only."""
+        t = slice(start, stop)
+        return Observations(self.cameras, self.frames[t], self.persons, self.joints, self.pixels[t],
+                            self.normalized[t], self.weights[t], self.points[t])  # fmt: skip
+
     def without_depth(self) -> Observations:
         """The same keypoints with every depth point removed (the RGB-only setting)."""
         return Observations(self.cameras, self.frames, self.persons, self.joints, self.pixels, self.normalized,

@@ -13,7 +13,8 @@ Three estimators share one result type:
   a warning). (Without the half-size floor a handful of matches always meets the bound.)
 - ``ours`` (default): two robust hypotheses, OpenCV's RANSAC essential matrix (scaled by depth)
   and a RANSAC rigid transform of the depth points, each scored by the matches that agree with
-  it in the image (Sampson distance) and, where both views have depth, in 3D; the better wins.
+  it in the image (Sampson distance) and, where both views have depth, in 3D; the better wins,
+  unless the depth matches contradict it (it agrees with under half as many of them as the other).
 - ``rgb``: essential matrix only, translation of unit length (scale unknown, as in RGB-only
   pipelines such as UncaliPose).
 """
@@ -34,6 +35,7 @@ from .observations import PairCorrespondences
 log = logging.getLogger(__name__)
 
 METHODS = ("ours", "paper", "rgb")
+DEPTH_VETO = 0.5  # a hypothesis must agree with this share of the best hypothesis's depth matches
 
 
 @dataclass(frozen=True)
@@ -190,6 +192,24 @@ def _rigid_ransac(corr: PairCorrespondences, cfg: PairConfig, rng) -> Pose | Non
         return None
 
 
+def _best_candidate(corr: PairCorrespondences, candidates: list, f: float, cfg: PairConfig) -> tuple:
+    """The (R, t) with the most agreeing matches among those the depth does not contradict.
+
+    A pose is contradicted when it agrees with fewer than ``DEPTH_VETO`` times as many depth
+    matches as the best candidate does: image agreement alone cannot tell a wrong essential
+    matrix from the right one when the people span little of the image (low resolution, few
+    people), but the depth points can.
+    """
+    agree = [_agreement(corr, R, t, f, cfg) for R, t in candidates]
+    n_depth = np.array([int((a & corr.has_depth).sum()) for a in agree])
+    allowed = n_depth >= DEPTH_VETO * n_depth.max()
+    best = max((int(a.sum()), i) for i, a in enumerate(agree) if allowed[i])[1]
+    if not allowed.all():
+        log.debug("cameras %d-%d: %d pose hypothesis/es vetoed by the depth matches (%s of %d agree)", corr.a,
+                  corr.b, int((~allowed).sum()), n_depth.tolist(), int(corr.has_depth.sum()))  # fmt: skip
+    return candidates[best]
+
+
 def _ours(corr: PairCorrespondences, f: float, cfg: PairConfig, rng: np.random.Generator) -> RelativePose:
     R_e, t_dir = _essential_ransac(corr, f, cfg, rng)
     inl_2d = sampson_distance(skew(t_dir) @ R_e, corr.xa, corr.xb) * f < cfg.inlier_px
@@ -198,8 +218,7 @@ def _ours(corr: PairCorrespondences, f: float, cfg: PairConfig, rng: np.random.G
     rigid = _rigid_ransac(corr, cfg, rng)
     if rigid is not None:
         candidates.append((rigid.R, rigid.t))
-    scored = [(int(_agreement(corr, R, t, f, cfg).sum()), i) for i, (R, t) in enumerate(candidates)]
-    R, t = candidates[max(scored)[1]]
+    R, t = _best_candidate(corr, candidates, f, cfg)
     return _result(corr, R, t, _agreement(corr, R, t, f, cfg), bool(corr.has_depth.sum() >= 3), f)
 
 

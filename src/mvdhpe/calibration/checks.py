@@ -1,0 +1,343 @@
+"""Self-checks of a calibration that need no ground truth: is the result physically plausible?
+
+Every check compares one figure with two bounds, ``ok`` and ``failed``; a figure between them
+is ``doubtful``. A camera's verdict is its worst check; the rig's verdict is the worst of its
+cameras and of the rig-wide checks. The bounds come from the sensor and detector models, not
+from any one recording:
+
+Per camera
+- ``keypoints_in_image``: share of its keypoints inside its colour image (a detector never
+  reports pixels outside it: keypoints written for another image size fall out). ok >= 0.98,
+  failed < 0.8.
+- ``epipolar_px``: median Sampson distance of the camera's keypoint matches with every other
+  camera under the calibrated epipolar geometry, in units of ``tolerance_scale`` pixels. The
+  pairwise estimator's inliers lie within 4 units, so the median stays below that while most
+  matches fit (one wrong cross-view label spoils only its own match): ok <= 4, failed > 8.
+- ``depth_coverage`` (RGBD cameras): share of its keypoints with a depth reading; the depth
+  image covers less than the colour image (Azure Kinect NFOV: about half; 0.3-0.85 seen), but a
+  person inside it has depth on most joints. ok >= 0.1, failed < 0.02 (depth in other units, or
+  empty).
+- ``depth_residual``: median |depth - triangulated range + surface offset| over the residual
+  expected at the camera's median range z: ``hypot(30 mm body surface, 1 % of z (ToF error),
+  z * 2 px / f (keypoint error along the ray))``. ok <= 2, failed > 5.
+- ``depth_scale``: the camera's median depth / triangulated range against the rig's (a depth
+  image scaled or in other units). Time-of-flight and stereo sensors keep their scale within
+  about 1 %: ok within 3 %, failed beyond 10 %.
+- ``rotation_gap_deg``: median over the camera's pairs of the angle between the calibrated
+  relative rotation and the rigid (Kabsch) rotation of that pair's depth points. Body
+  keypoint depth seen from opposite sides gives 0.5-3.5 degrees: ok <= 5, failed > 15.
+- ``in_front``: share of its triangulated keypoints in front of it (a few wrong cross-view
+  labels triangulate anywhere). ok >= 0.97, failed < 0.8.
+
+Rig
+- ``scale_factor_error``: |s - 1| of the metric scale from depth; the first camera pair is
+  already metric (its translation comes from depth), so the rest of the chain only corrects
+  small drifts. ok <= 0.05, failed > 0.2.
+- ``surface_offset_mm``: largest |surface-to-joint offset| of the scale fit; depth points are
+  already moved from the skin to the joint centre, what remains is clothing and model error.
+  ok <= 100 mm, failed > 300 mm.
+- ``stature_m``: median stature implied by the people's limb lengths (anthropometric ratios,
+  Winter 2009); children of 1 m to tall adults. ok 1.0-2.2 m, failed outside 0.6-3.0 m.
+- ``feet_above_floor_m``: median ankle height above the fitted floor. ok -0.15..0.35 m,
+  failed outside -0.5..1.0 m.
+
+Checks whose inputs are missing (no depth, no floor, too few points) are left out.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..camera import Camera
+from ..errors import CalibrationRejected
+from ..rigid import rigid_transform, rotation_angle_deg
+from ..skeleton import COCO17
+from .essential import sampson_distance
+from .observations import Observations
+from .pairwise import skew
+from .scale import CONSISTENT_PX, _ranges, _reprojection_px, _triangulated
+
+VERDICTS = ("ok", "doubtful", "failed")
+MIN_POINTS = 30  # a check needs this many measurements
+
+
+@dataclass(frozen=True)
+class Bound:
+    """``ok`` / ``failed`` limits of a figure; ``upper``: large values are bad (else small ones are)."""
+
+    ok: float
+    failed: float
+    upper: bool = True
+
+    def verdict(self, value: float) -> str:
+        if not np.isfinite(value):
+            return "failed"
+        bad = (lambda lim: value > lim) if self.upper else (lambda lim: value < lim)
+        return "failed" if bad(self.failed) else "doubtful" if bad(self.ok) else "ok"
+
+
+CAMERA_BOUNDS = {
+    "keypoints_in_image": Bound(0.98, 0.8, upper=False),
+    "epipolar_px": Bound(4.0, 8.0),
+    "depth_coverage": Bound(0.1, 0.02, upper=False),
+    "depth_residual": Bound(2.0, 5.0),
+    "depth_scale_error": Bound(0.03, 0.10),
+    "rotation_gap_deg": Bound(5.0, 15.0),
+    "in_front": Bound(0.97, 0.8, upper=False),
+}
+RIG_BOUNDS = {
+    "scale_factor_error": Bound(0.05, 0.2),
+    "surface_offset_mm": Bound(100.0, 300.0),
+    "stature_low_m": Bound(1.0, 0.6, upper=False),
+    "stature_high_m": Bound(2.2, 3.0),
+    "feet_low_m": Bound(-0.15, -0.5, upper=False),
+    "feet_high_m": Bound(0.35, 1.0),
+}
+# limb length as a fraction of stature (Winter, Biomechanics and Motor Control of Human Movement)
+LIMB_PER_STATURE = {("shoulder", "elbow"): 0.186, ("elbow", "wrist"): 0.146, ("hip", "knee"): 0.245,
+                    ("knee", "ankle"): 0.246}  # fmt: skip
+
+
+def _entry(value: float, bound: Bound) -> dict:
+    return {"value": float(value), "ok": bound.ok, "failed": bound.failed, "verdict": bound.verdict(value)}
+
+
+def worst(verdicts) -> str:
+    """The worst of some verdicts ("ok" when there are none)."""
+    return max(verdicts, key=VERDICTS.index, default="ok")
+
+
+def check_calibration(
+    obs: Observations, cameras: Sequence[Camera], report: dict, tolerance_scale: float = 1.0, use_depth: bool = True
+) -> dict:
+    """Verdicts of the checks above for calibrated ``cameras`` (the observations' order).
+
+    Args:
+        obs: the observations the calibration was fitted to (depth points, if any, included).
+        report: the calibration report (metric scale, surface offsets, floor).
+        use_depth: the calibration was meant to use the depth of the RGBD cameras.
+    Returns:
+        ``{"verdict", "cameras": {name: {"verdict", "checks": {check: {value, ok, failed,
+        verdict}}}}, "rig": {"verdict", "checks"}}``
+    """
+    X = _triangulated(obs, cameras)  # (Q, 3)
+    err = _reprojection_px(obs, cameras, X)  # (Q, V)
+    per_cam: dict[str, dict] = {c.name: {} for c in cameras}
+    _image_checks(obs, cameras, X, tolerance_scale, per_cam)
+    if use_depth:
+        _coverage_checks(obs, cameras, per_cam)
+    if np.isfinite(obs.points).any() and report.get("scale", {}).get("source") == "depth":
+        _depth_checks(obs, cameras, report, per_cam)
+        _rotation_checks(obs, cameras, err, per_cam)
+    rig = _rig_checks(obs, cameras, X, err, report)
+    out_cams = {}
+    for name, checks in per_cam.items():
+        entries = {k: _entry(v, CAMERA_BOUNDS[k]) for k, v in checks.items()}
+        out_cams[name] = {"verdict": worst(e["verdict"] for e in entries.values()), "checks": entries}
+    rig_entries = {k: _entry(v, RIG_BOUNDS[k]) for k, v in rig.items()}
+    rig_verdict = worst(e["verdict"] for e in rig_entries.values())
+    overall = worst([rig_verdict] + [c["verdict"] for c in out_cams.values()])
+    return {"verdict": overall, "cameras": out_cams, "rig": {"verdict": rig_verdict, "checks": rig_entries}}
+
+
+def _image_checks(obs, cameras, X, tolerance_scale, per_cam) -> None:
+    """Keypoints inside the image, epipolar error over the detector precision, people in front."""
+    _, px, w, _ = obs.flat()
+    for v, c in enumerate(cameras):
+        seen = w[:, v] > 0
+        if seen.sum() < MIN_POINTS:
+            continue
+        u, y = px[seen, v, 0], px[seen, v, 1]
+        per_cam[c.name]["keypoints_in_image"] = float(np.mean((u >= 0) & (u < c.color.width) & (y >= 0)
+                                                             & (y < c.color.height)))  # fmt: skip
+        e = _epipolar_px(obs, cameras, v)
+        if len(e) >= MIN_POINTS:
+            per_cam[c.name]["epipolar_px"] = float(np.median(e)) / tolerance_scale
+        tri = seen & np.isfinite(X).all(axis=1)
+        if tri.sum() >= MIN_POINTS:
+            z = (X[tri] @ c.pose.R.T + c.pose.t)[:, 2]
+            per_cam[c.name]["in_front"] = float(np.mean(z > 0))
+
+
+def _epipolar_px(obs: Observations, cameras, v: int) -> np.ndarray:
+    """Sampson distances (pixels of camera v) of every keypoint match of camera v with another
+    camera, under the calibrated epipolar geometry. One wrong cross-view label spoils only its
+    own match, so the median stays with the cameras."""
+    out = []
+    for b in range(len(cameras)):
+        if b == v:
+            continue
+        corr = obs.pair(v, b)
+        if len(corr) == 0:
+            continue
+        R = cameras[b].pose.R @ cameras[v].pose.R.T
+        t = cameras[b].pose.t - R @ cameras[v].pose.t
+        E = skew(t / max(np.linalg.norm(t), 1e-12)) @ R
+        out.append(sampson_distance(E, corr.xa, corr.xb) * float(cameras[v].color.K[0, 0]))
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+def _coverage_checks(obs, cameras, per_cam) -> None:
+    """Share of each RGBD camera's keypoints that found a depth reading."""
+    _, _, w, p = obs.flat()
+    for v, c in enumerate(cameras):
+        seen = w[:, v] > 0
+        if c.is_rgbd and seen.sum() >= MIN_POINTS:
+            per_cam[c.name]["depth_coverage"] = float(np.mean(np.isfinite(p[seen, v]).all(axis=1)))
+
+
+def expected_depth_residual_mm(range_m: float, focal_px: float) -> float:
+    """Median depth residual (mm) expected at a range: body surface, ToF error, keypoint error along the ray."""
+    return float(np.hypot(np.hypot(30.0, 10.0 * range_m), 1000.0 * range_m * 2.0 / focal_px))
+
+
+def _depth_checks(obs, cameras, report, per_cam) -> None:
+    """Depth residual against the expected one, and each camera's depth scale against the rig's."""
+    r_tri, r_dep, jid, view = _ranges(obs, cameras)
+    offsets = np.array([report["scale"]["surface_offset_mm"][COCO17[j]] for j in obs.joints]) / 1000
+    ratio = r_dep / r_tri
+    rig_ratio = float(np.median(ratio)) if len(ratio) else np.nan
+    for v, c in enumerate(cameras):
+        sel = view == v
+        if sel.sum() < MIN_POINTS:
+            continue
+        res = 1000 * float(np.median(np.abs(r_dep[sel] - (r_tri[sel] - offsets[jid[sel]]))))
+        per_cam[c.name]["depth_residual"] = res / expected_depth_residual_mm(
+            float(np.median(r_dep[sel])), float(c.color.K[0, 0])
+        )
+        per_cam[c.name]["depth_scale_error"] = abs(float(np.median(ratio[sel])) / rig_ratio - 1.0)
+
+
+def _pair_gap(obs: Observations, cameras, consistent: np.ndarray, a: int, b: int) -> float:
+    """Angle (degrees) between the calibrated rotation of b relative to a and the Kabsch rotation of
+    their depth points (trimmed twice to the best 80 %); NaN with fewer than MIN_POINTS points."""
+    _, _, w, p = obs.flat()
+    ok = consistent & (w[:, a] > 0) & (w[:, b] > 0) & np.isfinite(p[:, a]).all(1) & np.isfinite(p[:, b]).all(1)
+    pa, pb = p[ok, a], p[ok, b]
+    if len(pa) < MIN_POINTS:
+        return float("nan")
+    keep = np.ones(len(pa), bool)
+    for _ in range(3):
+        fit = rigid_transform(pa[keep], pb[keep])
+        d = np.linalg.norm(pb - fit.apply(pa), axis=1)
+        keep = d <= np.quantile(d, 0.8)
+    R = cameras[b].pose.R @ cameras[a].pose.R.T
+    return float(rotation_angle_deg(R, fit.R))
+
+
+def _rotation_checks(obs, cameras, err, per_cam) -> None:
+    consistent = ~(np.nan_to_num(err, nan=0.0) > CONSISTENT_PX).any(axis=1)
+    V = len(cameras)
+    gaps: dict[int, list[float]] = {v: [] for v in range(V)}
+    for a in range(V):
+        for b in range(a + 1, V):
+            g = _pair_gap(obs, cameras, consistent, a, b)
+            if np.isfinite(g):
+                gaps[a].append(g)
+                gaps[b].append(g)
+    for v, c in enumerate(cameras):
+        if gaps[v]:
+            per_cam[c.name]["rotation_gap_deg"] = float(np.median(gaps[v]))
+
+
+def _rig_checks(obs, cameras, X, err, report) -> dict[str, float]:
+    out: dict[str, float] = {}
+    scale = report.get("scale", {})
+    if scale.get("source") == "depth":
+        out["scale_factor_error"] = abs(float(scale["factor"]) - 1.0)
+        out["surface_offset_mm"] = max(abs(float(o)) for o in scale["surface_offset_mm"].values())
+    consistent = ~(np.nan_to_num(err, nan=0.0) > CONSISTENT_PX).any(axis=1)
+    T, P, _, J = obs.weights.shape
+    skel = np.where(consistent[:, None], X, np.nan).reshape(T, P, J, 3)
+    stature = _implied_stature(skel, [COCO17[j] for j in obs.joints])
+    if np.isfinite(stature):
+        out["stature_low_m"] = out["stature_high_m"] = stature
+    world = report.get("world", {})
+    if "floor_inliers" in world:
+        feet = _ankle_heights(skel, [COCO17[j] for j in obs.joints])
+        if np.isfinite(feet):
+            out["feet_low_m"] = out["feet_high_m"] = feet
+    return out
+
+
+def _implied_stature(skel: np.ndarray, names: list[str]) -> float:
+    """Median over limbs of (median limb length / its share of stature); NaN with too few limbs."""
+    estimates = []
+    for (a, b), share in LIMB_PER_STATURE.items():
+        for side in ("left", "right"):
+            if f"{side}_{a}" not in names or f"{side}_{b}" not in names:
+                continue
+            d = np.linalg.norm(skel[:, :, names.index(f"{side}_{a}")] - skel[:, :, names.index(f"{side}_{b}")], axis=-1)
+            d = d[np.isfinite(d)]
+            if len(d) >= MIN_POINTS // 3:
+                estimates.append(float(np.median(d)) / share)
+    return float(np.median(estimates)) if estimates else float("nan")
+
+
+def _ankle_heights(skel: np.ndarray, names: list[str]) -> float:
+    """Median ankle height (m) in the world frame (z up, floor at 0); NaN without ankles."""
+    idx = [names.index(n) for n in ("left_ankle", "right_ankle") if n in names]
+    if not idx:
+        return float("nan")
+    z = skel[:, :, idx, 2]
+    z = z[np.isfinite(z)]
+    return float(np.median(z)) if len(z) >= MIN_POINTS // 3 else float("nan")
+
+
+def failures(checks: dict, level: str = "failed") -> list[str]:
+    """One line per check at ``level`` or worse: 'camera kinect_2: depth_scale_error 0.3 (ok <= 0.03)'."""
+    lines = []
+    rank = VERDICTS.index(level)
+    scopes = [(f"camera {n}", c["checks"]) for n, c in checks["cameras"].items()] + [("rig", checks["rig"]["checks"])]
+    for scope, entries in scopes:
+        for name, e in entries.items():
+            if VERDICTS.index(e["verdict"]) >= rank:
+                cmp = ">=" if e["ok"] > e["failed"] else "<="
+                lines.append(f"{scope}: {name} {e['value']:.3g} ({e['verdict']}; ok {cmp} {e['ok']:g})")
+    return lines
+
+
+ADVICE = {
+    "keypoints_in_image": "the 2D keypoints do not fit the image size in cameras.toml: check that each camera's "
+    "keypoints2d.json was detected on its own images",
+    "epipolar_px": "this camera's detections disagree with the others: check its cross-view labels and that its "
+    "keypoints belong to it, or record longer with people walking where the views overlap",
+    "depth_coverage": "almost no keypoint of this camera has a depth reading: check that its depth images "
+    "hold millimetres (uint16, 0 = no reading) and that depth_matrix in cameras.toml is right",
+    "depth_residual": "depth disagrees with the image geometry: check the depth units (millimetres) and "
+    "depth_scale, and the depth-to-colour extrinsic in cameras.toml",
+    "depth_scale_error": "this camera's depth reads at another scale than the others': check its depth units "
+    "(millimetres) and depth_scale in cameras.toml",
+    "rotation_gap_deg": "the image geometry and the depth disagree on this camera's rotation: check its "
+    "intrinsics and depth-to-colour extrinsic in cameras.toml",
+    "in_front": "people triangulate behind this camera: check its intrinsics and its cross-view labels",
+    "scale_factor_error": "the metric scale from depth is implausible: check the depth units (millimetres) "
+    "of every camera",
+    "surface_offset_mm": "depth points lie far from the triangulated joints: check the depth units and the "
+    "depth-to-colour extrinsics",
+    "stature_low_m": "the people come out implausibly small: check the depth units or give the scale",
+    "stature_high_m": "the people come out implausibly tall: check the depth units or give the scale",
+    "feet_low_m": "people stand below the fitted floor: check the depth images (floor plane) or use --no-floor",
+    "feet_high_m": "people float above the fitted floor: check the depth images (floor plane) or use --no-floor",
+}
+
+
+def enforce(checks: dict, accept_doubtful: bool = False) -> None:
+    """Raise :class:`CalibrationRejected` when a check failed (or was doubtful, unless accepted).
+
+    The message names each camera, check and figure, and what to do about the first one.
+    """
+    verdict = checks["verdict"]
+    if verdict == "ok" or (verdict == "doubtful" and accept_doubtful):
+        return
+    level = "doubtful" if verdict == "doubtful" else "failed"
+    lines = failures(checks, level)
+    first = lines[0].split(": ", 1)[1].split(" ", 1)[0]
+    extra = "; --accept-doubtful goes on with it" if verdict == "doubtful" else ""
+    raise CalibrationRejected(
+        f"calibration rejected by its self-checks ({'; '.join(lines)}). {ADVICE.get(first, '')}"
+        f"{extra}; details in calibration_report.json"
+    )

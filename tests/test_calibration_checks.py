@@ -1,0 +1,138 @@
+"""Calibration self-checks: sessions made wrong on purpose are flagged, a good one passes, and a
+failed calibration stops `mvdhpe run` with exit status 3 before any later stage."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+
+from mvdhpe.calibration.calibrate import CalibrationConfig, calibrate
+from mvdhpe.calibration.checks import Bound, enforce, expected_depth_residual_mm
+from mvdhpe.cli import main
+from mvdhpe.errors import CalibrationError, CalibrationRejected
+from mvdhpe.io.labels import load_labels
+from mvdhpe.io.session import load_session
+
+NO_RECOVERY = CalibrationConfig(recover=False)
+
+
+def _copy(src, tmp_path):
+    dst = tmp_path / "session"
+    shutil.copytree(src, dst)
+    return dst
+
+
+def _scale_depth(root, camera: str, factor: float) -> None:
+    for png in sorted((root / camera / "depth").glob("*.png")):
+        mm = cv2.imread(str(png), cv2.IMREAD_UNCHANGED).astype(float)
+        cv2.imwrite(str(png), np.round(mm * factor).astype(np.uint16))
+
+
+def _checks(root, labels=None, config=NO_RECOVERY) -> dict:
+    session = load_session(root)
+    labels = labels if labels is not None else load_labels(root / "gt" / "detection_ids.json")
+    return calibrate(session, labels, config).report["checks"]
+
+
+def _verdict(checks, camera, name):
+    return checks["cameras"][camera]["checks"][name]["verdict"]
+
+
+def test_good_session_passes_every_check(office_small):
+    checks = _checks(office_small)
+    assert checks["verdict"] == "ok", checks
+    cam = checks["cameras"]["kinect_1"]["checks"]
+    assert set(cam) >= {"keypoints_in_image", "epipolar_px", "depth_residual", "depth_scale_error",
+                        "rotation_gap_deg", "in_front"}  # fmt: skip
+    assert set(checks["rig"]["checks"]) >= {"scale_factor_error", "surface_offset_mm", "stature_low_m", "feet_low_m"}
+    assert cam["depth_scale_error"]["value"] < 0.01  # measured 0.003
+    assert 1.5 < checks["rig"]["checks"]["stature_low_m"]["value"] < 2.0
+
+
+def test_depth_in_metres_is_flagged(office_small, tmp_path):
+    root = _copy(office_small, tmp_path)
+    for cam in ("kinect_0", "kinect_1", "kinect_2", "kinect_3"):
+        _scale_depth(root, cam, 0.001)
+    checks = _checks(root)  # falls back to the stature scale: it must not look fine
+    assert checks["verdict"] == "failed"
+    assert all(_verdict(checks, c, "depth_coverage") == "failed" for c in checks["cameras"])
+
+
+def test_one_camera_depth_scaled_is_flagged_on_that_camera(office_small, tmp_path):
+    root = _copy(office_small, tmp_path)
+    _scale_depth(root, "kinect_2", 1.3)
+    checks = _checks(root)
+    assert checks["verdict"] == "failed"
+    assert _verdict(checks, "kinect_2", "depth_scale_error") == "failed"
+    assert checks["cameras"]["kinect_2"]["checks"]["depth_scale_error"]["value"] == pytest.approx(0.3, abs=0.05)
+    assert _verdict(checks, "kinect_0", "depth_scale_error") == "ok"
+
+
+def test_keypoints_of_a_larger_image_are_flagged(office_small, tmp_path):
+    root = _copy(office_small, tmp_path)
+    for path in root.glob("*/keypoints2d.json"):
+        doc = json.loads(path.read_text())
+        for ann in doc["annotations"]:
+            kp = np.array(ann["keypoints"], float).reshape(-1, 3)
+            kp[:, :2] *= 4
+            ann["keypoints"] = kp.ravel().tolist()
+            ann["bbox"] = [4 * b for b in ann["bbox"]]
+        path.write_text(json.dumps(doc))
+    try:
+        checks = _checks(root)
+    except CalibrationError:
+        return  # too few matches with depth: loud as well
+    assert checks["verdict"] == "failed"
+    assert all(c["checks"]["keypoints_in_image"]["verdict"] == "failed" for c in checks["cameras"].values())
+
+
+def test_shuffled_labels_of_one_camera_are_flagged(office_small):
+    labels = load_labels(office_small / "gt" / "detection_ids.json")
+    shuffled = {k: (np.roll(v, 1) if k[0] == "kinect_3" else v) for k, v in labels.items()}
+    try:
+        checks = _checks(office_small, shuffled)
+    except CalibrationError:
+        return
+    assert checks["verdict"] != "ok"
+    assert checks["cameras"]["kinect_3"]["verdict"] != "ok"
+
+
+def test_enforce_names_camera_check_and_figure():
+    checks = {"verdict": "failed", "rig": {"verdict": "ok", "checks": {}},
+              "cameras": {"cam_a": {"verdict": "failed", "checks": {
+                  "depth_scale_error": {"value": 0.31, "ok": 0.03, "failed": 0.1, "verdict": "failed"}}}}}  # fmt: skip
+    with pytest.raises(CalibrationRejected, match=r"camera cam_a: depth_scale_error 0.31 .*depth units"):
+        enforce(checks, accept_doubtful=True)  # failed is never accepted
+    checks["verdict"] = checks["cameras"]["cam_a"]["verdict"] = "doubtful"
+    checks["cameras"]["cam_a"]["checks"]["depth_scale_error"]["verdict"] = "doubtful"
+    with pytest.raises(CalibrationRejected, match="--accept-doubtful"):
+        enforce(checks)
+    enforce(checks, accept_doubtful=True)
+
+
+def test_bounds_and_expected_depth_noise():
+    assert Bound(2.0, 5.0).verdict(1.0) == "ok" and Bound(2.0, 5.0).verdict(3.0) == "doubtful"
+    assert Bound(2.0, 5.0).verdict(float("nan")) == "failed"
+    assert Bound(0.98, 0.8, upper=False).verdict(0.5) == "failed"
+    # farther and smaller images expect larger residuals; 3 m at a 605 px focal: about 44 mm
+    assert expected_depth_residual_mm(3.0, 605.0) == pytest.approx(44, abs=2)
+    assert expected_depth_residual_mm(6.0, 151.25) > expected_depth_residual_mm(3.0, 605.0)
+
+
+def test_run_stops_on_a_failed_calibration(office_small, tmp_path, capsys):
+    root = _copy(office_small, tmp_path)
+    _scale_depth(root, "kinect_1", 1.3)
+    out = tmp_path / "out"
+    assert main(["run", str(root), "--out", str(out)]) == 3
+    err = capsys.readouterr().err
+    assert "kinect_1" in err and "depth_scale_error" in err and err.count("\n") == 1
+    assert (out / "associations_appearance.json").is_file()  # earlier results kept
+    assert (out / "calibration_rejected.toml").is_file() and not (out / "calibration.toml").exists()
+    assert not (out / "poses3d.npz").exists() and not (out / "report.html").exists()
+    report = json.loads((out / "calibration_report.json").read_text())
+    assert report["checks"]["verdict"] == "failed"
+    assert [t["variant"] for t in report["recovery"]["tried"]][:2] == ["as configured", "seed + 1"]

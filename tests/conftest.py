@@ -1,4 +1,4 @@
-"""Shared fixtures: a small RGBD rig and the location of the real data sets."""
+"""Shared fixtures: a small RGBD rig, a small simulated session and the location of the real data sets."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mvdhpe.cli import main
 from mvdhpe.synth.procedural import ring_rig
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -30,3 +31,11 @@ def rng() -> np.random.Generator:
 @pytest.fixture
 def rig():
     return ring_rig(4, rng=np.random.default_rng(7))
+
+
+@pytest.fixture(scope="session")
+def office_small(tmp_path_factory) -> Path:
+    """A simulated office session (4 RGBD cameras, 4 people, 24 small frames, ground truth); read-only."""
+    root = tmp_path_factory.mktemp("cal") / "office"
+    assert main(["-q", "synth", "--preset", "office", "--frames", "24", "--size", "small", "--out", str(root)]) == 0
+    return root

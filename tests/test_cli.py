@@ -91,13 +91,6 @@ def test_info_on_panoptic_lists_kinect_cameras(capsys):
     assert "frames:  20" in out
 
 
-@pytest.fixture(scope="module")
-def office_small(tmp_path_factory):
-    root = tmp_path_factory.mktemp("cal") / "office"
-    assert main(["-q", "synth", "--preset", "office", "--frames", "24", "--size", "small", "--out", str(root)]) == 0
-    return root
-
-
 def test_calibrate_command_recovers_the_simulated_cameras(office_small, tmp_path, capsys):
     out = tmp_path / "c"
     labels = office_small / "gt" / "detection_ids.json"

@@ -17,11 +17,15 @@ A session without depth (colour-only cameras) is associated with the RGB descrip
 calibrated RGB-only: metric scale from an assumed stature, pixel tolerances of a real 2D
 detector (``real_detector_tolerance``), then a geometric second round.
 
-``stages.json`` records, per stage, a digest of everything it read (the session's camera
-file and detections, the upstream results, its own settings). A rerun skips a stage whose
-digest is unchanged and whose outputs exist; ``from_stage`` forces that stage and all after
-it. Every file is written atomically, and a stage's record only after its outputs, so an
-interrupted run never leaves a result that a rerun would trust.
+``stages.json`` records, per stage, a digest of everything it read, taken before it read it:
+the session (``cameras.toml``, frame numbers and keypoint files by content; every colour and
+depth frame by relative path, size and modification time; for ``evaluate`` also ``gt/`` by
+content), the upstream results and its own settings. A rerun skips a stage whose digest is
+unchanged and whose outputs exist; ``from_stage`` forces that stage and all after it. A stage
+that no longer applies (``evaluate`` once ``gt/`` is gone, ``detect`` once the session has
+detections) has its outputs and record removed. Every file is written atomically, ``trc/``
+as a whole (it holds exactly the current persons), and a stage's record only after its
+outputs, so an interrupted run never leaves a result that a rerun would trust.
 """
 
 from __future__ import annotations
@@ -36,15 +40,16 @@ from pathlib import Path
 
 from .config import RunConfig, load_config
 from .errors import InputError
-from .io.atomic import write_text
+from .io.atomic import remove, write_dir, write_text
 from .io.keypoints2d import load_coco_keypoints
-from .io.session import CAMERAS_FILE, KEYPOINTS_FILE, Session, load_session
+from .io.session import CAMERAS_FILE, GT_CALIBRATION, GT_POSES, KEYPOINTS_FILE, Session, load_session
 
 log = logging.getLogger(__name__)
 
 STAGES = ("detect", "associate", "calibrate", "reassociate", "reconstruct", "export", "evaluate", "report")
 DETECTIONS = "detections2d.json"
 RECORD = "stages.json"
+TRC_DIR = "trc"
 OUTPUTS = {
     "detect": (DETECTIONS,),
     "associate": ("associations_appearance.json",),
@@ -65,6 +70,7 @@ INPUTS = {
     "evaluate": ("calibration.toml", "poses3d.npz"),
     "report": ("calibration.toml", "calibration_report.json", "associations.json", "poses3d.npz", "metrics.json"),
 }
+SESSION_INPUTS = {"evaluate": ("recording", "gt")}  # parts of the session a stage reads; default: the recording
 
 
 @dataclass
@@ -80,16 +86,34 @@ def _file_digest(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else "missing"
 
 
-def _session_digest(session: Session) -> str:
-    h = hashlib.sha256((session.root / CAMERAS_FILE).read_bytes())
-    h.update(json.dumps([int(f) for f in session.frames]).encode())
+def _fingerprint(path: Path, root: Path) -> str:
+    """Make-like stamp of a large file: relative path, size and modification time (ns)."""
+    st = path.stat()
+    return f"{path.relative_to(root).as_posix()} {st.st_size} {st.st_mtime_ns}"
+
+
+def _frame_files(session: Session) -> list[Path]:
+    """Every colour and depth frame file of the session's frames."""
+    return [files[cam.name][frame] for cam in session.cameras for files in (session.color_files, session.depth_files)
+            if cam.name in files for frame in session.frames]  # fmt: skip
+
+
+def _session_digests(session: Session) -> dict[str, str]:
+    """``recording``: camera file, frames, keypoint files (content) and every colour and depth frame
+    (fingerprint); ``gt``: the true cameras and poses (content)."""
+    rec = hashlib.sha256(_file_digest(session.root / CAMERAS_FILE).encode())
+    rec.update(json.dumps([int(f) for f in session.frames]).encode())
     for cam in session.cameras:
-        h.update(_file_digest(session.root / cam.name / KEYPOINTS_FILE).encode())
-    return h.hexdigest()
+        rec.update(_file_digest(session.root / cam.name / KEYPOINTS_FILE).encode())
+    for path in _frame_files(session):
+        rec.update(_fingerprint(path, session.root).encode())
+    gt = [_file_digest(session.root / p) for p in (GT_CALIBRATION, *GT_POSES)]
+    return {"recording": rec.hexdigest(), "gt": hashlib.sha256(" ".join(gt).encode()).hexdigest()}
 
 
-def _stage_digest(stage: str, session_digest: str, out: Path, settings: dict) -> str:
-    parts = [stage, session_digest, json.dumps(settings, sort_keys=True)]
+def _stage_digest(stage: str, session_digests: dict[str, str], out: Path, settings: dict) -> str:
+    parts = [stage, json.dumps(settings, sort_keys=True)]
+    parts += [session_digests[part] for part in SESSION_INPUTS.get(stage, ("recording",))]
     parts += [_file_digest(out / name) for name in INPUTS[stage]]
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()
 
@@ -157,8 +181,10 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
 
     def do_export():
         poses = load_poses(out / "poses3d.npz")
-        if cfg.export.trc and len(poses.person_ids()):
-            save_trc(out / "trc", poses, cfg.export.fps or s().fps)
+        if cfg.export.trc and len(poses.person_ids()):  # the folder as a whole: exactly the current persons
+            write_dir(out / TRC_DIR, lambda folder: save_trc(folder, poses, cfg.export.fps or s().fps))
+        else:
+            remove(out / TRC_DIR)
         save_coco_keypoints(out / "keypoints2d.json", s().load_keypoints_cached())
 
     def do_evaluate():
@@ -182,16 +208,48 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
             "evaluate": do_evaluate, "report": do_report}  # fmt: skip
 
 
-def _run_stage(stage: str, runner, record: dict, record_path: Path, result: RunResult, digest) -> None:
-    """Run one stage; its record is dropped while it runs and written (fresh digest) after its outputs."""
+def _is_fresh(entry, inputs: str, stage: str, out: Path) -> bool:
+    """Whether a stage's record matches its inputs now and its outputs exist."""
+    return entry == inputs and all((out / name).is_file() for name in OUTPUTS[stage])
+
+
+class _Record:
+    """``stages.json``, rewritten (atomically) whenever an entry changes."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.entries = json.loads(path.read_text()) if path.is_file() else {}
+
+    def set(self, stage: str, entry: str | None) -> None:
+        """Record ``entry`` for ``stage``; None drops the stage's record."""
+        if entry is None and stage not in self.entries:
+            return
+        self.entries.pop(stage, None)
+        if entry is not None:
+            self.entries[stage] = entry
+        write_text(self.path, json.dumps(self.entries, indent=2))
+
+
+def _run_stage(stage: str, runner, record: _Record, inputs: str, out: Path) -> dict:
+    """Run one stage; its record is dropped while it runs and written after its outputs, with the
+    digest of its inputs taken before it read them."""
     t0 = time.perf_counter()
-    record.pop(stage, None)
-    write_text(record_path, json.dumps(record, indent=2))  # no stale record while the stage runs
+    record.set(stage, None)  # no stale record while the stage runs
     runner()
-    record[stage] = digest(stage)
-    write_text(record_path, json.dumps(record, indent=2))
-    result.stages[stage] = {"seconds": time.perf_counter() - t0, "skipped": False}
-    log.info("%s: %.1f s", stage, result.stages[stage]["seconds"])
+    record.set(stage, inputs)
+    seconds = time.perf_counter() - t0
+    log.info("%s: %.1f s", stage, seconds)
+    return {"seconds": seconds, "skipped": False}
+
+
+def _drop_stage(stage: str, out: Path, record: _Record) -> None:
+    """Remove the record and outputs of a stage that does not apply to this session (any more)."""
+    stale = [name for name in OUTPUTS[stage] if (out / name).exists()]
+    record.set(stage, None)
+    for name in stale:
+        (out / name).unlink()
+    if stale:
+        log.info("%s does not apply to this session: removed %s", stage, ", ".join(stale))
 
 
 def run(
@@ -212,32 +270,33 @@ def run(
     session = load_session(session_path)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    record_path = out / RECORD
-    record = json.loads(record_path.read_text()) if record_path.is_file() else {}
+    return _run_stages(session, out, cfg, from_stage)
+
+
+def _run_stages(session: Session, out: Path, cfg: RunConfig, from_stage: str | None) -> RunResult:
+    """Every stage in order, each skipped while fresh."""
+    digests = _session_digests(session)  # before any stage reads the session
+    record = _Record(out / RECORD)
     has_gt = session.load_gt_cameras() is not None
     needs_detection = session.load_keypoints_cached() is None
-    sdig = _session_digest(session)
     ctx = {"session": session, "detected": needs_detection}
     runners = _runners(ctx, out, cfg)
     result = RunResult(out)
     ctx["stages"] = result.stages
-
-    def digest_of(stage: str) -> str:
-        return _stage_digest(stage, sdig, out, cfg.stage_settings(stage))
-
     forced = False
     for stage in STAGES:
         forced = forced or stage == from_stage  # a stage that does not apply still forces the later ones
         if (stage == "evaluate" and not has_gt) or (stage == "detect" and not needs_detection):
+            _drop_stage(stage, out, record)
             continue
-        fresh = record.get(stage) == digest_of(stage) and all((out / f).is_file() for f in OUTPUTS[stage])
-        if fresh and not forced:
+        inputs = _stage_digest(stage, digests, out, cfg.stage_settings(stage))
+        if not forced and _is_fresh(record.entries.get(stage), inputs, stage, out):
             result.stages[stage] = {"seconds": 0.0, "skipped": True}
             log.info("%s: up to date, skipped", stage)
         else:
-            _run_stage(stage, runners[stage], record, record_path, result, digest_of)
+            result.stages[stage] = _run_stage(stage, runners[stage], record, inputs, out)
         if stage == "detect":
             ctx["session"] = session.with_detections(load_coco_keypoints(out / DETECTIONS))
-    if (out / "metrics.json").is_file() and has_gt:
+    if "evaluate" in record.entries:  # fresh or written by this run
         result.metrics = json.loads((out / "metrics.json").read_text())
     return result

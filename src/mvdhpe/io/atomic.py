@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 
@@ -35,3 +37,35 @@ def write_bytes(path: str | os.PathLike, data: bytes) -> Path:
 def write_text(path: str | os.PathLike, text: str) -> Path:
     """Atomic UTF-8 text write."""
     return write_bytes(path, text.encode("utf-8"))
+
+
+def remove(path: str | os.PathLike) -> None:
+    """Remove a file or a whole folder; nothing when ``path`` does not exist."""
+    path = Path(path)
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path)
+    else:
+        path.unlink(missing_ok=True)
+
+
+def write_dir(path: str | os.PathLike, fill: Callable[[Path], object]) -> Path:
+    """Replace the folder ``path`` by what ``fill(folder)`` writes into an empty temporary sibling.
+
+    The folder then holds exactly those files, none of its old ones. The swap is two renames:
+    an interruption leaves the old folder or none (plus a hidden ``.<name>.*.tmp`` sibling), never a mix.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+    try:
+        fill(tmp)
+        os.chmod(tmp, 0o777 & ~_umask())
+        old = tmp.with_name(tmp.name[: -len(".tmp")] + ".old.tmp")
+        if path.exists() or path.is_symlink():
+            os.replace(path, old)
+        os.replace(tmp, path)
+    except BaseException:
+        remove(tmp)
+        raise
+    remove(old)
+    return path

@@ -1,0 +1,93 @@
+"""``mvdhpe run`` never trusts a stale result and owns its output folder."""
+
+import json
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+
+from mvdhpe.cli import main
+from mvdhpe.io.keypoints2d import Detections2D
+from mvdhpe.io.labels import load_labels
+from mvdhpe.io.session import load_session, save_session_keypoints
+from mvdhpe.pipeline import STAGES
+from mvdhpe.poses import load_poses
+
+RUN_STAGES = set(STAGES) - {"detect"}  # the session brings its own detections
+
+
+def run(session, out, capsys) -> tuple[set[str], str]:
+    """``mvdhpe run`` (must exit 0): the stages it ran (not skipped) and what it printed."""
+    assert main(["run", str(session), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    lines = [line.split(maxsplit=1) for line in printed.splitlines() if line.startswith("  ")]
+    ran = {words[0] for words in lines if words[0] in STAGES and "skipped" not in words[1]}
+    return ran, printed
+
+
+def copy(session, dest):
+    return shutil.copytree(session, dest)
+
+
+def trc_files(out) -> list[str]:
+    return sorted(p.name for p in (out / "trc").iterdir())
+
+
+def assert_same_poses(a, b):
+    with np.load(a) as x, np.load(b) as y:
+        assert sorted(x.files) == sorted(y.files)
+        for key in x.files:
+            np.testing.assert_array_equal(x[key], y[key])
+
+
+@pytest.fixture(scope="module")
+def done(office_small, tmp_path_factory):
+    """The output folder of one complete run of ``office_small`` (copy it before changing it)."""
+    out = tmp_path_factory.mktemp("done") / "out"
+    assert main(["-q", "run", str(office_small), "--out", str(out)]) == 0
+    return out
+
+
+def test_a_changed_depth_or_colour_frame_reruns_the_stages(office_small, done, tmp_path, capsys):
+    session, out = copy(office_small, tmp_path / "s"), copy(done, tmp_path / "r")
+    assert run(session, out, capsys)[0] == set()  # a copy with the same files is up to date
+    depth = session / "kinect_1" / "depth" / "000003.png"
+    cv2.imwrite(str(depth), np.zeros_like(cv2.imread(str(depth), cv2.IMREAD_UNCHANGED)))
+    assert run(session, out, capsys)[0] == RUN_STAGES
+    color = session / "kinect_2" / "color" / "000005.jpg"
+    image = cv2.imread(str(color))
+    cv2.imwrite(str(color), 255 - image)
+    assert run(session, out, capsys)[0] == RUN_STAGES
+
+
+def test_the_ground_truth_is_an_input_of_evaluate_only(office_small, done, tmp_path, capsys):
+    session, out = copy(office_small, tmp_path / "s"), copy(done, tmp_path / "r")
+    with open(session / "gt" / "calibration.toml", "a") as f:
+        f.write("# edited\n")
+    assert run(session, out, capsys)[0] == {"evaluate"}  # the same scores: the report stays
+    shutil.rmtree(session / "gt")
+    ran, printed = run(session, out, capsys)
+    assert ran == {"report"} and "evaluate" not in printed and "PCP" not in printed
+    assert not (out / "metrics.json").exists() and "evaluate" not in json.loads((out / "stages.json").read_text())
+
+
+def keep_persons(root, persons):
+    """Drop the detections of every other person from a session (and its ground truth)."""
+    truth = load_labels(root / "gt" / "detection_ids.json")
+    det = load_session(root).load_keypoints()
+    keep = {key: np.isin(truth[key], persons) for key in det.keypoints}
+    kept = Detections2D(det.skeleton, {k: v[keep[k]] for k, v in det.keypoints.items()},
+                        {k: v[keep[k]] for k, v in det.boxes.items()})  # fmt: skip
+    save_session_keypoints(root, kept)
+    shutil.rmtree(root / "gt")
+
+
+def test_a_session_with_fewer_persons_leaves_only_its_trc_files(office_small, done, tmp_path, capsys):
+    out = copy(done, tmp_path / "r")
+    before = trc_files(out)
+    two = copy(office_small, tmp_path / "two")
+    keep_persons(two, [0, 1])
+    assert run(two, out, capsys)[0] == RUN_STAGES - {"evaluate"}
+    ids = load_poses(out / "poses3d.npz").person_ids()
+    assert trc_files(out) == sorted(f"person_{int(i)}.trc" for i in ids) and len(ids) < len(before)

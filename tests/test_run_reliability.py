@@ -91,3 +91,28 @@ def test_a_session_with_fewer_persons_leaves_only_its_trc_files(office_small, do
     assert run(two, out, capsys)[0] == RUN_STAGES - {"evaluate"}
     ids = load_poses(out / "poses3d.npz").person_ids()
     assert trc_files(out) == sorted(f"person_{int(i)}.trc" for i in ids) and len(ids) < len(before)
+
+
+def _truncate(path):
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+
+
+DAMAGE = {  # what is done to a result, and the stages that must rerun (at least)
+    "deleted TRC": (lambda out: (out / "trc" / "person_1.trc").unlink(), {"export"}),
+    "truncated report": (lambda out: _truncate(out / "report.html"), {"report"}),
+    "truncated poses": (lambda out: _truncate(out / "poses3d.npz"), {"reconstruct"}),
+    "garbage stages.json": (lambda out: (out / "stages.json").write_bytes(b"\x00{garbage"), RUN_STAGES),
+}
+
+
+@pytest.mark.parametrize("damage", DAMAGE)
+def test_a_damaged_result_is_recomputed(office_small, done, damage, tmp_path, capsys):
+    out = copy(done, tmp_path / "r")
+    harm, reruns = DAMAGE[damage]
+    harm(out)
+    ran, _ = run(office_small, out, capsys)
+    assert reruns <= ran and (damage != "deleted TRC" or ran == reruns)
+    assert (out / "trc" / "person_1.trc").read_bytes() == (done / "trc" / "person_1.trc").read_bytes()
+    assert (out / "report.html").read_text().endswith("</html>\n")
+    assert_same_poses(out / "poses3d.npz", done / "poses3d.npz")
+    assert set(json.loads((out / "stages.json").read_text())) == RUN_STAGES

@@ -20,12 +20,14 @@ detector (``real_detector_tolerance``), then a geometric second round.
 ``stages.json`` records, per stage, a digest of everything it read, taken before it read it:
 the session (``cameras.toml``, frame numbers and keypoint files by content; every colour and
 depth frame by relative path, size and modification time; for ``evaluate`` also ``gt/`` by
-content), the upstream results and its own settings. A rerun skips a stage whose digest is
-unchanged and whose outputs exist; ``from_stage`` forces that stage and all after it. A stage
-that no longer applies (``evaluate`` once ``gt/`` is gone, ``detect`` once the session has
-detections) has its outputs and record removed. Every file is written atomically, ``trc/``
-as a whole (it holds exactly the current persons), and a stage's record only after its
-outputs, so an interrupted run never leaves a result that a rerun would trust.
+content), the upstream results and its own settings; and a content digest of every output it
+wrote (every file of ``trc/`` for ``export``). A rerun skips a stage only when both still
+match, so a changed input, or a lost, truncated or edited output, reruns it; ``from_stage``
+forces that stage and all after it. A stage that no longer applies (``evaluate`` once ``gt/``
+is gone, ``detect`` once the session has detections) has its outputs and record removed. An
+unreadable ``stages.json`` counts as nothing recorded. Every file is written atomically,
+``trc/`` as a whole (it holds exactly the current persons), and a stage's record only after
+its outputs, so an interrupted run never leaves a result that a rerun would trust.
 """
 
 from __future__ import annotations
@@ -208,9 +210,35 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
             "evaluate": do_evaluate, "report": do_report}  # fmt: skip
 
 
+def _output_digests(stage: str, out: Path) -> dict[str, str]:
+    """Content digest of each of the stage's outputs (``missing`` for an absent one); for export also
+    of every entry of ``trc/``, so that a lost, changed or extra TRC file makes it stale."""
+    names = list(OUTPUTS[stage])
+    if stage == "export" and (out / TRC_DIR).is_dir():
+        names += sorted(f"{TRC_DIR}/{p.name}" for p in (out / TRC_DIR).iterdir())
+    return {name: _file_digest(out / name) for name in names}
+
+
 def _is_fresh(entry, inputs: str, stage: str, out: Path) -> bool:
-    """Whether a stage's record matches its inputs now and its outputs exist."""
-    return entry == inputs and all((out / name).is_file() for name in OUTPUTS[stage])
+    """Whether a stage's record matches its inputs now and its outputs still are what it wrote."""
+    if not isinstance(entry, dict) or entry.get("inputs") != inputs:
+        return False
+    return entry.get("outputs") == _output_digests(stage, out)
+
+
+def _load_record(path: Path) -> dict:
+    """``stages.json``; an unreadable one counts as nothing recorded (every stage is recomputed)."""
+    if not path.exists():
+        return {}
+    try:
+        record = json.loads(path.read_text())
+        if isinstance(record, dict):
+            return record
+        problem = "not a JSON object"
+    except (OSError, ValueError) as exc:  # ValueError: not JSON, not UTF-8
+        problem = str(exc)
+    log.warning("%s is unreadable (%s): every stage is recomputed", path, problem)
+    return {}
 
 
 class _Record:
@@ -218,9 +246,9 @@ class _Record:
 
     def __init__(self, path: Path):
         self.path = path
-        self.entries = json.loads(path.read_text()) if path.is_file() else {}
+        self.entries = _load_record(path)
 
-    def set(self, stage: str, entry: str | None) -> None:
+    def set(self, stage: str, entry: dict | None) -> None:
         """Record ``entry`` for ``stage``; None drops the stage's record."""
         if entry is None and stage not in self.entries:
             return
@@ -232,11 +260,11 @@ class _Record:
 
 def _run_stage(stage: str, runner, record: _Record, inputs: str, out: Path) -> dict:
     """Run one stage; its record is dropped while it runs and written after its outputs, with the
-    digest of its inputs taken before it read them."""
+    digest of its inputs taken before it read them and the digests of the outputs it wrote."""
     t0 = time.perf_counter()
     record.set(stage, None)  # no stale record while the stage runs
     runner()
-    record.set(stage, inputs)
+    record.set(stage, {"inputs": inputs, "outputs": _output_digests(stage, out)})
     seconds = time.perf_counter() - t0
     log.info("%s: %.1f s", stage, seconds)
     return {"seconds": seconds, "skipped": False}

@@ -1,7 +1,11 @@
 """``mvdhpe run`` never trusts a stale result and owns its output folder."""
 
 import json
+import random
 import shutil
+import subprocess
+import sys
+import time
 
 import cv2
 import numpy as np
@@ -10,6 +14,7 @@ import pytest
 from mvdhpe.cli import main
 from mvdhpe.io.keypoints2d import Detections2D
 from mvdhpe.io.labels import load_labels
+from mvdhpe.io.lock import LOCK_FILE, folder_lock
 from mvdhpe.io.session import load_session, save_session_keypoints
 from mvdhpe.pipeline import STAGES
 from mvdhpe.poses import load_poses
@@ -116,3 +121,54 @@ def test_a_damaged_result_is_recomputed(office_small, done, damage, tmp_path, ca
     assert (out / "report.html").read_text().endswith("</html>\n")
     assert_same_poses(out / "poses3d.npz", done / "poses3d.npz")
     assert set(json.loads((out / "stages.json").read_text())) == RUN_STAGES
+
+
+HOLD = """import sys, time
+from mvdhpe.io.lock import folder_lock
+with folder_lock(sys.argv[1]):
+    print("locked", flush=True)
+    time.sleep(120)
+"""
+
+
+def test_a_second_run_into_a_folder_in_use_is_refused(office_small, tmp_path, capsys):
+    out = tmp_path / "r"
+    out.mkdir()
+    holder = subprocess.Popen([sys.executable, "-c", HOLD, str(out)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        t0 = time.perf_counter()
+        assert main(["run", str(office_small), "--out", str(out)]) == 2
+        assert time.perf_counter() - t0 < 5  # at once, not after waiting
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and err.startswith("mvdhpe: error: ")
+        assert f"PID {holder.pid}" in err and "--out" in err
+        assert [p.name for p in out.iterdir()] == [LOCK_FILE]  # nothing written
+    finally:
+        holder.kill()  # like kill -9: the lock file stays, naming the dead holder
+        holder.wait()
+    assert str(holder.pid) in (out / LOCK_FILE).read_text()
+    with folder_lock(out):  # ... and does not block
+        pass
+
+
+def test_a_run_killed_at_a_random_moment_resumes_to_the_same_poses(office_small, tmp_path):
+    def command(out):
+        return [sys.executable, "-m", "mvdhpe", "-q", "run", str(office_small), "--out", str(out)]
+
+    t0 = time.perf_counter()
+    subprocess.run(command(tmp_path / "whole"), check=True)
+    whole = time.perf_counter() - t0
+    rng, out, kills = random.Random(3), tmp_path / "killed", 0
+    for _ in range(2):
+        proc = subprocess.Popen(command(out))
+        try:
+            proc.wait(timeout=rng.uniform(0.3, 0.9) * whole)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+            kills += 1
+    assert kills
+    assert main(["-q", "run", str(office_small), "--out", str(out)]) == 0
+    assert_same_poses(out / "poses3d.npz", tmp_path / "whole" / "poses3d.npz")
+    assert trc_files(out) == trc_files(tmp_path / "whole") and not list(out.glob(".*.tmp"))

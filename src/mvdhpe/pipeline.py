@@ -17,6 +17,11 @@ A session without depth (colour-only cameras) is associated with the RGB descrip
 calibrated RGB-only: metric scale from an assumed stature, pixel tolerances of a real 2D
 detector (``real_detector_tolerance``), then a geometric second round.
 
+A run owns its output folder: it holds an exclusive lock on ``.mvdhpe.lock`` there (see
+:mod:`mvdhpe.io.lock`) from start to end, and a second run into the same folder is refused at
+once with the first one's PID. The kernel drops the lock of a killed run, so its lock file
+never blocks the next one.
+
 ``stages.json`` records, per stage, a digest of everything it read, taken before it read it:
 the session (``cameras.toml``, frame numbers and keypoint files by content; every colour and
 depth frame by relative path, size and modification time; for ``evaluate`` also ``gt/`` by
@@ -44,6 +49,7 @@ from .config import RunConfig, load_config
 from .errors import InputError
 from .io.atomic import remove, write_dir, write_text
 from .io.keypoints2d import load_coco_keypoints
+from .io.lock import folder_lock
 from .io.session import CAMERAS_FILE, GT_CALIBRATION, GT_POSES, KEYPOINTS_FILE, Session, load_session
 
 log = logging.getLogger(__name__)
@@ -280,6 +286,14 @@ def _drop_stage(stage: str, out: Path, record: _Record) -> None:
         log.info("%s does not apply to this session: removed %s", stage, ", ".join(stale))
 
 
+def _remove_leftovers(out: Path) -> None:
+    """Temporary files and folders of an interrupted run (only ever removed under the folder's lock)."""
+    names = [n for files in OUTPUTS.values() for n in files] + [RECORD, TRC_DIR]
+    for name in names:
+        for tmp in out.glob(f".{name}.*.tmp"):
+            remove(tmp)
+
+
 def run(
     session_path: str | Path, out_dir: str | Path, from_stage: str | None = None, seed: int | None = None,
     config: RunConfig | str | Path | None = None,
@@ -289,6 +303,9 @@ def run(
     Args:
         config: settings (a :class:`~mvdhpe.config.RunConfig` or an ``mvdhpe.toml`` path);
             default: every default. ``seed`` overrides its seed.
+
+    Raises:
+        DataError: another run holds ``out_dir`` (or the session is unreadable).
     """
     cfg = config if isinstance(config, RunConfig) else load_config(config) if config else RunConfig()
     if seed is not None:
@@ -298,11 +315,13 @@ def run(
     session = load_session(session_path)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    return _run_stages(session, out, cfg, from_stage)
+    with folder_lock(out, "wait for that run to finish, or choose another output folder (--out)"):
+        _remove_leftovers(out)
+        return _run_stages(session, out, cfg, from_stage)
 
 
 def _run_stages(session: Session, out: Path, cfg: RunConfig, from_stage: str | None) -> RunResult:
-    """Every stage in order, each skipped while fresh."""
+    """Every stage in order, each skipped while fresh; the caller holds the folder's lock."""
     digests = _session_digests(session)  # before any stage reads the session
     record = _Record(out / RECORD)
     has_gt = session.load_gt_cameras() is not None

@@ -1,4 +1,4 @@
-"""Shared fixtures: a small RGBD rig and the location of the real data sets."""
+"""Shared fixtures: a small RGBD rig, a small simulated session and the location of the real data sets."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mvdhpe.cli import main
 from mvdhpe.synth.procedural import ring_rig
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -34,9 +35,8 @@ def rig():
 
 @pytest.fixture(scope="session")
 def office_small(tmp_path_factory) -> Path:
-    """A simulated 24-frame office (4 RGBD cameras, 320x180, ground truth), shared read-only: copy it to damage it."""
-    from mvdhpe.cli import main
-
+    """A simulated office session (4 RGBD cameras, 4 people, 24 frames at 320x180, ground truth); read-only:
+    copy it to damage it."""
     root = tmp_path_factory.mktemp("cal") / "office"
     assert main(["-q", "synth", "--preset", "office", "--frames", "24", "--size", "small", "--out", str(root)]) == 0
     return root

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import sys
 from collections.abc import Sequence
@@ -12,6 +11,7 @@ from pathlib import Path
 from . import __version__
 from .cli_bench import ASSOCIATIONS_FILE, add_bench_parsers, parse_sizes
 from .errors import MvdhpeError
+from .io.atomic import dumps_json
 
 log = logging.getLogger("mvdhpe")
 
@@ -50,7 +50,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
         info.notes.append(f"check: all {load_session(args.path).check_frames()} images read")
     if args.json:
-        print(json.dumps(info.to_dict(), indent=2))
+        print(dumps_json(info.to_dict()))
     else:
         _print_info(info)
     return 0
@@ -73,7 +73,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     if not out:
         raise MvdhpeError(f"nothing to compare: {args.pred} and {args.gt} share neither cameras nor 3D poses")
     if args.json:
-        print(json.dumps(out, indent=2))
+        print(dumps_json(out))
     else:
         for key, value in out.items():
             shown = ", ".join(f"{k}: {v:.1f}" for k, v in value.items()) if isinstance(value, dict) else value
@@ -177,7 +177,7 @@ def _labels_for(session, args: argparse.Namespace):
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
     from .calibration.calibrate import CalibrationConfig, calibrate, real_detector_tolerance
-    from .io.atomic import write_text
+    from .io.atomic import write_json
     from .io.calibration import save_calibration
     from .io.session import load_session
 
@@ -199,7 +199,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
         from .evaluation import evaluate_cameras
 
         report["ground_truth"] = evaluate_cameras(res.cameras, gt).summary()
-    write_text(out / "calibration_report.json", json.dumps(report, indent=2))
+    write_json(out / "calibration_report.json", report)
     save_calibration(out / "calibration.toml", res.cameras, {"source": f"mvdhpe calibrate ({args.method})",
                      "world": report.get("world", {}).get("frame", "reference camera")})  # fmt: skip
     _print_calibration(report, res, out)

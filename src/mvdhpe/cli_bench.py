@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
+
+from .io.atomic import dumps_json
 
 ASSOCIATIONS_FILE = "associations.json"
 
@@ -27,14 +28,14 @@ def _cmd_bench_reconstruction(args: argparse.Namespace) -> int:
     if not args.dataset:
         out = bench_reconstruction(args.preset, args.frames, args.size, args.seed, args.mocap, args.session,
                                    args.labels, args.mode, args.pictorial)  # fmt: skip
-        print(json.dumps(out, indent=2) if args.json else
+        print(dumps_json(out) if args.json else
               f"{out['preset']}: PCP {out['pcp.average']:.1f} %, MPJPE {out['mpjpe_mm']:.1f} mm with estimated "
               f"cameras; PCP {out['gt_cameras.pcp.average']:.1f} %, MPJPE {out['gt_cameras.mpjpe_mm']:.1f} mm "
               "with the true ones")  # fmt: skip
         return 0
     out = bench_reconstruction_shelf(args.dataset, estimated=True, seed=args.seed, pictorial=args.pictorial)
     per_actor = ", ".join(f"actor {int(k) + 1} {v:.1f}" for k, v in out["pcp.per_actor"].items())
-    print(json.dumps(out, indent=2) if args.json else f"Shelf PCP {out['pcp.average']:.1f} % ({per_actor}), "
+    print(dumps_json(out) if args.json else f"Shelf PCP {out['pcp.average']:.1f} % ({per_actor}), "
           f"MPJPE {out['mpjpe_mm']:.1f} mm, {out['speed.reconstruct_fps']:.0f} frames/s with the true cameras; "
           f"PCP {out['estimated_cameras.pcp.average']:.1f} %, MPJPE {out['estimated_cameras.mpjpe_mm']:.1f} mm "
           "with estimated ones (similarity-aligned)")  # fmt: skip
@@ -46,14 +47,14 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
     if args.dataset:
         out = bench_association_shelf(args.dataset)
-        print(json.dumps(out, indent=2) if args.json else f"Shelf, geometric association with the true cameras: "
+        print(dumps_json(out) if args.json else f"Shelf, geometric association with the true cameras: "
               f"F1 {out['matching.f1']:.3f} (precision {out['matching.precision']:.3f}, "
               f"recall {out['matching.recall']:.3f}), {out['speed.associate_fps']:.0f} frames/s")  # fmt: skip
         return 0
     out = bench_association(args.preset, args.frames, args.size, args.seed, args.mocap, args.session,
                             args.calibration, args.embedding, args.chain)  # fmt: skip
     if args.json:
-        print(json.dumps(out, indent=2))
+        print(dumps_json(out))
         return 0
     print(f"association on {out['preset']}: {out['frames']} frames, {out['cameras']} cameras")
     columns = [("3D descriptor", ""), ("RGB baseline", "rgb.")]
@@ -73,12 +74,12 @@ def _cmd_bench_calibration(args: argparse.Namespace) -> int:
     if args.dataset:
         out = bench_calibration_shelf(args.dataset, args.seed)
         rot, pos = out["camera.similarity.rotation_deg_mean"], out["camera.similarity.position_mm_mean"]
-        print(json.dumps(out, indent=2) if args.json else f"Shelf, RGB-only from grouped OpenPose detections: "
+        print(dumps_json(out) if args.json else f"Shelf, RGB-only from grouped OpenPose detections: "
               f"rotation {rot:.2f} deg, position {pos:.0f} mm (similarity-aligned)")  # fmt: skip
         return 0
     out = bench_calibration(args.preset, args.frames, args.size, args.seed, args.mocap, args.session, args.labels)
     if args.json:
-        print(json.dumps(out, indent=2))
+        print(dumps_json(out))
     else:
         print(table1_markdown({out["preset"]: out}), end="")
     return 0
@@ -98,7 +99,7 @@ def _cmd_bench_table1(args: argparse.Namespace) -> int:
     out = Path(args.out)
     md = table1_markdown(results)
     write_text(out / "table1.md", md)
-    write_text(out / "table1.json", json.dumps(results, indent=2))
+    write_text(out / "table1.json", dumps_json(results))
     print(md, end="")
     print(f"written: {out.resolve() / 'table1.md'}, {out.resolve() / 'table1.json'}")
     return 0
@@ -108,7 +109,7 @@ def _write_tables(out_dir: str, name: str, md: str, results: dict) -> None:
     from .io.atomic import write_text
 
     out = Path(out_dir)
-    write_text(out / f"{name}.json", json.dumps(results, indent=2))
+    write_text(out / f"{name}.json", dumps_json(results))
     write_text(out / f"{name}.md", md)  # last: its presence says the tables are complete
     print(md, end="")
     print(f"written: {out.resolve() / (name + '.md')}, {out.resolve() / (name + '.json')}")
@@ -152,7 +153,7 @@ def _cmd_bench_detector(args: argparse.Namespace) -> int:
 
     out = bench_detector(args.images, args.repeats, args.model, args.backend)
     if args.json:
-        print(json.dumps(out, indent=2))
+        print(dumps_json(out))
         return 0
     print(f"{args.backend}, ms per image ({out['images']} images, {args.repeats} repeats)")
     passes = ("detect", "detect+refine") if args.backend == "movenet" else ("detect",)
@@ -170,7 +171,7 @@ def _cmd_bench_panoptic(args: argparse.Namespace) -> int:
     sizes = parse_sizes(args.input_size) if args.input_size else ()
     out = bench_panoptic_demo(args.dataset, args.out, sizes, args.refine, args.seed, args.model, args.backend)
     if args.json:
-        print(json.dumps(out, indent=2))
+        print(dumps_json(out))
         return 0
     print(f"Panoptic demo, {out['cameras']} cameras x {out['frames']} frames, {out['detection.people']} people "
           f"detected: rotation {out['camera.rotation_deg_mean']:.2f} deg, position "

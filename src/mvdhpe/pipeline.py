@@ -36,7 +36,7 @@ from pathlib import Path
 
 from .config import RunConfig, load_config
 from .errors import InputError
-from .io.atomic import write_text
+from .io.atomic import write_json, write_text
 from .io.keypoints2d import load_coco_keypoints
 from .io.session import CAMERAS_FILE, KEYPOINTS_FILE, Session, load_session
 
@@ -140,7 +140,7 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
         config = CalibrationConfig(method=method, icp=c.icp, floor=c.floor, reassociate=reassociate,
                                    tolerance_scale=tolerance, seed=cfg.seed)  # fmt: skip
         res = calibrate(s(), load_labels(out / "associations_appearance.json"), config)
-        write_text(out / "calibration_report.json", json.dumps({**res.report, "timings_s": res.timings}, indent=2))
+        write_json(out / "calibration_report.json", {**res.report, "timings_s": res.timings})
         save_calibration(out / "calibration.toml", res.cameras, {"source": "mvdhpe run"})
 
     def do_reassociate():
@@ -167,7 +167,7 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
         if s().gt_poses_path is not None:
             poses = load_poses(out / "poses3d.npz").transformed(gauge_transform(cams, gt_cams))
             metrics.update(evaluate_poses(poses, s().load_gt_poses()).summary())
-        write_text(out / "metrics.json", json.dumps(metrics, indent=2))
+        write_json(out / "metrics.json", metrics)
 
     def do_report():
         metrics = json.loads((out / "metrics.json").read_text()) if (out / "metrics.json").is_file() else {}

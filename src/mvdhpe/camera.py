@@ -54,8 +54,12 @@ class Intrinsics:
     def __post_init__(self) -> None:
         K = np.asarray(self.K, dtype=np.float64)
         dist = np.asarray(self.dist, dtype=np.float64).reshape(-1)
-        if K.shape != (3, 3) or K[2, 2] != 1.0 or K[0, 0] <= 0 or K[1, 1] <= 0:
-            raise InputError(f"camera matrix must be 3x3 with positive focal lengths and K[2,2]=1, got {K.tolist()}")
+        if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[2, 2] != 1.0 or K[0, 0] <= 0 or K[1, 1] <= 0:
+            raise InputError(
+                f"camera matrix must be 3x3 and finite with positive focal lengths and K[2,2]=1, got {K.tolist()}"
+            )
+        if not np.all(np.isfinite(dist)):
+            raise InputError(f"distortion coefficients must be finite, got {dist.tolist()}")
         if int(self.width) <= 0 or int(self.height) <= 0:
             raise InputError(f"image size must be positive, got {self.width}x{self.height}")
         if dist.size == 0:

@@ -87,6 +87,10 @@ def _array(table: dict, key: str, shape: tuple[int, ...], where: str) -> np.ndar
 
 def _intrinsics(table: dict, prefix: str, where: str) -> Intrinsics:
     size = _array(table, f"{prefix}size", (2,), where)
+    if not (np.all(np.isfinite(size)) and np.all(size == np.round(size)) and np.all((size > 0) & (size < 1e6))):
+        raise DataError(
+            f"{where}: '{prefix}size' must be two positive whole numbers (width, height), got {size.tolist()}"
+        )
     K = _array(table, f"{prefix}matrix", (3, 3), where)
     dist = _array(table, f"{prefix}distortions", (), where).reshape(-1)
     try:
@@ -98,6 +102,8 @@ def _intrinsics(table: dict, prefix: str, where: str) -> Intrinsics:
 def _extrinsics(table: dict, where: str) -> Pose:
     rvec = _array(table, "rotation", (3,), where)
     t = _array(table, "translation", (3,), where)
+    if not (np.all(np.isfinite(rvec)) and np.all(np.isfinite(t))):
+        raise DataError(f"{where}: 'rotation' and 'translation' must be finite numbers")
     pose = Pose.from_rvec(rvec, t)
     if "rotation_matrix" in table:
         R = _array(table, "rotation_matrix", (3, 3), where)
@@ -110,7 +116,10 @@ def _extrinsics(table: dict, where: str) -> Pose:
 def camera_from_table(table: dict, where: str, with_pose: bool = True) -> Camera:
     """Parse one camera table (see the module docstring)."""
     color = _intrinsics(table, "", where)
-    pose = _extrinsics(table, where) if with_pose else Pose()
+    try:
+        pose = _extrinsics(table, where) if with_pose else Pose()
+    except InputError as exc:
+        raise DataError(f"{where}: {exc}") from None
     depth = d2c = None
     if "depth_matrix" in table:
         depth = _intrinsics(table, "depth_", where)
@@ -119,8 +128,10 @@ def camera_from_table(table: dict, where: str, with_pose: bool = True) -> Camera
             d2c = Pose(R, _array(table, "depth_to_color_translation", (3,), where))
         except InputError as exc:
             raise DataError(f"{where}: depth_to_color: {exc}") from None
-    name = str(table.get("name", where))
-    return Camera(name, color, pose, depth, d2c)
+    try:
+        return Camera(str(table.get("name", where)), color, pose, depth, d2c)
+    except InputError as exc:
+        raise DataError(f"{where}: {exc}") from None
 
 
 def read_toml(path: str | Path) -> dict[str, Any]:
@@ -155,4 +166,7 @@ def load_calibration(path: str | Path, with_pose: bool = True) -> list[Camera]:
 
 def load_metadata(path: str | Path) -> dict[str, Any]:
     """The ``[metadata]`` table of a calibration file (empty if absent)."""
-    return dict(read_toml(path).get("metadata", {}))
+    meta = read_toml(path).get("metadata", {})
+    if not isinstance(meta, dict):
+        raise DataError(f"{path}: 'metadata' must be a table ([metadata]), got {meta!r}")
+    return dict(meta)

@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,6 +22,7 @@ from ..errors import DataError, InputError
 from ..skeleton import convert, joint_set
 from .atomic import write_text
 
+log = logging.getLogger(__name__)
 _FRAME_RE = re.compile(r"(\d+)(?!.*\d)")
 
 
@@ -136,6 +138,9 @@ def _coco_annotation(ann_id: int, image_id: int, kp: np.ndarray, box: np.ndarray
     }
 
 
+MAX_COORDINATE = 1e6  # pixels; a keypoint farther out (or not finite) is read as missing
+
+
 def _image_key(img: dict, view: str | None) -> tuple[str, int]:
     if "camera" in img and "frame" in img:
         return str(img["camera"]), int(img["frame"])
@@ -148,37 +153,72 @@ def _image_key(img: dict, view: str | None) -> tuple[str, int]:
     return cam, frame
 
 
+def _read_json(path: Path):
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise DataError(f"keypoint file not found: {path}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:
+        raise DataError(f"{path} is not valid JSON: {exc}") from None
+
+
+def _coco_parts(doc, path: Path) -> tuple[list, list]:
+    """``(annotations, images)`` of a COCO document (a bare results list has no images)."""
+    if isinstance(doc, list):
+        anns, images = doc, []
+    elif isinstance(doc, dict):
+        anns, images = doc.get("annotations", []), doc.get("images", [])
+    else:
+        raise DataError(f"{path}: a COCO keypoint file holds an object or a list, not {type(doc).__name__}")
+    for key, value in (("annotations", anns), ("images", images)):
+        if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
+            raise DataError(f"{path}: '{key}' must be a list of objects")
+    if not all("id" in img for img in images):
+        raise DataError(f"{path}: every entry of 'images' needs an 'id'")
+    return anns, images
+
+
+def _keys(images: list, view: str | None, path: Path) -> dict:
+    """``{image id: (view, frame)}``."""
+    out = {}
+    for img in images:
+        try:
+            out[img["id"]] = _image_key(img, view)
+        except (KeyError, ValueError, TypeError, OverflowError) as exc:
+            raise DataError(f"{path}: bad image {img['id']!r}: {exc!r}") from None
+    return out
+
+
 def load_coco_keypoints(path: str | Path, view: str | None = None) -> Detections2D:
     """Read COCO keypoint JSON (a dataset file, or a bare results list of annotations).
+
+    Keypoints with a score that is not a positive finite number, or with coordinates that are
+    not finite or farther than 1e6 px, are read as missing; a file whose every score is not a
+    number is an error.
 
     Args:
         view: camera name for files that do not say it (bare results lists and files
             whose image names carry no camera folder).
     """
     path = Path(path)
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise DataError(f"keypoint file not found: {path}") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise DataError(f"{path} is not valid JSON: {exc}") from None
-    anns = doc if isinstance(doc, list) else doc.get("annotations", [])
-    images = {} if isinstance(doc, list) else {img["id"]: img for img in doc.get("images", [])}
+    anns, images = _coco_parts(_read_json(path), path)
+    keys = _keys(images, view, path)
     kps: dict[tuple[str, int], list] = {}
     boxes: dict[tuple[str, int], list] = {}
+    nan_scores = 0
     for ann in anns:
         try:
-            img = images.get(ann["image_id"], {"id": ann["image_id"]})
-            key = _image_key(img, view)
-            kp, box = _parse_annotation(ann)
-        except (KeyError, ValueError, TypeError) as exc:
-            raise DataError(f"{path}: bad annotation {ann.get('id', '?')}: {exc}") from None
+            key = keys[ann["image_id"]] if ann["image_id"] in keys else _image_key({"id": ann["image_id"]}, view)
+            kp, box, n_nan = _parse_annotation(ann)
+        except (KeyError, ValueError, TypeError, OverflowError) as exc:
+            raise DataError(f"{path}: bad annotation {ann.get('id', '?')!r}: {exc!r}") from None
+        nan_scores += n_nan
         kps.setdefault(key, []).append(kp)
         boxes.setdefault(key, []).append(box)
-    for img in images.values():
-        key = _image_key(img, view)
+    for key in keys.values():
         kps.setdefault(key, [])
         boxes.setdefault(key, [])
+    _check_scores(path, nan_scores, 17 * len(anns))
     return Detections2D(
         "coco17",
         {k: np.array(v).reshape(-1, 17, 3) for k, v in kps.items()},
@@ -186,28 +226,44 @@ def load_coco_keypoints(path: str | Path, view: str | None = None) -> Detections
     )
 
 
-def _parse_annotation(ann: dict) -> tuple[np.ndarray, np.ndarray]:
-    raw = np.asarray(ann["keypoints"], dtype=np.float64)
-    if raw.size != 51:
-        raise ValueError(f"expected 17 keypoints (51 numbers), got {raw.size} numbers")
-    raw = raw.reshape(17, 3)
+def _check_scores(path: Path, nan_scores: int, total: int) -> None:
+    if total and nan_scores == total:
+        raise DataError(f"{path}: every keypoint score is NaN; the detector's output is broken (detect again)")
+    if nan_scores:
+        log.warning(
+            "%s: %d of %d keypoint scores are NaN; those keypoints are read as missing", path, nan_scores, total
+        )
+
+
+def _numbers(value, size: int, what: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64).reshape(-1)
+    if arr.size != size:
+        raise ValueError(f"expected {size} numbers in '{what}', got {arr.size}")
+    return arr
+
+
+def _parse_annotation(ann: dict) -> tuple[np.ndarray, np.ndarray, int]:
+    """Keypoints (17, 3), box (5,) and the number of NaN scores of one annotation."""
+    raw = _numbers(ann["keypoints"], 51, "keypoints").reshape(17, 3)
     if "keypoint_scores" in ann:
-        score = np.asarray(ann["keypoint_scores"], dtype=np.float64)
+        score = _numbers(ann["keypoint_scores"], 17, "keypoint_scores")
     elif np.all(np.isin(raw[:, 2], (0, 1, 2))):
         score = (raw[:, 2] > 0).astype(float)  # COCO visibility flags
     else:
         score = raw[:, 2]
-    kp = np.column_stack([raw[:, :2], score])
-    kp[score <= 0, :2] = np.nan
-    kp[score <= 0, 2] = 0.0
+    n_nan = int(np.isnan(score).sum())
+    ok = np.isfinite(score) & (score > 0) & np.all(np.abs(raw[:, :2]) <= MAX_COORDINATE, axis=1)
+    kp = np.column_stack([np.where(ok[:, None], raw[:, :2], np.nan), np.where(ok, score, 0.0)])
     box = np.full(5, np.nan)
     if "bbox" in ann:
-        x, y, w, h = (float(v) for v in ann["bbox"])
+        x, y, w, h = _numbers(ann["bbox"], 4, "bbox")
         box[:4] = (x, y, x + w, y + h)
-    box[4] = float(ann.get("score", np.nanmean(score) if np.any(score > 0) else 0.0))
-    if not np.isfinite(box[:4]).all():
+    finite = np.where(np.isfinite(score), score, np.nan)
+    box[4] = float(ann.get("score", np.nanmean(finite) if np.any(finite > 0) else 0.0))
+    box[4] = box[4] if np.isfinite(box[4]) else 0.0
+    if not np.all(np.abs(box[:4]) <= MAX_COORDINATE):
         box[:4] = boxes_from_keypoints(kp[None])[0, :4]
-    return kp, box
+    return kp, box, n_nan
 
 
 def load_openpose_folder(folder: str | Path, view: str) -> Detections2D:
@@ -225,12 +281,8 @@ def load_openpose_folder(folder: str | Path, view: str) -> Detections2D:
         match = re.search(r"(\d+)(?:_keypoints)?$", f.stem)
         if not match:
             raise DataError(f"{f.name}: no frame number in the file name")
-        try:
-            people = json.loads(f.read_text(encoding="utf-8")).get("people", [])
-            arr = np.array([p["pose_keypoints_2d"] for p in people], dtype=np.float64)
-        except (json.JSONDecodeError, KeyError, ValueError) as exc:
-            raise DataError(f"{f}: not an OpenPose keypoint file: {exc}") from None
-        n_values = arr.shape[1] if arr.ndim == 2 and len(arr) else None
+        arr = _openpose_people(f)
+        n_values = arr.shape[1] if len(arr) else None
         if n_values is not None:
             this = {75: "body25", 54: "openpose18"}.get(n_values)
             if this is None or (skeleton is not None and this != skeleton):
@@ -242,6 +294,20 @@ def load_openpose_folder(folder: str | Path, view: str) -> Detections2D:
     out = {}
     for key, arr in kps.items():
         kp = arr.reshape(-1, J, 3)
-        kp[kp[..., 2] <= 0, :2] = np.nan  # OpenPose writes (0, 0, 0) for a missing joint
+        bad = ~(np.isfinite(kp[..., 2]) & (kp[..., 2] > 0) & np.all(np.abs(kp[..., :2]) <= MAX_COORDINATE, axis=-1))
+        kp[bad] = (np.nan, np.nan, 0.0)  # OpenPose writes (0, 0, 0) for a missing joint
         out[key] = kp
     return Detections2D(skeleton, out)
+
+
+def _openpose_people(path: Path) -> np.ndarray:
+    """(N, values) ``pose_keypoints_2d`` of the people in one OpenPose file."""
+    doc = _read_json(path)
+    try:
+        people = doc.get("people", [])
+        arr = np.array([p["pose_keypoints_2d"] for p in people], dtype=np.float64)
+    except (AttributeError, KeyError, ValueError, TypeError) as exc:
+        raise DataError(f"{path}: not an OpenPose keypoint file: {exc!r}") from None
+    if len(arr) and arr.ndim != 2:
+        raise DataError(f"{path}: 'pose_keypoints_2d' of each person must be a flat list of numbers")
+    return arr.reshape(len(arr), -1)

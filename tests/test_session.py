@@ -59,7 +59,7 @@ def test_missing_frame_is_reported_and_common_sync_drops_it(tmp_path, rng):
 
 
 def test_depth_of_wrong_type_or_size(tmp_path, rng):
-    write(tmp_path / "s", rng)
+    write(tmp_path / "s", rng, frames=(0, 1, 2, 3))  # frame 3 good: opening samples frames 0, 2 and 3
     d = tmp_path / "s" / "cam0" / "depth"
     cv2.imwrite(str(d / "000000.png"), np.zeros((32, 40), np.uint8))
     cv2.imwrite(str(d / "000001.png"), np.zeros((30, 40), np.uint16))

@@ -36,6 +36,7 @@ from .calibration import dumps_calibration, load_calibration, load_metadata, sav
 from .image_files import decode_image
 from .keypoints2d import Detections2D, load_coco_keypoints, save_coco_keypoints
 from .labels import load_labels, save_labels
+from .session_checks import check_depth, check_detections, check_fps, check_keypoint_files
 
 log = logging.getLogger(__name__)
 
@@ -111,6 +112,7 @@ class Session:
         if img.dtype != np.uint16 or img.ndim != 2:
             raise DataError(
                 f"{path} is {img.dtype} with shape {img.shape}; depth must be single-channel uint16 millimetres"
+                + (" (metres x 1000)" if img.dtype.kind == "f" else "")
             )
         if img.shape != (cam.depth.height, cam.depth.width):
             raise DataError(
@@ -174,13 +176,17 @@ class Session:
         return out
 
     def load_keypoints(self) -> Detections2D | None:
-        """Precomputed 2D detections of every camera that has a ``keypoints2d.json``."""
+        """Precomputed 2D detections (every camera's ``keypoints2d.json``, or None when no camera has one).
+
+        Raises DataError when only some cameras have the file, or a file names another camera,
+        frames the session does not have, or lies mostly outside the camera's image.
+        """
+        paths = {cam.name: self.root / cam.name / KEYPOINTS_FILE for cam in self.cameras}
         out = None
-        for cam in self.cameras:
-            path = self.root / cam.name / KEYPOINTS_FILE
-            if path.is_file():
-                det = load_coco_keypoints(path, view=cam.name)
-                out = det if out is None else out.merged(det)
+        for name in check_keypoint_files(paths):
+            det = load_coco_keypoints(paths[name], view=name)
+            check_detections(self, paths[name], name, det)
+            out = det if out is None else out.merged(det)
         return out
 
 
@@ -208,7 +214,8 @@ def _synchronise(root: Path, names: list[str], files: dict[str, dict[int, Path]]
     if sync != "common":
         detail = "; ".join(f"{n} lacks {g}" for n, g in gaps.items())
         raise DataError(
-            f"{root}: cameras do not have the same frames ({detail}); add the missing frames or open with sync='common'"
+            f"{root}: cameras do not have the same frames ({detail}); add the missing frames or remove the extra "
+            "ones (in Python, load_session(..., sync='common') keeps the shared frames)"
         )
     log.warning("%s: keeping the %d frames all cameras share (of %d)", root, len(common), len(union))
     return tuple(sorted(common))
@@ -225,7 +232,7 @@ def load_session(root: str | Path, sync: str = "strict") -> Session:
     if not (root / CAMERAS_FILE).is_file():
         raise DataError(f"{root} is not a session folder: {CAMERAS_FILE} is missing")
     cameras = load_calibration(root / CAMERAS_FILE, with_pose=False)
-    fps = float(load_metadata(root / CAMERAS_FILE).get("fps", 30.0))
+    fps = check_fps(load_metadata(root / CAMERAS_FILE).get("fps", 30.0), f"{root / CAMERAS_FILE} [metadata] fps")
     names = [c.name for c in cameras]
     strays = sorted(p.name for p in root.iterdir() if (p / "color").is_dir() and p.name not in names)
     if strays:
@@ -239,6 +246,7 @@ def load_session(root: str | Path, sync: str = "strict") -> Session:
     frames = _synchronise(root, list(files), files, sync)
     session = Session(root, tuple(cameras), frames, fps, color, depth)
     _check_gt_cameras(session)
+    check_depth(session)
     return session
 
 
@@ -269,12 +277,15 @@ class SessionWriter:
     ):
         self.root = Path(root)
         if (self.root / CAMERAS_FILE).exists() and not overwrite:
-            raise DataError(f"{self.root} already holds a session; pass overwrite=True to replace its files")
+            raise DataError(
+                f"{self.root} already holds a session; choose another folder or replace it "
+                "(mvdhpe synth --overwrite; overwrite=True in Python)"
+            )
         if color_format not in (".jpg", ".png"):
             raise InputError(f"color_format must be '.jpg' or '.png', got {color_format!r}")
         dumps_calibration(cameras, with_pose=False)  # validates names before anything is written
         self.cameras = {c.name: c for c in cameras}
-        self.fps = float(fps)
+        self.fps = check_fps(fps, "fps", InputError)
         self.color_format = color_format
         if overwrite and (self.root / CAMERAS_FILE).exists():
             self._clear_previous()
@@ -315,6 +326,8 @@ class SessionWriter:
             if depth.shape != (cam.depth.height, cam.depth.width):
                 expected = (cam.depth.height, cam.depth.width)
                 raise InputError(f"depth frame of {view} must be {expected}, got {depth.shape}")
+            if np.nanmax(depth, initial=0.0) > 65.535:
+                raise InputError(f"depth frame of {view} reads up to {np.nanmax(depth):g}: write_frame takes metres")
             ok, buf = cv2.imencode(".png", depth_to_mm(depth))
             write_bytes(self.root / view / "depth" / f"{frame:06d}.png", buf.tobytes())
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import io
 import json
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -161,21 +162,35 @@ def load_poses(path: str | Path) -> Poses3D:
     path = Path(path)
     if not path.is_file():
         raise DataError(f"poses file not found: {path}")
+    if path.suffix not in (".npz", ".jsonl"):
+        raise DataError(f"poses file must end in .jsonl or .npz, got {path.name}")
     try:
-        if path.suffix == ".npz":
-            with np.load(path, allow_pickle=False) as z:
-                extra = {k: z[k] for k in ("confidence", "views") if k in z}
-                return Poses3D(z["frames"], z["ids"], z["joints"], str(z["skeleton"]), **extra)
-        if path.suffix == ".jsonl":
-            return _from_records(path)
-    except (KeyError, ValueError, json.JSONDecodeError, InputError) as exc:
-        raise DataError(f"{path} is not a valid poses file: {exc}") from exc
-    raise DataError(f"poses file must end in .jsonl or .npz, got {path.name}")
+        return _from_npz(path) if path.suffix == ".npz" else _from_records(path)
+    except _BAD_FILE as exc:
+        raise DataError(f"{path} is not a valid poses file: {exc!r}") from None
+
+
+_BAD_FILE = (KeyError, ValueError, TypeError, IndexError, AttributeError, OverflowError, EOFError, RecursionError,
+             UnicodeDecodeError, zipfile.BadZipFile, InputError)  # fmt: skip
+
+
+def _from_npz(path: Path) -> Poses3D:
+    try:
+        z = np.load(path, allow_pickle=False)
+    except OSError as exc:  # numpy's word for "not an .npy / .npz file"
+        raise ValueError(str(exc)) from None
+    if not isinstance(z, np.lib.npyio.NpzFile):
+        raise ValueError("an .npy array, not an .npz archive")
+    with z:
+        extra = {k: z[k] for k in ("confidence", "views") if k in z}
+        if z["skeleton"].shape != () or z["skeleton"].dtype.kind != "U":
+            raise ValueError("'skeleton' must be a string")
+        return Poses3D(z["frames"], z["ids"], z["joints"], str(z["skeleton"]), **extra)
 
 
 def _from_records(path: Path) -> Poses3D:
-    recs = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-    skeleton = recs[0].get("skeleton", "coco17") if recs else "coco17"
+    recs = [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines() if line.strip()]
+    skeleton = str(recs[0].get("skeleton", "coco17")) if recs else "coco17"
     J = len(joint_set(skeleton))
     frames = [int(r["frame"]) for r in recs]
     K = max((len(r["persons"]) for r in recs), default=0)

@@ -35,7 +35,11 @@ def load_labels(path: str | Path) -> Labels:
     """Read a file written by :func:`save_labels`."""
     path = Path(path)
     try:
-        doc = json.loads(path.read_text())
-        return {(v, int(f)): np.array(ids, dtype=np.int64) for v, frames in doc.items() for f, ids in frames.items()}
-    except (json.JSONDecodeError, AttributeError, ValueError, TypeError) as exc:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+        out = {(v, int(f)): np.array(ids, dtype=np.int64) for v, frames in doc.items() for f, ids in frames.items()}
+    except (AttributeError, ValueError, TypeError, OverflowError, RecursionError, UnicodeDecodeError) as exc:
         raise DataError(f"{path} is not a detection label file: {exc}") from None
+    bad = next((key for key, ids in out.items() if ids.ndim != 1), None)
+    if bad is not None:
+        raise DataError(f"{path} is not a detection label file: {bad} must be a flat list of ids")
+    return out

@@ -70,7 +70,8 @@ def test_shelf_protocol_on_converted_estimates(truth):
 
 def test_camera_errors(rig):
     s = evaluate_cameras(rig, rig).summary()
-    assert all(abs(v) < 1e-9 for k, v in s.items() if k != "camera.similarity.scale")
+    assert all(abs(v) < 1e-9 for k, v in s.items() if k not in ("camera.similarity.scale", "camera.count"))
+    assert s["camera.count"] == len(rig)
     # the same rig in another world frame, scaled x2: gauge errors show the scale, similarity does not
     T = Pose(Rotation.from_rotvec([0.3, -0.2, 1.0]).as_matrix(), [1.0, 2.0, 0.5])
     moved = [c.with_pose(Pose(c.pose.R @ T.R.T, 2.0 * (c.pose.t - c.pose.R @ T.R.T @ T.t))) for c in rig]

@@ -9,7 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from . import __version__
-from .cli_bench import ASSOCIATIONS_FILE, add_bench_parsers, parse_sizes
+from .cli_bench import ASSOCIATIONS_FILE, add_bench_parsers, parse_sizes, seed_arg
 from .errors import MvdhpeError
 from .io.atomic import dumps_json
 
@@ -177,6 +177,7 @@ def _labels_for(session, args: argparse.Namespace):
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
     from .calibration.calibrate import CalibrationConfig, calibrate, real_detector_tolerance
+    from .config import check_setting
     from .io.atomic import write_json
     from .io.calibration import save_calibration
     from .io.session import load_session
@@ -189,6 +190,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
             tolerance = float(args.tolerance_scale)
         except ValueError:
             raise MvdhpeError(f"--tolerance-scale takes a number or 'real', got {args.tolerance_scale!r}") from None
+        check_setting("--tolerance-scale", tolerance, "calibrate", "tolerance_scale")
     cfg = CalibrationConfig(method=args.method, icp=not args.no_icp, floor=not args.no_floor, seed=args.seed,
                             reassociate=args.reassociate, tolerance_scale=tolerance)  # fmt: skip
     res = calibrate(session, _labels_for(session, args), cfg)
@@ -311,7 +313,7 @@ def build_parser() -> argparse.ArgumentParser:
     syn = sub.add_parser("synth", help="simulate an RGBD session with ground truth")
     syn.add_argument("--preset", default="office", help="office, garage, classroom or classroom-v2")
     syn.add_argument("--frames", type=int, default=200)
-    syn.add_argument("--seed", type=int, default=0)
+    syn.add_argument("--seed", type=seed_arg, default=0)
     syn.add_argument("--out", required=True, help="session folder to write")
     syn.add_argument("--size", default="default", help="default (1280x720 colour, 640x576 depth) or small (1/4)")
     syn.add_argument("--detector", default="realistic", choices=["realistic", "clean"], help="2D detector errors")
@@ -352,7 +354,7 @@ def build_parser() -> argparse.ArgumentParser:
     aso.add_argument("--method", default="3d", choices=["3d", "rgb", "embedding", "3d+embedding"],
                      help="appearance descriptor (embedding: MobileNetV2, needs mvdhpe[embedding])")  # fmt: skip
     aso.add_argument("--calibration", help="calibration.toml: associate by geometry and track in 3D instead")
-    aso.add_argument("--seed", type=int, default=0)
+    aso.add_argument("--seed", type=seed_arg, default=0)
     aso.set_defaults(func=_cmd_associate)
 
     calib = sub.add_parser("calibrate", help="estimate every camera's pose from the people in a session")
@@ -366,7 +368,7 @@ def build_parser() -> argparse.ArgumentParser:
                        "and the first cameras; kept if it fits better")  # fmt: skip
     calib.add_argument("--tolerance-scale", default="1", help="multiply every pixel threshold: 1 for simulated "
                        "detections, 'real' for a real 2D detector's (4 at 1920 px wide, in proportion)")  # fmt: skip
-    calib.add_argument("--seed", type=int, default=0)
+    calib.add_argument("--seed", type=seed_arg, default=0)
     calib.set_defaults(func=_cmd_calibrate)
 
     runp = sub.add_parser("run", help="every stage on a session, resuming what is still valid")
@@ -375,7 +377,7 @@ def build_parser() -> argparse.ArgumentParser:
     runp.add_argument("--from", dest="from_stage", metavar="STAGE", help="force this stage and all after it: "
                       "detect, associate, calibrate, reassociate, reconstruct, export or evaluate")  # fmt: skip
     runp.add_argument("--config", help="mvdhpe.toml with the settings to change (mvdhpe config --print-defaults)")
-    runp.add_argument("--seed", type=int, help="seed of every random choice (overrides the config's; default 0)")
+    runp.add_argument("--seed", type=seed_arg, help="seed of every random choice (overrides the config's; default 0)")
     runp.set_defaults(func=_cmd_run)
 
     conf = sub.add_parser("config", help="the settings file of mvdhpe run: print the defaults or check a file")
@@ -391,7 +393,7 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--labels", help="association labels (default: OUT/associations.json, else associate now)")
     rec.add_argument("--mode", default="selected", choices=["selected", "all_depth", "naive"],
                      help="depth constraint: selected depth points (default), every depth point, or none")  # fmt: skip
-    rec.add_argument("--seed", type=int, default=0)
+    rec.add_argument("--seed", type=seed_arg, default=0)
     rec.add_argument(
         "--keep-swaps",
         action="store_true",
@@ -407,7 +409,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="the whole pipeline on a built-in simulated office")
     demo.add_argument("--out", default="mvdhpe-demo", help="output folder (default: ./mvdhpe-demo)")
     demo.add_argument("--frames", type=int, default=60)
-    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--seed", type=seed_arg, default=0)
     demo.add_argument("--size", default="small", help="image size of the simulation: small or default")
     demo.set_defaults(func=_cmd_demo)
     return p

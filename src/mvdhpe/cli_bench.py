@@ -12,14 +12,30 @@ ASSOCIATIONS_FILE = "associations.json"
 
 def parse_sizes(text: str) -> tuple[int, ...]:
     """ "512" or "256,512" -> detector input sizes."""
+    from .config import check_setting
     from .errors import InputError
 
     try:
-        return tuple(int(v) for v in text.split(","))
+        sizes = tuple(int(v) for v in text.split(","))
     except ValueError:
         raise InputError(
             f"--input-size takes integers separated by commas (e.g. 512 or 256,512), got {text!r}"
         ) from None
+    check_setting("--input-size", list(sizes), "detect", "input_size")
+    return sizes
+
+
+def seed_arg(text: str) -> int:
+    """argparse type of ``--seed``: a whole number from 0 to 2**32 - 1."""
+    from .config import check_setting
+    from .errors import InputError
+
+    try:
+        seed = int(text)
+        check_setting("seed", seed, "", "seed")
+    except (ValueError, InputError) as exc:
+        raise argparse.ArgumentTypeError(f"must be a whole number from 0 to 4294967295, got {text!r}") from exc
+    return seed
 
 
 def _cmd_bench_reconstruction(args: argparse.Namespace) -> int:
@@ -187,7 +203,7 @@ def _bench_session_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--session", help="score this existing simulated session instead")
     p.add_argument("--frames", type=int, default=200)
     p.add_argument("--size", default="default", help="default or small")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_arg, default=0)
     p.add_argument("--mocap", help="folder of BVH files for the simulation")
     p.add_argument("--json", action="store_true", help="print JSON")
 
@@ -262,7 +278,7 @@ def add_bench_parsers(sub) -> None:
     pd.add_argument("--backend", default="movenet", choices=["movenet", "yolo"], help="2D detector")
     pd.add_argument("--input-size", help="detector input size(s), comma-separated (default: the back-end's)")
     pd.add_argument("--refine", action="store_true", help="top-down refinement of every person")
-    pd.add_argument("--seed", type=int, default=0)
+    pd.add_argument("--seed", type=seed_arg, default=0)
     pd.add_argument("--model", help="MoveNet MultiPose .tflite (default: the installed bundle)")
     pd.add_argument("--json", action="store_true", help="print JSON")
     pd.set_defaults(func=_cmd_bench_panoptic)

@@ -1,13 +1,15 @@
 """``mvdhpe.toml``: the settings of ``mvdhpe run``, one table per stage.
 
 Every key has a default (``mvdhpe config --print-defaults`` writes them all, commented); a
-file needs only the keys it changes. Unknown tables or keys, and values of the wrong type or
-outside their choices, are errors that name the key.
+file needs only the keys it changes. Unknown tables or keys, and values of the wrong type,
+outside their choices or outside their range, are errors that name the key; they are found when
+a file is read or a settings object constructed, before any stage runs.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields
+import math
+from dataclasses import MISSING, asdict, dataclass, field, fields
 from pathlib import Path
 
 from .errors import DataError, InputError
@@ -29,12 +31,18 @@ class DetectSettings:
     refine: bool = False  # top-down second pass on each person's crop (MoveNet)
     model: str = ""  # model file (MoveNet .tflite, YOLO .onnx); "" = the installed one
 
+    def __post_init__(self) -> None:
+        _validate("detect", self)
+
 
 @dataclass(frozen=True)
 class AssociateSettings:
     """``[associate]``: cross-view matching by appearance before the cameras are known."""
 
     method: str = "auto"  # auto (3d with depth, rgb without) | 3d | rgb | embedding | 3d+embedding (MobileNetV2)
+
+    def __post_init__(self) -> None:
+        _validate("associate", self)
 
 
 @dataclass(frozen=True)
@@ -47,6 +55,9 @@ class CalibrateSettings:
     floor: bool = True  # floor-aligned world, z up (depth only)
     reassociate: str = "auto"  # second round with geometric labels: auto (for real detections) | yes | no
 
+    def __post_init__(self) -> None:
+        _validate("calibrate", self)
+
 
 @dataclass(frozen=True)
 class ReconstructSettings:
@@ -57,6 +68,9 @@ class ReconstructSettings:
     fix_swaps: bool = True  # mirror back 2D detections whose left and right are swapped
     pictorial: bool = False  # choose body joints among the candidates by a pictorial-structure score
 
+    def __post_init__(self) -> None:
+        _validate("reconstruct", self)
+
 
 @dataclass(frozen=True)
 class ExportSettings:
@@ -64,6 +78,9 @@ class ExportSettings:
 
     trc: bool = True  # one OpenSim TRC file per person
     fps: float = 0.0  # frame rate written into TRC files; 0 = the session's
+
+    def __post_init__(self) -> None:
+        _validate("export", self)
 
 
 @dataclass(frozen=True)
@@ -76,6 +93,12 @@ class RunConfig:
     calibrate: CalibrateSettings = field(default_factory=CalibrateSettings)
     reconstruct: ReconstructSettings = field(default_factory=ReconstructSettings)
     export: ExportSettings = field(default_factory=ExportSettings)
+
+    def __post_init__(self) -> None:
+        check_setting("seed", _value("seed", 0, self.seed), "", "seed")
+        for f in fields(self):
+            if f.name != "seed" and not isinstance(getattr(self, f.name), f.default_factory):
+                raise InputError(f"{f.name} must be a {f.default_factory.__name__}, got {getattr(self, f.name)!r}")
 
     def stage_settings(self, stage: str) -> dict:
         """What a stage's result depends on besides its inputs (part of its digest)."""
@@ -92,6 +115,65 @@ CHOICES = {
     ("reconstruct", "smoothing"): ("none", "savgol", "one_euro"),
 }
 SECTIONS = {f.name: f.type for f in fields(RunConfig) if f.name != "seed"}
+
+
+def _between(lo: float, hi: float, *special: float):
+    """Rule: ``lo <= value <= hi``, or one of the ``special`` values."""
+
+    def rule(where: str, value) -> None:
+        if value not in special and not lo <= value <= hi:
+            allowed = " or ".join([*(str(v) for v in special), f"between {lo} and {hi}"])
+            raise InputError(f"{where} must be {allowed}, got {value!r}")
+
+    return rule
+
+
+def _input_sizes(where: str, value: list[int]) -> None:
+    bad = [v for v in value if v < 32 or v > 4096 or v % 32]
+    if bad:
+        raise InputError(f"{where} must be multiples of 32 between 32 and 4096 (e.g. [512]), got {value}")
+
+
+def _frame_rate(where: str, value: float) -> None:
+    from .io.session_checks import check_fps
+
+    if value < 0:
+        raise InputError(f"{where} must be 0 (the session's) or a positive frame rate, got {value}")
+    if value != 0:
+        check_fps(value, where, InputError)  # warns when implausibly high
+
+
+#: Allowed values of each numeric key.
+RULES = {
+    ("", "seed"): _between(0, 2**32 - 1),
+    ("detect", "input_size"): _input_sizes,
+    ("detect", "person_threshold"): _between(0, 1, -1),
+    ("detect", "keypoint_threshold"): _between(0, 1),
+    ("calibrate", "tolerance_scale"): _between(0.1, 100, 0),
+    ("export", "fps"): _frame_rate,
+}
+
+
+def check_setting(where: str, value, section: str, key: str) -> None:
+    """Choices, finiteness and range of one setting (``section`` "" for the seed); InputError naming ``where``."""
+    choices = CHOICES.get((section, key))
+    if choices and value not in choices:
+        raise InputError(f"{where} must be one of {', '.join(choices)}, got {value!r}")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise InputError(f"{where} must be a finite number, got {value}")
+    rule = RULES.get((section, key))
+    if rule is not None:
+        rule(where, value)
+
+
+def _validate(section: str, settings) -> None:
+    """Type, choices and range of every field of a frozen settings object (ints given for floats become floats)."""
+    for f in fields(settings):
+        default = f.default if f.default is not MISSING else f.default_factory()
+        where = f"[{section}] {f.name}"
+        value = _value(where, default, getattr(settings, f.name))
+        check_setting(where, value, section, f.name)
+        object.__setattr__(settings, f.name, value)
 
 
 def _value(where: str, default, value):
@@ -115,16 +197,12 @@ def _value(where: str, default, value):
 def _section(name: str, table: dict):
     cls = {"detect": DetectSettings, "associate": AssociateSettings, "calibrate": CalibrateSettings,
            "reconstruct": ReconstructSettings, "export": ExportSettings}[name]  # fmt: skip
-    defaults = cls()
     known = {f.name for f in fields(cls)}
     out = {}
     for key, value in table.items():
         if key not in known:
             raise InputError(f"unknown key [{name}] {key}; keys are {', '.join(sorted(known))}")
-        out[key] = _value(f"[{name}] {key}", getattr(defaults, key), value)
-        choices = CHOICES.get((name, key))
-        if choices and out[key] not in choices:
-            raise InputError(f"[{name}] {key} must be one of {', '.join(choices)}, got {out[key]!r}")
+        out[key] = value
     return cls(**out)
 
 
@@ -139,8 +217,7 @@ def parse_config(doc: dict) -> RunConfig:
         if not isinstance(table, dict):
             raise InputError(f"[{name}] must be a table")
         sections[name] = _section(name, table)
-    seed = _value("seed", 0, doc.get("seed", 0))
-    return RunConfig(seed=seed, **sections)
+    return RunConfig(seed=doc.get("seed", 0), **sections)
 
 
 def load_config(path: str | Path) -> RunConfig:
@@ -150,7 +227,7 @@ def load_config(path: str | Path) -> RunConfig:
         doc = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise DataError(f"config file not found: {path}") from None
-    except tomllib.TOMLDecodeError as exc:
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise DataError(f"{path} is not valid TOML: {exc}") from None
     try:
         return parse_config(doc)

@@ -3,7 +3,7 @@
 Protocol, as computed here:
 
 - Cameras are paired by name (by order, with a warning, when no name is shared and the
-  counts agree).
+  counts agree); two or more must pair.
 - (a) Reference gauge: the estimated world is moved rigidly so that the reference camera
   (the first ground-truth camera unless chosen) coincides with its true pose; no scale is
   fitted, so scale errors show. Rotation error is the geodesic angle between estimated and
@@ -53,10 +53,11 @@ class CameraErrors:
     sim_scale: float
     pairwise_rotation_deg: np.ndarray
 
-    def summary(self) -> dict[str, float]:
-        """Flat ``camera.*`` metrics."""
+    def summary(self) -> dict[str, float | int]:
+        """Flat ``camera.*`` metrics; ``camera.count`` is the number of cameras compared."""
         others = np.array([n != self.reference for n in self.names])
         return {
+            "camera.count": len(self.names),
             "camera.rotation_deg_mean": float(np.mean(self.rotation_deg[others])) if others.any() else 0.0,
             "camera.position_mm_mean": float(np.mean(self.position_mm[others])) if others.any() else 0.0,
             "camera.similarity.rotation_deg_mean": float(np.mean(self.sim_rotation_deg)),
@@ -85,8 +86,11 @@ def _pair(pred: Sequence[Camera], gt: Sequence[Camera]) -> list[tuple[Camera, Ca
 def evaluate_cameras(pred: Sequence[Camera], gt: Sequence[Camera], reference: str | None = None) -> CameraErrors:
     """Errors of estimated extrinsics against the true ones (see the module docstring)."""
     pairs = _pair(pred, gt)
-    if len(pairs) < 1:
-        raise InputError("no cameras to evaluate")
+    if len(pairs) < 2:
+        raise InputError(
+            f"camera errors need two or more cameras in both sets; {len(pairs)} compared "
+            f"(estimated {[c.name for c in pred]}, true {[c.name for c in gt]})"
+        )
     names = tuple(g.name for _, g in pairs)
     ref = reference or names[0]
     if ref not in names:

@@ -205,20 +205,20 @@ def load_coco_keypoints(path: str | Path, view: str | None = None) -> Detections
     keys = _keys(images, view, path)
     kps: dict[tuple[str, int], list] = {}
     boxes: dict[tuple[str, int], list] = {}
-    nan_scores = 0
+    counts = np.zeros(3, dtype=int)  # NaN scores, absurd coordinates, usable keypoints
     for ann in anns:
         try:
             key = keys[ann["image_id"]] if ann["image_id"] in keys else _image_key({"id": ann["image_id"]}, view)
-            kp, box, n_nan = _parse_annotation(ann)
+            kp, box, found = _parse_annotation(ann)
         except (KeyError, ValueError, TypeError, OverflowError) as exc:
             raise DataError(f"{path}: bad annotation {ann.get('id', '?')!r}: {exc!r}") from None
-        nan_scores += n_nan
+        counts += found
         kps.setdefault(key, []).append(kp)
         boxes.setdefault(key, []).append(box)
     for key in keys.values():
         kps.setdefault(key, [])
         boxes.setdefault(key, [])
-    _check_scores(path, nan_scores, 17 * len(anns))
+    _check_broken(path, *counts)
     return Detections2D(
         "coco17",
         {k: np.array(v).reshape(-1, 17, 3) for k, v in kps.items()},
@@ -226,13 +226,18 @@ def load_coco_keypoints(path: str | Path, view: str | None = None) -> Detections
     )
 
 
-def _check_scores(path: Path, nan_scores: int, total: int) -> None:
-    if total and nan_scores == total:
-        raise DataError(f"{path}: every keypoint score is NaN; the detector's output is broken (detect again)")
-    if nan_scores:
-        log.warning(
-            "%s: %d of %d keypoint scores are NaN; those keypoints are read as missing", path, nan_scores, total
+def _check_broken(path: Path, nan_scores: int, far: int, usable: int) -> None:
+    """Error when the keypoints with a score are all unusable, else a warning counting the unusable ones."""
+    if not (nan_scores or far):
+        return
+    if not usable:
+        what = "every keypoint score is NaN" if not far else "no keypoint is usable"
+        raise DataError(
+            f"{path}: {what} (scores NaN, coordinates not finite or beyond {MAX_COORDINATE:g} px); "
+            "the detector's output is broken: detect again"
         )
+    log.warning("%s: %d NaN scores and %d coordinates not finite or beyond %g px (%d keypoints usable); "
+                "those keypoints are read as missing", path, nan_scores, far, MAX_COORDINATE, usable)  # fmt: skip
 
 
 def _numbers(value, size: int, what: str) -> np.ndarray:
@@ -242,8 +247,8 @@ def _numbers(value, size: int, what: str) -> np.ndarray:
     return arr
 
 
-def _parse_annotation(ann: dict) -> tuple[np.ndarray, np.ndarray, int]:
-    """Keypoints (17, 3), box (5,) and the number of NaN scores of one annotation."""
+def _parse_annotation(ann: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Keypoints (17, 3), box (5,) and the counts of NaN scores, absurd coordinates and usable keypoints."""
     raw = _numbers(ann["keypoints"], 51, "keypoints").reshape(17, 3)
     if "keypoint_scores" in ann:
         score = _numbers(ann["keypoint_scores"], 17, "keypoint_scores")
@@ -251,8 +256,9 @@ def _parse_annotation(ann: dict) -> tuple[np.ndarray, np.ndarray, int]:
         score = (raw[:, 2] > 0).astype(float)  # COCO visibility flags
     else:
         score = raw[:, 2]
-    n_nan = int(np.isnan(score).sum())
-    ok = np.isfinite(score) & (score > 0) & np.all(np.abs(raw[:, :2]) <= MAX_COORDINATE, axis=1)
+    scored = np.isfinite(score) & (score > 0)
+    near = np.all(np.abs(raw[:, :2]) <= MAX_COORDINATE, axis=1)
+    ok = scored & near
     kp = np.column_stack([np.where(ok[:, None], raw[:, :2], np.nan), np.where(ok, score, 0.0)])
     box = np.full(5, np.nan)
     if "bbox" in ann:
@@ -263,7 +269,7 @@ def _parse_annotation(ann: dict) -> tuple[np.ndarray, np.ndarray, int]:
     box[4] = box[4] if np.isfinite(box[4]) else 0.0
     if not np.all(np.abs(box[:4]) <= MAX_COORDINATE):
         box[:4] = boxes_from_keypoints(kp[None])[0, :4]
-    return kp, box, n_nan
+    return kp, box, np.array([np.isnan(score).sum(), (scored & ~near).sum(), ok.sum()])
 
 
 def load_openpose_folder(folder: str | Path, view: str) -> Detections2D:

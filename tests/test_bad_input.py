@@ -1,0 +1,318 @@
+"""Bad input: a one-line error (exit 2) naming the file, camera or key, found before anything is
+overwritten; never a traceback, a misleading message or a silently wrong result (docs/bad-input.md)."""
+
+import json
+import math
+import shutil
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from mvdhpe.cli import main
+
+KP = "keypoints2d.json"
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory) -> Path:
+    """A small simulated session (4 RGBD cameras, 4 frames)."""
+    root = tmp_path_factory.mktemp("bad") / "office"
+    assert main(["-q", "synth", "--preset", "office", "--frames", "4", "--size", "small", "--out", str(root)]) == 0
+    return root
+
+
+@pytest.fixture(scope="module")
+def results(session, tmp_path_factory) -> Path:
+    """A completed ``mvdhpe run`` of that session."""
+    out = tmp_path_factory.mktemp("bad") / "results"
+    assert main(["-q", "run", str(session), "--out", str(out)]) == 0
+    return out
+
+
+@pytest.fixture
+def work(session, results, tmp_path):
+    """A copy of the session to damage, an output folder holding earlier results, and their contents."""
+    s, out = tmp_path / "s", tmp_path / "out"
+    shutil.copytree(session, s)
+    shutil.copytree(results, out)
+    return s, out, _contents(out)
+
+
+def _contents(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def _exit(argv: list[str]) -> int:
+    try:
+        return main(argv)
+    except SystemExit as exc:  # argparse's own errors
+        return exc.code
+
+
+def _fails(argv, capsys, *words) -> str:
+    """Runs the command: exit 2 with one error line holding every word; returns that line."""
+    assert _exit(argv) == 2
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if "error:" in line]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert all(w in lines[0] for w in words), lines[0]
+    return lines[0]
+
+
+def _edit_toml(path: Path, old: str, new: str, count: int = 1) -> None:
+    text = path.read_text()
+    assert old in text
+    path.write_text(text.replace(old, new, count))
+
+
+def _edit_keypoints(path: Path, edit) -> None:
+    doc = json.loads(path.read_text())
+    edit(doc)
+    path.write_text(json.dumps(doc))
+
+
+def _set_metadata(s: Path, line: str) -> None:
+    _edit_toml(s / "cameras.toml", "fps = 30.0", line)
+
+
+def _scale_keypoints(doc, factor: float) -> None:
+    for ann in doc["annotations"]:
+        ann["keypoints"] = [v * factor if i % 3 < 2 else v for i, v in enumerate(ann["keypoints"])]
+
+
+def _every(doc, key: str, value) -> None:
+    for item in doc["images" if key in ("camera", "frame") else "annotations"]:
+        item[key] = value(item[key]) if callable(value) else value
+
+
+def _depth_files(s: Path, cam: str):
+    return sorted((s / cam / "depth").glob("*.png"))
+
+
+# Category 1: a traceback where a one-line error belongs.
+TRACEBACKS = {
+    "fps a string": (lambda s: _set_metadata(s, 'fps = "thirty"'), ["cameras.toml [metadata] fps", "'thirty'"]),
+    "fps a list": (lambda s: _set_metadata(s, "fps = [30]"), ["cameras.toml [metadata] fps", "[30]"]),
+    "keypoints a list": (lambda s: (s / "kinect_0" / KP).write_text("[1, 2]"), ["kinect_0/keypoints2d.json"]),
+    "keypoints a string": (lambda s: (s / "kinect_0" / KP).write_text('"x"'), ["kinect_0/keypoints2d.json", "str"]),
+    "image without id": (
+        lambda s: _edit_keypoints(s / "kinect_1" / KP, lambda d: d["images"][0].pop("id")),
+        ["kinect_1/keypoints2d.json", "'id'"],
+    ),
+    "images an object": (
+        lambda s: _edit_keypoints(s / "kinect_1" / KP, lambda d: d.update(images={"0": d["images"][0]})),
+        ["kinect_1/keypoints2d.json", "'images'"],
+    ),
+    "null annotation": (
+        lambda s: _edit_keypoints(s / "kinect_2" / KP, lambda d: d["annotations"].append(None)),
+        ["kinect_2/keypoints2d.json", "'annotations'"],
+    ),
+    "every coordinate 1e308": (
+        lambda s: _edit_keypoints(s / "kinect_3" / KP, lambda d: _scale_keypoints(d, 1e308)),
+        ["kinect_3/keypoints2d.json", "1e+06 px"],
+    ),
+}
+
+
+@pytest.mark.parametrize("case", TRACEBACKS)
+def test_malformed_input_is_a_one_line_error(work, capsys, case):
+    s, out, before = work
+    damage, words = TRACEBACKS[case]
+    damage(s)
+    _fails(["run", str(s), "--out", str(out)], capsys, *words)
+    assert _contents(out) == before
+    if case.startswith("fps"):
+        _fails(["info", str(s)], capsys, *words)
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["--seed", "-1"], ["--seed", "'-1'"]),
+        (["--config", "seed.toml"], ["seed.toml", "seed must be between 0 and"]),
+    ],
+)
+def test_a_negative_seed_is_refused_before_any_stage(work, capsys, monkeypatch, args, words):
+    s, out, before = work
+    monkeypatch.chdir(s.parent)
+    Path("seed.toml").write_text("seed = -1\n")
+    _fails(["run", str(s), "--out", str(out), *args], capsys, *words)
+    assert _contents(out) == before
+
+
+def test_a_garbage_npz_given_to_eval(session, tmp_path, capsys):
+    (tmp_path / "poses3d.npz").write_bytes(b"PK\x03\x04 not a zip archive at all")
+    _fails(["eval", str(tmp_path / "poses3d.npz"), str(session)], capsys, "poses3d.npz", "not a valid poses file")
+    (tmp_path / "poses3d.npz").write_bytes(b"")
+    _fails(["eval", str(tmp_path / "poses3d.npz"), str(session)], capsys, "poses3d.npz")
+
+
+def test_one_absurd_coordinate_is_read_as_missing(work, capsys, caplog):
+    s, out, _ = work
+
+    def one_far(doc):
+        doc["annotations"][0]["keypoints"][0] = 1e308
+
+    _edit_keypoints(s / "kinect_0" / KP, one_far)
+    assert main(["run", str(s), "--out", str(out)]) == 0  # crashed in the report stage before
+    assert (out / "report.html").is_file()
+    assert "kinect_0/keypoints2d.json" in caplog.text and "read as missing" in caplog.text
+
+
+# Category 2: messages that blamed the camera layout ("share no view of any person") for another cause.
+def _rename_camera(s: Path) -> None:
+    (s / "kinect_0").rename(s / "front")
+    for f in (s / "cameras.toml", s / "gt" / "calibration.toml"):
+        _edit_toml(f, '"kinect_0"', '"front"')
+
+
+MISLEADING = {
+    "keypoints of an unknown camera": (
+        lambda s: _edit_keypoints(s / "kinect_0" / KP, lambda d: _every(d, "camera", "kinect_9")),
+        ["kinect_0/keypoints2d.json", "['kinect_9']", "'kinect_0'", '"camera"'],
+    ),
+    "keypoints of other frames": (
+        lambda s: _edit_keypoints(s / "kinect_1" / KP, lambda d: _every(d, "frame", lambda f: f + 1000)),
+        ["kinect_1/keypoints2d.json", "1000..1003", "0..3", '"frame"'],
+    ),
+    "renamed camera folder": (_rename_camera, ["front/keypoints2d.json", "['kinect_0']", "'front'"]),
+    "one camera without keypoints": (
+        lambda s: (s / "kinect_2" / KP).unlink(),
+        ["kinect_2/keypoints2d.json missing", "--write-session"],
+    ),
+    "NaN focal length": (
+        lambda s: _edit_toml(s / "cameras.toml", "151.25", "nan"),
+        ["cameras.toml [cam_0]", "finite"],
+    ),
+    "infinite focal length": (
+        lambda s: _edit_toml(s / "cameras.toml", "151.25", "inf", 2),
+        ["cameras.toml [cam_0]", "finite"],
+    ),
+    "all keypoint scores NaN": (
+        lambda s: _edit_keypoints(s / "kinect_3" / KP, lambda d: _every(d, "keypoint_scores", [math.nan] * 17)),
+        ["kinect_3/keypoints2d.json", "every keypoint score is NaN"],
+    ),
+}
+
+
+@pytest.mark.parametrize("case", MISLEADING)
+def test_the_real_cause_is_named(work, capsys, case):
+    s, out, before = work
+    damage, words = MISLEADING[case]
+    damage(s)
+    line = _fails(["run", str(s), "--out", str(out)], capsys, *words)
+    assert "share no view" not in line and "sync=" not in line and "overwrite=" not in line
+    assert _contents(out) == before
+
+
+# Category 3: results that were silently wrong (exit 0).
+def _zero_depth(s: Path) -> None:
+    for f in _depth_files(s, "kinect_1"):
+        cv2.imwrite(str(f), np.zeros_like(cv2.imread(str(f), cv2.IMREAD_UNCHANGED)))
+
+
+def _depth_in_metres(s: Path) -> None:
+    for f in _depth_files(s, "kinect_2"):
+        cv2.imwrite(str(f), (cv2.imread(str(f), cv2.IMREAD_UNCHANGED) // 1000).astype(np.uint16))
+
+
+def _float_depth(s: Path) -> None:
+    for f in _depth_files(s, "kinect_2"):
+        metres = cv2.imread(str(f), cv2.IMREAD_UNCHANGED).astype(np.float32) / 1000
+        ok, buf = cv2.imencode(".tiff", metres)
+        f.write_bytes(buf.tobytes())
+
+
+def _config(s: Path, text: str) -> list[str]:
+    (s.parent / "mvdhpe.toml").write_text(text)
+    return ["--config", str(s.parent / "mvdhpe.toml")]
+
+
+NONSENSE = {
+    "keypoints of a 4x larger image": (
+        lambda s: _edit_keypoints(s / "kinect_0" / KP, lambda d: _scale_keypoints(d, 4)),
+        ["kinect_0/keypoints2d.json", "outside the 320x180 image", "'kinect_0'"],
+    ),
+    "depth all zero": (_zero_depth, ["kinect_1/depth", "'kinect_1'", "0 everywhere"]),
+    "depth in metres": (_depth_in_metres, ["kinect_2/depth", "'kinect_2'", "metres"]),
+    "float depth": (_float_depth, ["kinect_2/depth/000000.png", "float32", "metres x 1000"]),
+    "fps nan": (lambda s: _set_metadata(s, "fps = nan"), ["cameras.toml [metadata] fps", "nan"]),
+    "tolerance_scale tiny": (
+        lambda s: _config(s, "[calibrate]\ntolerance_scale = 1e-9\n"),
+        ["mvdhpe.toml", "[calibrate] tolerance_scale", "1e-09"],
+    ),
+    "tolerance_scale inf": (
+        lambda s: _config(s, "[calibrate]\ntolerance_scale = inf\n"),
+        ["mvdhpe.toml", "[calibrate] tolerance_scale", "finite"],
+    ),
+}
+
+
+@pytest.mark.parametrize("case", NONSENSE)
+def test_probably_wrong_results_are_refused(work, capsys, case):
+    s, out, before = work
+    damage, words = NONSENSE[case]
+    extra = damage(s) or []
+    _fails(["run", str(s), "--out", str(out), *extra], capsys, *words)
+    assert _contents(out) == before
+
+
+@pytest.mark.parametrize(
+    "text, words",
+    [
+        ("[detect]\ninput_size = [500]\n", ["[detect] input_size", "multiples of 32", "[500]"]),
+        ("[detect]\ninput_size = [0]\n", ["[detect] input_size", "[0]"]),
+        ("[detect]\nkeypoint_threshold = -0.5\n", ["[detect] keypoint_threshold", "between 0 and 1"]),
+        ("[detect]\nperson_threshold = 1.5\n", ["[detect] person_threshold", "-1 or between 0 and 1"]),
+        ("[export]\nfps = nan\n", ["[export] fps", "finite"]),
+    ],
+)
+def test_config_check_refuses_out_of_range_values(tmp_path, capsys, text, words):
+    (tmp_path / "mvdhpe.toml").write_text(text)
+    _fails(["config", "--check", str(tmp_path / "mvdhpe.toml")], capsys, "mvdhpe.toml", *words)
+
+
+def test_eval_needs_two_shared_cameras_and_says_how_many_it_compared(session, results, tmp_path, capsys):
+    text = (results / "calibration.toml").read_text()
+    one, two = tmp_path / "one.toml", tmp_path / "two.toml"
+    one.write_text(text[: text.index("[cam_1]")] + text[text.index("[metadata]") :])
+    two.write_text(text[: text.index("[cam_2]")] + text[text.index("[metadata]") :])
+    _fails(["eval", str(one), str(session)], capsys, "two or more cameras", "1 compared")
+    assert main(["eval", str(two), str(session)]) == 0
+    assert "camera.count                           2" in capsys.readouterr().out
+    assert main(["eval", str(two), str(session), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out, parse_constant=lambda c: pytest.fail(f"{c} in JSON output"))
+    assert out["camera.count"] == 2 and out["camera.similarity.scale"] is None  # NaN (needs 3 cameras) -> null
+
+
+def test_results_are_strict_json(results):
+    from mvdhpe.io.atomic import dumps_json
+
+    assert json.loads(dumps_json({"a": [math.nan, np.float32(1.5), np.inf], "b": np.arange(2)})) == {
+        "a": [None, 1.5, None],
+        "b": [0, 1],
+    }
+    for name in ("metrics.json", "calibration_report.json"):
+        json.loads((results / name).read_text(), parse_constant=lambda c, name=name: pytest.fail(f"{c} in {name}"))
+
+
+# Category 4: errors that came only after earlier stages had written their results.
+LATE = {
+    "fps 0": (lambda s: _set_metadata(s, "fps = 0"), ["cameras.toml [metadata] fps", "positive"]),
+    "negative export fps": (lambda s: _config(s, "[export]\nfps = -30\n"), ["mvdhpe.toml", "[export] fps", "-30"]),
+    "negative tolerance_scale": (
+        lambda s: _config(s, "[calibrate]\ntolerance_scale = -1\n"),
+        ["mvdhpe.toml", "[calibrate] tolerance_scale", "-1"],
+    ),
+}
+
+
+@pytest.mark.parametrize("case", LATE)
+def test_bad_settings_fail_before_the_first_stage(work, capsys, case):
+    s, out, before = work
+    damage, words = LATE[case]
+    extra = damage(s) or []
+    _fails(["run", str(s), "--out", str(out), "--from", "associate", *extra], capsys, *words)
+    assert _contents(out) == before  # --from forces every stage: none of them started

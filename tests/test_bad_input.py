@@ -316,3 +316,160 @@ def test_bad_settings_fail_before_the_first_stage(work, capsys, case):
     extra = damage(s) or []
     _fails(["run", str(s), "--out", str(out), "--from", "associate", *extra], capsys, *words)
     assert _contents(out) == before  # --from forces every stage: none of them started
+
+
+# Property: every reader, given any bytes or any JSON / TOML structure (mostly near a valid file),
+# returns a result or raises the project's own MvdhpeError, never another exception.
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+PROPERTY = settings(max_examples=60, derandomize=True, deadline=None,
+                    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])  # fmt: skip
+SCALARS = st.one_of(st.booleans(), st.integers(-(2**63), 2**63 - 1), st.floats(), st.text(max_size=8))
+TOML_VALUES = st.recursive(SCALARS, lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=6), c,
+                           max_size=4), max_leaves=12)  # fmt: skip
+JSON_VALUES = st.recursive(SCALARS | st.none(), lambda c: st.lists(c, max_size=4) | st.dictionaries(
+                           st.text(max_size=6), c, max_size=4), max_leaves=12)  # fmt: skip
+
+
+def near(template, values):
+    """``template`` with any part dropped or replaced by one of ``values`` (each part kept most often)."""
+    if isinstance(template, dict):
+        parts = {k: near(v, values) for k, v in template.items()}
+        kept = st.fixed_dictionaries(parts) | st.fixed_dictionaries({}, optional=parts)
+    elif isinstance(template, list) and template:
+        kept = st.tuples(*(near(v, values) for v in template)).map(list) | st.lists(near(template[0], values), max_size=3)
+    else:
+        kept = st.just(template)
+    return st.one_of(kept, kept, kept, kept, kept, values)
+
+
+def _reads_or_refuses(read, path: Path, data: bytes) -> None:
+    from mvdhpe.errors import MvdhpeError
+
+    path.write_bytes(data)
+    try:
+        read(path)
+    except MvdhpeError:
+        pass
+
+
+def _toml_bytes(doc) -> bytes:
+    import tomli_w
+
+    return tomli_w.dumps(doc if isinstance(doc, dict) else {"value": doc}).encode()
+
+
+def _json_bytes(doc) -> bytes:
+    return json.dumps(doc).encode()
+
+
+def _cameras_template(with_pose: bool) -> dict:
+    from mvdhpe.io.calibration import camera_table
+    from mvdhpe.synth.procedural import ring_rig
+
+    cam = ring_rig(1, rng=np.random.default_rng(0))[0]
+    return {"cam_0": camera_table(cam, with_pose), "metadata": {"fps": 30.0, "error": 0.0}}
+
+
+def _coco_template() -> dict:
+    image = {"id": 0, "file_name": "c/000000.jpg", "camera": "c", "frame": 0}
+    ann = {"id": 0, "image_id": 0, "keypoints": [10.0, 20.0, 2] * 17, "keypoint_scores": [0.9] * 17,
+           "bbox": [1.0, 2.0, 30.0, 40.0], "score": 0.8}  # fmt: skip
+    return {"images": [image], "annotations": [ann]}
+
+
+def _config_template() -> dict:
+    from mvdhpe.config import default_config_text, tomllib
+
+    return tomllib.loads(default_config_text())
+
+
+def _load_session_folder(path: Path) -> None:
+    from mvdhpe.io.session import load_session
+
+    load_session(path.parent)
+
+
+def _load_openpose(path: Path) -> None:
+    from mvdhpe.io.keypoints2d import load_openpose_folder
+
+    load_openpose_folder(path.parent, "c")
+
+
+def _readers():
+    from mvdhpe.config import load_config
+    from mvdhpe.io.calibration import load_calibration
+    from mvdhpe.io.keypoints2d import load_coco_keypoints
+    from mvdhpe.io.labels import load_labels
+    from mvdhpe.poses import load_poses
+
+    person = {"id": 0, "joints": [[0.0, 1.0, 2.0]] * 17, "confidence": [0.5] * 17, "views": [2] * 17}
+    return {  # name: (file name, reader, template, structure -> bytes, values)
+        "cameras.toml": ("cameras.toml", _load_session_folder, _cameras_template(False), _toml_bytes, TOML_VALUES),
+        "calibration": ("calibration.toml", load_calibration, _cameras_template(True), _toml_bytes, TOML_VALUES),
+        "coco": ("keypoints2d.json", load_coco_keypoints, _coco_template(), _json_bytes, JSON_VALUES),
+        "openpose": ("x_000000000000_keypoints.json", _load_openpose,
+                     {"people": [{"pose_keypoints_2d": [1.0, 2.0, 0.5] * 25}]}, _json_bytes, JSON_VALUES),
+        "poses jsonl": ("poses3d.jsonl", load_poses, {"frame": 0, "skeleton": "coco17", "persons": [person]},
+                        _json_bytes, JSON_VALUES),
+        "labels": ("labels.json", load_labels, {"c": {"0": [0, -1]}}, _json_bytes, JSON_VALUES),
+        "mvdhpe.toml": ("mvdhpe.toml", load_config, _config_template(), _toml_bytes, TOML_VALUES),
+    }  # fmt: skip
+
+
+READERS = _readers()
+
+
+@pytest.mark.parametrize("name", READERS)
+def test_any_bytes_are_read_or_refused(tmp_path, name):
+    file_name, read, *_ = READERS[name]
+
+    @PROPERTY
+    @given(st.binary(max_size=400))
+    def check(data):
+        _reads_or_refuses(read, tmp_path / file_name, data)
+
+    check()
+
+
+@pytest.mark.parametrize("name", READERS)
+def test_any_structure_is_read_or_refused(tmp_path, name):
+    file_name, read, template, to_bytes, values = READERS[name]
+
+    @PROPERTY
+    @given(near(template, values))
+    def check(doc):
+        _reads_or_refuses(read, tmp_path / file_name, to_bytes(doc))
+
+    check()
+
+
+ARRAYS = st.one_of(
+    st.integers(-5, 5).map(np.array),
+    st.lists(st.floats(), max_size=6).map(np.array),
+    st.lists(st.lists(st.integers(-3, 3), min_size=2, max_size=2), max_size=3).map(np.array),
+    st.text(max_size=8).map(np.array),
+    st.just(np.full((1, 1, 17, 3), np.nan)),
+)
+
+
+@given(st.fixed_dictionaries({}, optional={k: ARRAYS for k in ("frames", "ids", "joints", "skeleton", "confidence",
+                                                                 "views")}))  # fmt: skip
+@PROPERTY
+def test_any_npz_arrays_are_read_or_refused(tmp_path, arrays):
+    import io
+
+    from mvdhpe.poses import load_poses
+
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    _reads_or_refuses(load_poses, tmp_path / "poses3d.npz", buf.getvalue())
+
+
+@PROPERTY
+@given(st.binary(max_size=400))
+def test_any_npz_bytes_are_read_or_refused(tmp_path, data):
+    from mvdhpe.poses import load_poses
+
+    _reads_or_refuses(load_poses, tmp_path / "poses3d.npz", data)

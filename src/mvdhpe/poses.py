@@ -44,8 +44,8 @@ class Poses3D:
     views: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        frames = np.asarray(self.frames, dtype=np.int64).reshape(-1)
-        ids = np.asarray(self.ids, dtype=np.int64)
+        frames = _whole("frames", self.frames).reshape(-1)
+        ids = _whole("ids", self.ids)
         joints = np.asarray(self.joints, dtype=np.float64)
         J = len(joint_set(self.skeleton))
         T = len(frames)
@@ -63,7 +63,7 @@ class Poses3D:
         for name, dtype, blank in (("confidence", np.float64, np.nan), ("views", np.int64, 0)):
             val = getattr(self, name)
             if val is not None:
-                val = np.asarray(val, dtype=dtype)
+                val = np.asarray(val, dtype=dtype) if dtype is np.float64 else _whole(name, val)
                 if val.shape != joints.shape[:3]:
                     raise InputError(f"{name} must be {joints.shape[:3]}, got {val.shape}")
                 object.__setattr__(self, name, np.where(empty[..., None], blank, val).astype(dtype))
@@ -122,6 +122,16 @@ class Poses3D:
                 a is not None and b is not None and np.array_equal(a, b, equal_nan=True)
             )
         return bool(same)
+
+
+def _whole(name: str, values) -> np.ndarray:
+    """``values`` as int64; InputError when they are not whole numbers (NaN, 1.5, 1e30, text)."""
+    arr = np.asarray(values)
+    if arr.dtype.kind == "f" and not np.all((arr == np.round(arr)) & (np.abs(arr) < 2**62)):
+        raise InputError(f"Poses3D {name} must be whole numbers")
+    if arr.dtype.kind not in "iuf" and arr.size:
+        raise InputError(f"Poses3D {name} must be numbers, got {arr.dtype}")
+    return arr.astype(np.int64)
 
 
 def save_poses(path: str | Path, poses: Poses3D) -> Path:

@@ -316,4 +316,4 @@ def _openpose_people(path: Path) -> np.ndarray:
         raise DataError(f"{path}: not an OpenPose keypoint file: {exc!r}") from None
     if len(arr) and arr.ndim != 2:
         raise DataError(f"{path}: 'pose_keypoints_2d' of each person must be a flat list of numbers")
-    return arr.reshape(len(arr), -1)
+    return arr if len(arr) else np.zeros((0, 0))

@@ -338,7 +338,9 @@ def near(template, values):
         parts = {k: near(v, values) for k, v in template.items()}
         kept = st.fixed_dictionaries(parts) | st.fixed_dictionaries({}, optional=parts)
     elif isinstance(template, list) and template:
-        kept = st.tuples(*(near(v, values) for v in template)).map(list) | st.lists(near(template[0], values), max_size=3)
+        kept = st.tuples(*(near(v, values) for v in template)).map(list) | st.lists(
+            near(template[0], values), max_size=3
+        )
     else:
         kept = st.just(template)
     return st.one_of(kept, kept, kept, kept, kept, values)

@@ -144,6 +144,12 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise DataError(f"{path} is not valid TOML: {exc}") from None
 
 
+def _where(path: Path, key: str, table: dict) -> str:
+    """``cameras.toml [cam_0] (camera 'front')``: where a table's errors are."""
+    name = table.get("name")
+    return f"{path.name} [{key}]" + (f" (camera {name!r})" if isinstance(name, str) else "")
+
+
 def load_calibration(path: str | Path, with_pose: bool = True) -> list[Camera]:
     """Read cameras from a calibration TOML file, in the file's table order.
 
@@ -152,7 +158,7 @@ def load_calibration(path: str | Path, with_pose: bool = True) -> list[Camera]:
     """
     doc = read_toml(path)
     cams = [
-        camera_from_table(table, f"{Path(path).name} [{key}]", with_pose)
+        camera_from_table(table, _where(Path(path), key, table), with_pose)
         for key, table in doc.items()
         if key != "metadata" and isinstance(table, dict)
     ]

@@ -171,8 +171,11 @@ def _coco_parts(doc, path: Path) -> tuple[list, list]:
     else:
         raise DataError(f"{path}: a COCO keypoint file holds an object or a list, not {type(doc).__name__}")
     for key, value in (("annotations", anns), ("images", images)):
-        if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
-            raise DataError(f"{path}: '{key}' must be a list of objects")
+        if not isinstance(value, list):
+            raise DataError(f"{path}: '{key}' must be a list of objects, not {type(value).__name__}")
+        bad = next((i for i, v in enumerate(value) if not isinstance(v, dict)), None)
+        if bad is not None:
+            raise DataError(f"{path}: '{key}' must be a list of objects; entry {bad} is {value[bad]!r:.40}")
     if not all("id" in img for img in images):
         raise DataError(f"{path}: every entry of 'images' needs an 'id'")
     return anns, images
@@ -231,11 +234,12 @@ def _check_broken(path: Path, nan_scores: int, far: int, usable: int) -> None:
     if not (nan_scores or far):
         return
     if not usable:
-        what = "every keypoint score is NaN" if not far else "no keypoint is usable"
-        raise DataError(
-            f"{path}: {what} (scores NaN, coordinates not finite or beyond {MAX_COORDINATE:g} px); "
-            "the detector's output is broken: detect again"
+        what = (
+            "every keypoint score is NaN"
+            if not far
+            else (f"no keypoint is usable (scores NaN, coordinates not finite or beyond {MAX_COORDINATE:g} px)")
         )
+        raise DataError(f"{path}: {what}; the detector's output is broken: detect again")  # fmt: skip
     log.warning("%s: %d NaN scores and %d coordinates not finite or beyond %g px (%d keypoints usable); "
                 "those keypoints are read as missing", path, nan_scores, far, MAX_COORDINATE, usable)  # fmt: skip
 

@@ -184,11 +184,11 @@ MISLEADING = {
     ),
     "NaN focal length": (
         lambda s: _edit_toml(s / "cameras.toml", "151.25", "nan"),
-        ["cameras.toml [cam_0]", "finite"],
+        ["cameras.toml [cam_0] (camera 'kinect_0')", "finite"],
     ),
     "infinite focal length": (
         lambda s: _edit_toml(s / "cameras.toml", "151.25", "inf", 2),
-        ["cameras.toml [cam_0]", "finite"],
+        ["cameras.toml [cam_0] (camera 'kinect_0')", "finite"],
     ),
     "all keypoint scores NaN": (
         lambda s: _edit_keypoints(s / "kinect_3" / KP, lambda d: _every(d, "keypoint_scores", [math.nan] * 17)),

@@ -14,8 +14,9 @@ from mvdhpe.calibration.calibrate import CalibrationConfig, calibrate
 from mvdhpe.calibration.checks import Bound, enforce, expected_depth_residual_mm
 from mvdhpe.cli import main
 from mvdhpe.errors import CalibrationError, CalibrationRejected
+from mvdhpe.io.keypoints2d import Detections2D
 from mvdhpe.io.labels import load_labels
-from mvdhpe.io.session import load_session
+from mvdhpe.io.session import Session, load_session
 
 NO_RECOVERY = CalibrationConfig(recover=False)
 
@@ -53,11 +54,17 @@ def test_good_session_passes_every_check(office_small):
     assert 1.5 < checks["rig"]["checks"]["stature_low_m"]["value"] < 2.0
 
 
-def test_depth_in_metres_is_flagged(office_small, tmp_path):
+def test_depth_in_metres_is_flagged(office_small, tmp_path, monkeypatch, capsys):
     root = _copy(office_small, tmp_path)
     for cam in ("kinect_0", "kinect_1", "kinect_2", "kinect_3"):
         _scale_depth(root, cam, 0.001)
-    checks = _checks(root)  # falls back to the stature scale: it must not look fine
+    assert main(["run", str(root), "--out", str(tmp_path / "out")]) == 2  # the session check sees it first
+    assert "kinect_0" in capsys.readouterr().err
+    # and the calibration's own checks, for depth that gets past the session check
+    session, read = load_session(office_small), Session.depth_image
+    monkeypatch.setattr(Session, "depth_image", lambda self, view, frame: np.round(read(self, view, frame)) / 1000)
+    labels = load_labels(office_small / "gt" / "detection_ids.json")
+    checks = calibrate(session, labels, NO_RECOVERY).report["checks"]  # the stature scale: must not look fine
     assert checks["verdict"] == "failed"
     assert all(_verdict(checks, c, "depth_coverage") == "failed" for c in checks["cameras"])
 
@@ -72,7 +79,7 @@ def test_one_camera_depth_scaled_is_flagged_on_that_camera(office_small, tmp_pat
     assert _verdict(checks, "kinect_0", "depth_scale_error") == "ok"
 
 
-def test_keypoints_of_a_larger_image_are_flagged(office_small, tmp_path):
+def test_keypoints_of_a_larger_image_are_flagged(office_small, tmp_path, capsys):
     root = _copy(office_small, tmp_path)
     for path in root.glob("*/keypoints2d.json"):
         doc = json.loads(path.read_text())
@@ -82,10 +89,18 @@ def test_keypoints_of_a_larger_image_are_flagged(office_small, tmp_path):
             ann["keypoints"] = kp.ravel().tolist()
             ann["bbox"] = [4 * b for b in ann["bbox"]]
         path.write_text(json.dumps(doc))
+    assert main(["run", str(root), "--out", str(tmp_path / "out")]) == 2  # the session check sees it first
+    assert "outside the 320x180 image" in capsys.readouterr().err
+    # and the calibration's own checks, for detections that get past the session check
+    session = load_session(office_small)
+    det = session.load_keypoints_cached()
+    big = {k: v * np.array([4.0, 4.0, 1.0]) for k, v in det.keypoints.items()}
+    session = session.with_detections(Detections2D(det.skeleton, big))
     try:
-        checks = _checks(root)
+        checks = calibrate(session, load_labels(office_small / "gt" / "detection_ids.json"), NO_RECOVERY)
     except CalibrationError:
-        return  # too few matches with depth: loud as well
+        return  # too few keypoints with depth to fix the scale: loud as well
+    checks = checks.report["checks"]
     assert checks["verdict"] == "failed"
     assert all(c["checks"]["keypoints_in_image"]["verdict"] == "failed" for c in checks["cameras"].values())
 

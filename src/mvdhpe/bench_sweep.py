@@ -26,7 +26,7 @@ from .association.session import associate
 from .calibration.calibrate import CalibrationConfig, calibrate
 from .errors import CalibrationError
 from .evaluation import evaluate_cameras
-from .io.atomic import write_text
+from .io.atomic import write_json, write_text
 from .io.session import Session, is_session, load_session
 from .synth.generate import synthesize
 from .synth.presets import get_preset
@@ -93,7 +93,7 @@ def run_sweep(out_dir: str | Path, grid: str = "small", presets=PRESETS, mocap: 
                     log.warning("sweep %s %s seed %d, %d frames, %s: %s (%s)", preset, size, seed, n, route,
                                 cell["outcome"], cell["verdict"])  # fmt: skip
                     cells.append(cell)
-                    write_text(done_path, json.dumps(cells, indent=1))
+                    write_json(done_path, cells)
     write_text(out / "sweep.md", sweep_markdown(cells))
     return cells
 

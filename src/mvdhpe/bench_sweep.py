@@ -24,6 +24,7 @@ from pathlib import Path
 
 from .association.session import associate
 from .calibration.calibrate import CalibrationConfig, calibrate
+from .calibration.checks import failures
 from .errors import CalibrationError
 from .evaluation import evaluate_cameras
 from .io.atomic import write_json, write_text
@@ -53,7 +54,7 @@ def _recording(root: Path, preset: str, size: str, seed: int, frames: int, mocap
 
 def sweep_cell(session: Session, frames: int, seed: int, route: str) -> dict:
     """Associate and calibrate the first ``frames`` frames; accuracy, verdict and outcome."""
-    prefix = replace(session, frames=session.frames[:frames])
+    prefix = replace(session, frames=session.frames[:frames]).with_detections(session.load_keypoints_cached())
     t0 = time.perf_counter()
     cell: dict = {"frames": frames, "seed": seed, "route": route}
     try:
@@ -70,6 +71,7 @@ def sweep_cell(session: Session, frames: int, seed: int, route: str) -> dict:
     outcome = ("success" if verdict == "ok" else "false alarm") if accurate else (
         "silent failure" if verdict == "ok" else "flagged failure")  # fmt: skip
     cell.update(rotation_deg=rot, position_mm=pos, verdict=verdict, outcome=outcome,
+                flags=failures(res.report["checks"], "doubtful"),
                 recovered=res.report.get("recovery", {}).get("kept"), seconds=time.perf_counter() - t0)  # fmt: skip
     return cell
 

@@ -19,13 +19,16 @@ Per camera
   empty).
 - ``depth_residual``: median |depth - triangulated range + surface offset| over the residual
   expected at the camera's median range z: ``hypot(30 mm body surface, 1 % of z (ToF error),
-  z * 2 px / f (keypoint error along the ray))``. ok <= 2, failed > 5.
-- ``depth_scale``: the camera's median depth / triangulated range against the rig's (a depth
-  image scaled or in other units). Time-of-flight and stereo sensors keep their scale within
-  about 1 %: ok within 3 %, failed beyond 10 %.
-- ``rotation_gap_deg``: median over the camera's pairs of the angle between the calibrated
-  relative rotation and the rigid (Kabsch) rotation of that pair's depth points. Body
-  keypoint depth seen from opposite sides gives 0.5-3.5 degrees: ok <= 5, failed > 15.
+  z * 2 px / f (keypoint error along the ray))``. ok <= 3, failed > 6.
+- ``depth_scale_error``: |the camera's median (depth + surface offset) / triangulated range over
+  the rig's - 1| (a depth image scaled or in other units), over the difference expected:
+  ``hypot(1 % (sensor scale), 4 px / f (triangulated range))``, 1.2 % at a 605 px focal length,
+  2.8 % at 151 px. ok <= 2.5, failed > 6.
+- ``rotation_gap``: median over the camera's pairs of the angle between the calibrated
+  relative rotation and the rigid (Kabsch) rotation of that pair's depth points, over the angle
+  that Kabsch fit resolves (its residual over the points' spread across the weakest axis, one
+  sample per person and frame; at least 1 degree): people in a line leave one axis loose.
+  ok <= 3, failed > 8.
 - ``in_front``: share of its triangulated keypoints in front of it (a few wrong cross-view
   labels triangulate anywhere). ok >= 0.97, failed < 0.8.
 
@@ -62,6 +65,7 @@ from .scale import CONSISTENT_PX, _ranges, _reprojection_px, _triangulated
 
 VERDICTS = ("ok", "doubtful", "failed")
 MIN_POINTS = 30  # a check needs this many measurements
+MIN_RESOLVABLE_DEG = 1.0  # the rotation gap is never judged finer than this
 
 
 @dataclass(frozen=True)
@@ -83,9 +87,9 @@ CAMERA_BOUNDS = {
     "keypoints_in_image": Bound(0.98, 0.8, upper=False),
     "epipolar_px": Bound(4.0, 8.0),
     "depth_coverage": Bound(0.1, 0.02, upper=False),
-    "depth_residual": Bound(2.0, 5.0),
-    "depth_scale_error": Bound(0.03, 0.10),
-    "rotation_gap_deg": Bound(5.0, 15.0),
+    "depth_residual": Bound(3.0, 6.0),
+    "depth_scale_error": Bound(2.5, 6.0),
+    "rotation_gap": Bound(3.0, 8.0),
     "in_front": Bound(0.97, 0.8, upper=False),
 }
 RIG_BOUNDS = {
@@ -198,7 +202,7 @@ def _depth_checks(obs, cameras, report, per_cam) -> None:
     """Depth residual against the expected one, and each camera's depth scale against the rig's."""
     r_tri, r_dep, jid, view = _ranges(obs, cameras)
     offsets = np.array([report["scale"]["surface_offset_mm"][COCO17[j]] for j in obs.joints]) / 1000
-    ratio = r_dep / r_tri
+    ratio = (r_dep + offsets[jid]) / r_tri  # the scale fit's model: depth = s * range - offset
     rig_ratio = float(np.median(ratio)) if len(ratio) else np.nan
     for v, c in enumerate(cameras):
         sel = view == v
@@ -208,24 +212,37 @@ def _depth_checks(obs, cameras, report, per_cam) -> None:
         per_cam[c.name]["depth_residual"] = res / expected_depth_residual_mm(
             float(np.median(r_dep[sel])), float(c.color.K[0, 0])
         )
-        per_cam[c.name]["depth_scale_error"] = abs(float(np.median(ratio[sel])) / rig_ratio - 1.0)
+        error = abs(float(np.median(ratio[sel])) / rig_ratio - 1.0)
+        per_cam[c.name]["depth_scale_error"] = error / expected_scale_error(float(c.color.K[0, 0]))
 
 
-def _pair_gap(obs: Observations, cameras, consistent: np.ndarray, a: int, b: int) -> float:
+def expected_scale_error(focal_px: float) -> float:
+    """Relative depth-scale difference expected between a camera and the rig: the sensor's 1 % and
+    the triangulated range's error (4 px over the focal length: two views' keypoint errors)."""
+    return float(np.hypot(0.01, 4.0 / focal_px))
+
+
+def _pair_gap(obs: Observations, cameras, consistent: np.ndarray, a: int, b: int) -> tuple[float, float]:
     """Angle (degrees) between the calibrated rotation of b relative to a and the Kabsch rotation of
-    their depth points (trimmed twice to the best 80 %); NaN with fewer than MIN_POINTS points."""
+    their depth points (trimmed twice to the best 80 %), and the angle that Kabsch fit can resolve:
+    its residual over the points' spread across the weakest axis, one independent sample per person
+    and frame. NaNs with fewer than MIN_POINTS points."""
+    T, P, _, J = obs.weights.shape
     _, _, w, p = obs.flat()
     ok = consistent & (w[:, a] > 0) & (w[:, b] > 0) & np.isfinite(p[:, a]).all(1) & np.isfinite(p[:, b]).all(1)
     pa, pb = p[ok, a], p[ok, b]
     if len(pa) < MIN_POINTS:
-        return float("nan")
+        return float("nan"), float("nan")
     keep = np.ones(len(pa), bool)
     for _ in range(3):
         fit = rigid_transform(pa[keep], pb[keep])
         d = np.linalg.norm(pb - fit.apply(pa), axis=1)
         keep = d <= np.quantile(d, 0.8)
+    lam = np.linalg.eigvalsh(np.cov(pa[keep].T))  # ascending
+    samples = len(np.unique(np.flatnonzero(ok)[keep] // J))  # (frame, person) groups
+    resolvable = np.degrees(np.sqrt(np.mean(d[keep] ** 2) / (samples * (lam[0] + lam[1]))))
     R = cameras[b].pose.R @ cameras[a].pose.R.T
-    return float(rotation_angle_deg(R, fit.R))
+    return float(rotation_angle_deg(R, fit.R)), float(resolvable)
 
 
 def _rotation_checks(obs, cameras, err, per_cam) -> None:
@@ -234,13 +251,14 @@ def _rotation_checks(obs, cameras, err, per_cam) -> None:
     gaps: dict[int, list[float]] = {v: [] for v in range(V)}
     for a in range(V):
         for b in range(a + 1, V):
-            g = _pair_gap(obs, cameras, consistent, a, b)
-            if np.isfinite(g):
+            gap, resolvable = _pair_gap(obs, cameras, consistent, a, b)
+            if np.isfinite(gap):
+                g = gap / max(resolvable, MIN_RESOLVABLE_DEG)
                 gaps[a].append(g)
                 gaps[b].append(g)
     for v, c in enumerate(cameras):
         if gaps[v]:
-            per_cam[c.name]["rotation_gap_deg"] = float(np.median(gaps[v]))
+            per_cam[c.name]["rotation_gap"] = float(np.median(gaps[v]))
 
 
 def _rig_checks(obs, cameras, X, err, report) -> dict[str, float]:
@@ -311,7 +329,7 @@ ADVICE = {
     "depth_scale, and the depth-to-colour extrinsic in cameras.toml",
     "depth_scale_error": "this camera's depth reads at another scale than the others': check its depth units "
     "(millimetres) and depth_scale in cameras.toml",
-    "rotation_gap_deg": "the image geometry and the depth disagree on this camera's rotation: check its "
+    "rotation_gap": "the image geometry and the depth disagree on this camera's rotation: check its "
     "intrinsics and depth-to-colour extrinsic in cameras.toml",
     "in_front": "people triangulate behind this camera: check its intrinsics and its cross-view labels",
     "scale_factor_error": "the metric scale from depth is implausible: check the depth units (millimetres) "

@@ -154,3 +154,16 @@ def test_run_stops_on_a_failed_calibration(office_small, tmp_path, capsys):
     report = json.loads((out / "calibration_report.json").read_text())
     assert report["checks"]["verdict"] == "failed"
     assert [t["variant"] for t in report["recovery"]["tried"]][:2] == ["as configured", "seed + 1"]
+
+
+def test_report_banner_names_what_is_not_ok():
+    from mvdhpe.report import _checks_banner, _checks_table
+
+    entry = {"value": 4.2, "ok": 3.0, "failed": 8.0, "verdict": "doubtful"}
+    checks = {"verdict": "doubtful", "rig": {"verdict": "ok", "checks": {}},
+              "cameras": {"cam_a": {"verdict": "doubtful", "checks": {"rotation_gap": entry}}}}  # fmt: skip
+    banner = _checks_banner({"checks": checks})
+    assert 'id="checks-banner"' in banner and "camera cam_a: rotation_gap 4.2 (doubtful; ok &lt;= 3)" in banner
+    assert "<td>doubtful</td>" in _checks_table({"checks": checks})
+    checks["verdict"] = checks["cameras"]["cam_a"]["verdict"] = entry["verdict"] = "ok"
+    assert _checks_banner({"checks": checks}) == ""

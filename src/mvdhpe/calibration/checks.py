@@ -27,8 +27,9 @@ Per camera
 - ``rotation_gap``: median over the camera's pairs of the angle between the calibrated
   relative rotation and the rigid (Kabsch) rotation of that pair's depth points, over the angle
   that Kabsch fit resolves (its residual over the points' spread across the weakest axis, one
-  sample per person and frame; at least 1 degree): people in a line leave one axis loose.
-  ok <= 3, failed > 8.
+  sample per person and frame; at least 2 degrees: the surface-to-joint correction of opposite
+  views differs by centimetres over a spread of a metre or two): people in a line leave one axis
+  loose. ok <= 3, failed > 8.
 - ``in_front``: share of its triangulated keypoints in front of it (a few wrong cross-view
   labels triangulate anywhere). ok >= 0.97, failed < 0.8.
 
@@ -65,7 +66,7 @@ from .scale import CONSISTENT_PX, _ranges, _reprojection_px, _triangulated
 
 VERDICTS = ("ok", "doubtful", "failed")
 MIN_POINTS = 30  # a check needs this many measurements
-MIN_RESOLVABLE_DEG = 1.0  # the rotation gap is never judged finer than this
+MIN_RESOLVABLE_DEG = 2.0  # the rotation gap is never judged finer than this (systematic surface error)
 
 
 @dataclass(frozen=True)
@@ -325,10 +326,10 @@ ADVICE = {
     "keypoints belong to it, or record longer with people walking where the views overlap",
     "depth_coverage": "almost no keypoint of this camera has a depth reading: check that its depth images "
     "hold millimetres (uint16, 0 = no reading) and that depth_matrix in cameras.toml is right",
-    "depth_residual": "depth disagrees with the image geometry: check the depth units (millimetres) and "
-    "depth_scale, and the depth-to-colour extrinsic in cameras.toml",
-    "depth_scale_error": "this camera's depth reads at another scale than the others': check its depth units "
-    "(millimetres) and depth_scale in cameras.toml",
+    "depth_residual": "depth disagrees with the image geometry: check that the depth images hold millimetres "
+    "(uint16) and the camera's depth_matrix and depth-to-colour extrinsic in cameras.toml",
+    "depth_scale_error": "this camera's depth reads at another scale than the others': check that its depth "
+    "images hold millimetres (uint16) and its depth_matrix in cameras.toml",
     "rotation_gap": "the image geometry and the depth disagree on this camera's rotation: check its "
     "intrinsics and depth-to-colour extrinsic in cameras.toml",
     "in_front": "people triangulate behind this camera: check its intrinsics and its cross-view labels",

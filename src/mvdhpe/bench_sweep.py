@@ -1,8 +1,8 @@
 """``mvdhpe bench calibration-sweep``: how often calibration is right, and whether it knows when it is not.
 
-Every cell is what ``mvdhpe run`` does up to calibration on a simulated recording: appearance
-association, calibration with its self-checks and recovery. The shorter lengths are prefixes of
-one simulated recording per preset and seed. A cell is
+Every cell is what ``mvdhpe run`` does up to calibration on a simulated recording: the bounded
+sample of frame-sets, appearance association, calibration with its self-checks and recovery.
+The shorter lengths are prefixes of one simulated recording per preset and seed. A cell is
 
 - ``success``: accurate (mean rotation < 1 degree and position < 100 mm against the truth,
   after similarity alignment for the colour-only route) and every self-check ok;
@@ -19,12 +19,13 @@ from __future__ import annotations
 import json
 import logging
 import time
-from dataclasses import replace
 from pathlib import Path
 
 from .association.session import associate
 from .calibration.calibrate import CalibrationConfig, calibrate
 from .calibration.checks import failures
+from .calibration.sample import calibration_frames
+from .config import AssociateSettings
 from .errors import CalibrationError
 from .evaluation import evaluate_cameras
 from .io.atomic import write_json, write_text
@@ -40,6 +41,7 @@ GRIDS = {  # name -> (sizes, seeds, frame counts, routes)
     "default": ("default", (0, 1), (60, 150), ("depth",)),
     "rgb": ("small", (0, 1), (60, 150), ("rgb",)),
 }
+SAMPLE_FRAMES = AssociateSettings().sample_frames
 MAX_ROTATION_DEG = 1.0
 MAX_POSITION_MM = 100.0
 
@@ -52,14 +54,16 @@ def _recording(root: Path, preset: str, size: str, seed: int, frames: int, mocap
     return load_session(path)
 
 
-def sweep_cell(session: Session, frames: int, seed: int, route: str) -> dict:
-    """Associate and calibrate the first ``frames`` frames; accuracy, verdict and outcome."""
-    prefix = replace(session, frames=session.frames[:frames]).with_detections(session.load_keypoints_cached())
+def sweep_cell(session: Session, frames: int, seed: int, route: str, sample_frames: int = SAMPLE_FRAMES) -> dict:
+    """Associate and calibrate the first ``frames`` frames (at most ``sample_frames`` of them, chosen as
+    ``mvdhpe run`` does); accuracy, verdict and outcome."""
+    det, names = session.load_keypoints_cached(), [c.name for c in session.cameras]
+    sample = session.subset(calibration_frames(det, names, session.frames[:frames], sample_frames))
     t0 = time.perf_counter()
-    cell: dict = {"frames": frames, "seed": seed, "route": route}
+    cell: dict = {"frames": frames, "seed": seed, "route": route, "calibration_frames": len(sample.frames)}
     try:
-        labels = associate(prefix, "3d" if route == "depth" else "rgb", seed=seed).labels
-        res = calibrate(prefix, labels, CalibrationConfig(method="ours" if route == "depth" else "rgb", seed=seed))
+        labels = associate(sample, "3d" if route == "depth" else "rgb", seed=seed).labels
+        res = calibrate(sample, labels, CalibrationConfig(method="ours" if route == "depth" else "rgb", seed=seed))
     except CalibrationError as exc:
         cell.update(verdict="error", error=str(exc), seconds=time.perf_counter() - t0, outcome="flagged failure")
         return cell

@@ -40,6 +40,7 @@ class AssociateSettings:
     """``[associate]``: cross-view matching by appearance before the cameras are known."""
 
     method: str = "auto"  # auto (3d with depth, rgb without) | 3d | rgb | embedding | 3d+embedding (MobileNetV2)
+    sample_frames: int = 150  # it feeds calibration only: at most this many frame-sets, spread over time; 0 = all
 
     def __post_init__(self) -> None:
         _validate("associate", self)
@@ -150,6 +151,7 @@ RULES = {
     ("detect", "input_size"): _input_sizes,
     ("detect", "person_threshold"): _between(0, 1, -1),
     ("detect", "keypoint_threshold"): _between(0, 1),
+    ("associate", "sample_frames"): _between(0, 10**9),
     ("calibrate", "tolerance_scale"): _between(0.1, 100, 0),
     ("export", "fps"): _frame_rate,
 }

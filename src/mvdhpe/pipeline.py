@@ -4,7 +4,9 @@ Stages and what they write in the output folder:
 
 - ``detect`` (only when the session holds no 2D detections): MoveNet on every colour frame
   -> ``detections2d.json``, which the later stages then read
-- ``associate``: appearance association and tracking -> ``associations_appearance.json``
+- ``associate``: appearance association and tracking, on at most ``[associate] sample_frames``
+  frame-sets spread over the recording (it feeds calibration only; :mod:`.calibration.sample`)
+  -> ``associations_appearance.json``
 - ``calibrate``: cameras from the people -> ``calibration.toml``, ``calibration_report.json``
 - ``reassociate``: geometric association with those cameras, tracked in 3D -> ``associations.json``
 - ``reconstruct``: depth-constrained triangulation -> ``poses3d.npz``, ``poses3d.jsonl``
@@ -134,6 +136,7 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
     from .association.session import associate, associate_with_cameras
     from .calibration.calibrate import CalibrationConfig, calibrate, real_detector_tolerance
     from .calibration.checks import enforce
+    from .calibration.sample import calibration_frames
     from .detection import RefineConfig, TopDownRefiner, detect_images
     from .detection.run import build_detector
     from .evaluation import evaluate_cameras, evaluate_poses, gauge_transform
@@ -164,7 +167,10 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
 
     def do_associate():
         method = cfg.associate.method if cfg.associate.method != "auto" else "3d" if rgbd() else "rgb"
-        save_labels(out / "associations_appearance.json", associate(s(), method, seed=cfg.seed).labels)
+        det, names = s().load_keypoints_cached(), [c.name for c in s().cameras]
+        sample = s().subset(calibration_frames(det, names, s().frames, cfg.associate.sample_frames))
+        log.info("appearance association (for calibration) on %d of %d frame-sets", len(sample.frames), len(s().frames))
+        save_labels(out / "associations_appearance.json", associate(sample, method, seed=cfg.seed).labels)
 
     def do_calibrate():
         c = cfg.calibrate
@@ -174,7 +180,8 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
         method = c.method if c.method != "auto" else "ours" if rgbd() else "rgb"
         config = CalibrationConfig(method=method, icp=c.icp, floor=c.floor, reassociate=reassociate,
                                    tolerance_scale=tolerance, seed=cfg.seed)  # fmt: skip
-        res = calibrate(s(), load_labels(out / "associations_appearance.json"), config)
+        labels = load_labels(out / "associations_appearance.json")
+        res = calibrate(s().subset(sorted({f for _, f in labels} & set(s().frames))), labels, config)
         write_json(out / "calibration_report.json", {**res.report, "timings_s": res.timings})
         try:
             enforce(res.report["checks"], c.accept_doubtful)

@@ -169,6 +169,13 @@ class Session:
             object.__setattr__(self, "_keypoints", self.load_keypoints())
         return self.__dict__["_keypoints"]
 
+    def subset(self, frames: Sequence[int]) -> Session:
+        """This session restricted to ``frames`` (a subset of its own), detections kept as loaded."""
+        missing = sorted(set(int(f) for f in frames) - set(self.frames))
+        if missing:
+            raise InputError(f"frames {missing[:5]} are not in the session {self.root}")
+        return replace(self, frames=tuple(int(f) for f in frames)).with_detections(self.load_keypoints_cached())
+
     def with_detections(self, det: Detections2D) -> Session:
         """This session with ``det`` as its 2D detections (instead of its keypoint files)."""
         out = replace(self)

@@ -47,10 +47,13 @@ MAX_POSITION_MM = 100.0
 
 
 def _recording(root: Path, preset: str, size: str, seed: int, frames: int, mocap: str | None) -> Session:
-    """The simulated recording of (preset, size, seed) with at least ``frames`` frames (made once)."""
+    """The simulated recording of (preset, size, seed) with at least ``frames`` frames (made once; a
+    longer one of the same preset, size and seed is reused: its prefix is the same recording)."""
+    for made in sorted(root.glob(f"{preset}-{size}-seed{seed}-*")):
+        if is_session(made) and made.name.rsplit("-", 1)[1].isdigit() and int(made.name.rsplit("-", 1)[1]) >= frames:
+            return load_session(made)
     path = root / f"{preset}-{size}-seed{seed}-{frames}"
-    if not is_session(path):
-        synthesize(get_preset(preset), path, frames, seed, size=size, mocap=mocap)
+    synthesize(get_preset(preset), path, frames, seed, size=size, mocap=mocap)
     return load_session(path)
 
 

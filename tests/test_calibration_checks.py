@@ -123,7 +123,7 @@ def test_enforce_names_camera_check_and_figure():
     checks = {"verdict": "failed", "rig": {"verdict": "ok", "checks": {}},
               "cameras": {"cam_a": {"verdict": "failed", "checks": {
                   "depth_scale_error": {"value": 0.31, "ok": 0.03, "failed": 0.1, "verdict": "failed"}}}}}  # fmt: skip
-    with pytest.raises(CalibrationRejected, match=r"camera cam_a: depth_scale_error 0.31 .*depth units"):
+    with pytest.raises(CalibrationRejected, match=r"camera cam_a: depth_scale_error 0.31 .*hold millimetres"):
         enforce(checks, accept_doubtful=True)  # failed is never accepted
     checks["verdict"] = checks["cameras"]["cam_a"]["verdict"] = "doubtful"
     checks["cameras"]["cam_a"]["checks"]["depth_scale_error"]["verdict"] = "doubtful"

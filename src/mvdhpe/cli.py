@@ -177,10 +177,9 @@ def _labels_for(session, args: argparse.Namespace):
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
     from .calibration.calibrate import CalibrationConfig, calibrate, real_detector_tolerance
-    from .calibration.checks import enforce
+    from .calibration.checks import save_if_accepted
     from .config import check_setting
     from .io.atomic import write_json
-    from .io.calibration import save_calibration
     from .io.session import load_session
 
     session = load_session(args.session)
@@ -204,9 +203,9 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
         report["ground_truth"] = evaluate_cameras(res.cameras, gt).summary()
     write_json(out / "calibration_report.json", report)
     _print_checks(report["checks"])
-    enforce(report["checks"], args.accept_doubtful)
-    save_calibration(out / "calibration.toml", res.cameras, {"source": f"mvdhpe calibrate ({args.method})",
-                     "world": report.get("world", {}).get("frame", "reference camera")})  # fmt: skip
+    world = report.get("world", {}).get("frame", "reference camera")
+    meta = {"source": f"mvdhpe calibrate ({args.method})", "world": world}
+    save_if_accepted(out, res.cameras, report["checks"], args.accept_doubtful, meta)
     _print_calibration(report, res, out)
     return 0
 

@@ -48,7 +48,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from .config import RunConfig, load_config
-from .errors import CalibrationRejected, InputError
+from .errors import InputError
 from .io.atomic import remove, write_dir, write_json, write_text
 from .io.keypoints2d import load_coco_keypoints
 from .io.lock import folder_lock
@@ -59,7 +59,6 @@ log = logging.getLogger(__name__)
 STAGES = ("detect", "associate", "calibrate", "reassociate", "reconstruct", "export", "evaluate", "report")
 DETECTIONS = "detections2d.json"
 RECORD = "stages.json"
-REJECTED = "calibration_rejected.toml"  # cameras that failed their self-checks, for inspection only
 TRC_DIR = "trc"
 OUTPUTS = {
     "detect": (DETECTIONS,),
@@ -135,12 +134,12 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
     detections once it has run), ``ctx["detected"]`` whether those came from the detect stage."""
     from .association.session import associate, associate_with_cameras
     from .calibration.calibrate import CalibrationConfig, calibrate, real_detector_tolerance
-    from .calibration.checks import enforce
+    from .calibration.checks import save_if_accepted
     from .calibration.sample import calibration_frames
     from .detection import RefineConfig, TopDownRefiner, detect_images
     from .detection.run import build_detector
     from .evaluation import evaluate_cameras, evaluate_poses, gauge_transform
-    from .io.calibration import load_calibration, save_calibration
+    from .io.calibration import load_calibration
     from .io.keypoints2d import save_coco_keypoints
     from .io.labels import load_labels, save_labels
     from .io.trc import save_trc
@@ -183,14 +182,7 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
         labels = load_labels(out / "associations_appearance.json")
         res = calibrate(s().subset(sorted({f for _, f in labels} & set(s().frames))), labels, config)
         write_json(out / "calibration_report.json", {**res.report, "timings_s": res.timings})
-        try:
-            enforce(res.report["checks"], c.accept_doubtful)
-        except CalibrationRejected:
-            (out / "calibration.toml").unlink(missing_ok=True)  # no later stage may use an older one
-            save_calibration(out / REJECTED, res.cameras, {"source": "mvdhpe run (rejected by its self-checks)"})
-            raise
-        (out / REJECTED).unlink(missing_ok=True)
-        save_calibration(out / "calibration.toml", res.cameras, {"source": "mvdhpe run"})
+        save_if_accepted(out, res.cameras, res.report["checks"], c.accept_doubtful, {"source": "mvdhpe run"})
 
     def do_reassociate():
         labels = associate_with_cameras(s(), load_calibration(out / "calibration.toml")).labels
@@ -322,7 +314,7 @@ def run(
             default: every default. ``seed`` and ``accept_doubtful`` override its values.
 
     Raises:
-        CalibrationRejected: the calibration failed its self-checks; later stages did not run.
+        mvdhpe.errors.CalibrationRejected: the calibration failed its self-checks; later stages did not run.
         DataError: another run holds ``out_dir`` (or the session is unreadable).
     """
     cfg = config if isinstance(config, RunConfig) else load_config(config) if config else RunConfig()

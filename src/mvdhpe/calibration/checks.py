@@ -52,11 +52,13 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from ..camera import Camera
 from ..errors import CalibrationRejected
+from ..io.calibration import save_calibration
 from ..rigid import rigid_transform, rotation_angle_deg
 from ..skeleton import COCO17
 from .essential import sampson_distance
@@ -360,3 +362,21 @@ def enforce(checks: dict, accept_doubtful: bool = False) -> None:
         f"calibration rejected by its self-checks ({'; '.join(lines)}). {ADVICE.get(first, '')}"
         f"{extra}; details in calibration_report.json"
     )
+
+
+REJECTED_FILE = "calibration_rejected.toml"
+
+
+def save_if_accepted(out_dir: Path, cameras: Sequence[Camera], checks: dict, accept_doubtful: bool,
+                     metadata: dict) -> Path:  # fmt: skip
+    """``out_dir/calibration.toml`` when :func:`enforce` accepts the checks; otherwise the cameras go
+    to ``calibration_rejected.toml`` (for inspection), an older ``calibration.toml`` is removed (nothing
+    may use it with this report) and :class:`CalibrationRejected` is raised."""
+    try:
+        enforce(checks, accept_doubtful)
+    except CalibrationRejected:
+        (out_dir / "calibration.toml").unlink(missing_ok=True)
+        save_calibration(out_dir / REJECTED_FILE, cameras, {**metadata, "rejected": "by its self-checks"})
+        raise
+    (out_dir / REJECTED_FILE).unlink(missing_ok=True)
+    return save_calibration(out_dir / "calibration.toml", cameras, metadata)

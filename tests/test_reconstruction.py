@@ -135,3 +135,21 @@ def test_pictorial_structure_picks_the_candidate_that_fits_the_views_and_the_bon
     kept = np.ones((T, K, 17), bool)
     kept[5, 0, elbow] = kept[8, 1, wrist] = False
     assert np.array_equal(fixed[kept], joints[kept])  # correct joints stay as they were
+
+
+def test_persons_reconstructed_in_groups_match_one_pass_and_stay_compact(office_small, monkeypatch):
+    import mvdhpe.reconstruction.session as rs
+    from mvdhpe.io.labels import load_labels
+    from mvdhpe.io.session import load_session
+
+    session = load_session(office_small)
+    cams, labels = session.load_gt_cameras(), load_labels(office_small / "gt" / "detection_ids.json")
+    whole = rs.reconstruct(session, labels, cams)
+    monkeypatch.setattr(rs, "GROUP_CELLS", 10)  # one person per group
+    assert len(rs.person_groups(labels, np.asarray(session.frames), 10)) == len(whole.person_ids())
+    grouped = rs.reconstruct(session, labels, cams)
+    assert grouped == whole  # every step is per person: grouping changes nothing
+    fresh = {k: np.where(v >= 0, 1000 * k[1] + v, -1) for k, v in labels.items()}  # a new id in every frame
+    poses = rs.reconstruct(session, fresh, cams)
+    assert len(poses.person_ids()) > 20 * len(whole.person_ids())
+    assert poses.ids.shape == (len(session.frames), whole.ids.shape[1])  # slots: persons at a time, not all ids

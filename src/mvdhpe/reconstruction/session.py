@@ -53,13 +53,76 @@ def reconstruct(
     return reconstruct_detections(cams, np.asarray(session.frames), det, labels, cfg, lifted)
 
 
+GROUP_CELLS = 5_000  # frames x persons reconstructed at once (tens of MB with 4 cameras)
+
+
 def reconstruct_detections(
     cameras: Sequence[Camera], frames: np.ndarray, det: Detections2D, labels: Labels,
     config: ReconstructionConfig | None = None, lifted: Lifted | None = None,
 ) -> Poses3D:  # fmt: skip
-    """:func:`reconstruct` from calibrated cameras, 2D detections and their labels (depth optional)."""
+    """:func:`reconstruct` from calibrated cameras, 2D detections and their labels (depth optional).
+
+    Every step works per person (its own bone lengths over its own frames), so persons are
+    reconstructed in groups over the frames their members span (:func:`person_groups`): memory
+    follows the persons present at a time, not every id ever seen times every frame.
+    """
+    frames = np.asarray(frames)
+    parts = []
+    for ids, span in person_groups(labels, frames, GROUP_CELLS):
+        group = {k: np.where(np.isin(v, ids), v, -1) for k, v in labels.items() if k[1] in set(frames[span].tolist())}
+        parts.append(_reconstruct_group(list(cameras), frames[span], det, group, config, lifted))
+    return merge_poses(parts, frames)
+
+
+def person_groups(labels: Labels, frames: np.ndarray, cells: int = GROUP_CELLS) -> list[tuple[np.ndarray, slice]]:
+    """Person ids in groups, each with the span of frame indices (a slice of ``frames``) its members
+    appear in; persons in order of first appearance, a group closed once span x persons exceeds ``cells``."""
+    index = {int(f): t for t, f in enumerate(frames)}
+    first: dict[int, int] = {}
+    last: dict[int, int] = {}
+    for (_, frame), ids in labels.items():
+        t = index.get(int(frame))
+        for pid in np.unique(ids[ids >= 0]) if t is not None else ():
+            first[int(pid)], last[int(pid)] = min(first.get(int(pid), t), t), max(last.get(int(pid), t), t)
+    groups, members, lo, hi = [], [], 0, -1
+    for pid in sorted(first, key=lambda p: (first[p], p)):
+        new_lo, new_hi = (min(lo, first[pid]), max(hi, last[pid])) if members else (first[pid], last[pid])
+        if members and (new_hi - new_lo + 1) * (len(members) + 1) > cells:
+            groups.append((np.array(members), slice(lo, hi + 1)))
+            members, new_lo, new_hi = [], first[pid], last[pid]
+        members.append(pid)
+        lo, hi = new_lo, new_hi
+    if members:
+        groups.append((np.array(members), slice(lo, hi + 1)))
+    return groups
+
+
+def merge_poses(parts: list[Poses3D], frames: np.ndarray) -> Poses3D:
+    """One :class:`Poses3D` over ``frames`` from groups of distinct persons (slots: ids in increasing order)."""
+    per_frame: dict[int, list[tuple]] = {}
+    for p in parts:
+        for t, f in enumerate(p.frames):
+            for k in np.flatnonzero(p.ids[t] >= 0):
+                per_frame.setdefault(int(f), []).append(
+                    (p.ids[t, k], p.joints[t, k], p.confidence[t, k], p.views[t, k])
+                )
+    kept = [int(f) for f in frames]
+    K = max((len(v) for v in per_frame.values()), default=0)
+    ids = np.full((len(kept), K), -1, dtype=np.int64)
+    joints = np.full((len(kept), K, 17, 3), np.nan)
+    conf, views = np.zeros((len(kept), K, 17)), np.zeros((len(kept), K, 17), dtype=np.int64)
+    for t, f in enumerate(kept):
+        for k, (pid, j, c, v) in enumerate(sorted(per_frame.get(f, []), key=lambda e: e[0])):
+            ids[t, k], joints[t, k], conf[t, k], views[t, k] = pid, j, c, v
+    return Poses3D(np.array(kept, dtype=np.int64), ids, joints, "coco17", confidence=conf, views=views)
+
+
+def _reconstruct_group(
+    cams: list[Camera], frames: np.ndarray, det: Detections2D, labels: Labels, config: ReconstructionConfig | None,
+    lifted: Lifted | None,
+) -> Poses3D:  # fmt: skip
+    """Every labelled person of ``labels`` over ``frames``, as (T, persons) arrays."""
     cfg = config or ReconstructionConfig()
-    cams = list(cameras)
     obs = observations_from_detections(cams, frames, det, labels, lifted, ALL_JOINTS)
     if cfg.fix_swaps:
         obs, n = unswap_views(obs, cfg.swap_error_px)

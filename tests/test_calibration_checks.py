@@ -153,7 +153,8 @@ def test_run_stops_on_a_failed_calibration(office_small, tmp_path, capsys):
     assert not (out / "poses3d.npz").exists() and not (out / "report.html").exists()
     report = json.loads((out / "calibration_report.json").read_text())
     assert report["checks"]["verdict"] == "failed"
-    assert [t["variant"] for t in report["recovery"]["tried"]][:2] == ["as configured", "seed + 1"]
+    tried = [t["variant"] for t in report["recovery"]["tried"]]
+    assert tried[:3] == ["as configured", "camera kinect_1 registered by PnP", "seed + 1"]
 
 
 def test_report_banner_names_what_is_not_ok():
@@ -167,3 +168,27 @@ def test_report_banner_names_what_is_not_ok():
     assert "<td>doubtful</td>" in _checks_table({"checks": checks})
     checks["verdict"] = checks["cameras"]["cam_a"]["verdict"] = entry["verdict"] = "ok"
     assert _checks_banner({"checks": checks}) == ""
+
+
+def test_recovery_registers_a_camera_whose_pair_pose_is_wrong(office_small, monkeypatch):
+    import mvdhpe.calibration.view_graph as vg
+    from mvdhpe.camera import Pose
+    from mvdhpe.evaluation import evaluate_cameras
+
+    true_pose = vg.relative_pose
+
+    def flipped(corr, *args, **kwargs):  # pair 0-2 (the view graph's first edge here) goes wrong by 90 degrees
+        rel = true_pose(corr, *args, **kwargs)
+        if (corr.a, corr.b) != (0, 2):
+            return rel
+        turn = Pose.from_rvec(np.array([0.0, np.pi / 2, 0.0]), np.zeros(3))
+        return type(rel)(rel.a, rel.b, turn.compose(rel.pose), rel.inliers, rel.metric, rel.rotation_gap_deg,
+                         rel.sampson_px)  # fmt: skip
+
+    monkeypatch.setattr(vg, "relative_pose", flipped)
+    session = load_session(office_small)
+    res = calibrate(session, load_labels(office_small / "gt" / "detection_ids.json"))
+    assert res.report["recovery"]["tried"][0]["verdict"] == "failed"
+    assert res.report["recovery"]["kept"] == "camera kinect_2 registered by PnP"
+    assert res.report["checks"]["verdict"] == "ok"
+    assert evaluate_cameras(res.cameras, session.load_gt_cameras()).summary()["camera.rotation_deg_mean"] < 0.3

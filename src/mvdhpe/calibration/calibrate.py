@@ -59,6 +59,7 @@ class CalibrationConfig:
     seed: int = 0
     tolerance_scale: float = 1.0  # multiplies every pixel threshold (see real_detector_tolerance)
     recover: bool = True  # when a self-check is not ok, try the alternatives of recovery_variants
+    skip_pairs: frozenset[tuple[int, int]] = frozenset()  # camera pairs (a < b) the view graph leaves out
     pair: PairConfig = field(default_factory=PairConfig)
     bundle_config: BundleConfig = field(default_factory=BundleConfig)
     icp_config: ICPConfig = field(default_factory=ICPConfig)
@@ -115,7 +116,8 @@ def calibrate_observations(obs: Observations, config: CalibrationConfig | None =
     has_depth = cfg.method != "rgb" and bool(np.isfinite(obs.points).any())
     guided = obs if cfg.depth_guidance and has_depth else obs.without_depth()
     pair_cfg, bundle_cfg, pnp_px = _tolerances(cfg)
-    graph = build_view_graph(guided, cfg.method if guided is obs else "rgb", pair_cfg, rng, cfg.reference)
+    graph = build_view_graph(guided, cfg.method if guided is obs else "rgb", pair_cfg, rng, cfg.reference,
+                             cfg.skip_pairs)  # fmt: skip
     paper_chain = cfg.method == "paper" and guided is obs
     poses = chain_poses(graph, len(obs.cameras)) if paper_chain else register_incrementally(graph, guided, pnp_px)
     timings["pairwise"] = time.perf_counter() - t0
@@ -213,9 +215,19 @@ def _attempt(session: Session, obs: Observations, lifted, clouds, cfg: Calibrati
     return res
 
 
-def recovery_variants(cfg: CalibrationConfig, obs: Observations):
-    """(name, config, observations) alternatives to try when a calibration fails its checks:
-    other random samples, depth for the metric scale only (the RGB route), each half of the frames."""
+def recovery_variants(cfg: CalibrationConfig, obs: Observations, first: CalibrationResult):
+    """(name, config, observations) alternatives to try when a calibration fails its checks: the
+    worst camera's pairs left out of the view graph (it is then registered by PnP against the
+    others; not with two cameras), other random samples, depth for the metric scale only (the
+    RGB route), each half of the frames."""
+    worst = _worst_camera(first)
+    V = len(obs.cameras)
+    if worst is not None and V >= 3 and worst != cfg.reference:
+        pairs = frozenset((min(worst, b), max(worst, b)) for b in range(V) if b != worst)
+        kept = [b for b in range(V) if b not in (worst, cfg.reference)]
+        # keep one pair so that the camera stays in the graph; PnP places it all the same
+        pairs -= {(min(worst, kept[0]), max(worst, kept[0]))}
+        yield f"camera {obs.cameras[worst].name} registered by PnP", replace(cfg, skip_pairs=pairs), obs
     yield "seed + 1", replace(cfg, seed=cfg.seed + 1), obs
     yield "seed + 2", replace(cfg, seed=cfg.seed + 2), obs
     if cfg.depth_guidance and cfg.method != "rgb" and np.isfinite(obs.points).any():
@@ -224,6 +236,15 @@ def recovery_variants(cfg: CalibrationConfig, obs: Observations):
     if T >= 20:
         yield "first half of the frames", cfg, obs.window(0, T // 2)
         yield "second half of the frames", cfg, obs.window(T // 2, T)
+
+
+def _worst_camera(res: CalibrationResult) -> int | None:
+    """Index of the camera with the most failed (then doubtful) checks; None when none is below ok."""
+    cams = list(res.report["checks"]["cameras"].values())
+    score = [(sum(e["verdict"] == "failed" for e in c["checks"].values()),
+              sum(e["verdict"] == "doubtful" for e in c["checks"].values())) for c in cams]  # fmt: skip
+    best = max(range(len(cams)), key=lambda v: score[v], default=None)
+    return best if best is not None and score[best] > (0, 0) else None
 
 
 def _rank(res: CalibrationResult) -> tuple[int, int, int]:
@@ -240,7 +261,7 @@ def _recover(session, obs, lifted, clouds, cfg: CalibrationConfig, first: Calibr
     tried = [{"variant": "as configured", "verdict": first.report["checks"]["verdict"],
               "failed": failures(first.report["checks"], "doubtful")}]  # fmt: skip
     best, best_name, t0 = first, "as configured", time.perf_counter()
-    for name, vcfg, vobs in recovery_variants(cfg, obs):
+    for name, vcfg, vobs in recovery_variants(cfg, obs, first):
         log.warning("calibration self-checks: %s; trying %s", tried[-1]["verdict"], name)
         try:
             res = _attempt(session, vobs, lifted, clouds, vcfg)

@@ -39,9 +39,11 @@ class ViewGraph:
 
 
 def build_view_graph(
-    obs: Observations, method: str, config: PairConfig | None, rng: np.random.Generator, reference: int = 0
-) -> ViewGraph:
-    """Estimate every pair with enough matches and span the cameras from ``reference``.
+    obs: Observations, method: str, config: PairConfig | None, rng: np.random.Generator, reference: int = 0,
+    skip: frozenset[tuple[int, int]] = frozenset(),
+) -> ViewGraph:  # fmt: skip
+    """Estimate every pair with enough matches (but the pairs ``skip`` (a, b), a < b) and span the
+    cameras from ``reference``.
 
     Raises:
         CalibrationError: naming the cameras that share no person with the others.
@@ -52,7 +54,7 @@ def build_view_graph(
     for a in range(V):
         for b in range(a + 1, V):
             corr = obs.pair(a, b)
-            if len(corr) < cfg.min_matches:
+            if len(corr) < cfg.min_matches or (a, b) in skip:
                 continue
             f = 0.5 * (obs.cameras[a].color.K[0, 0] + obs.cameras[b].color.K[0, 0])
             try:

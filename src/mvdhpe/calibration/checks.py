@@ -64,7 +64,7 @@ from ..skeleton import COCO17
 from .essential import sampson_distance
 from .observations import Observations
 from .pairwise import skew
-from .scale import CONSISTENT_PX, _ranges, _reprojection_px, _triangulated
+from .scale import CONSISTENT_PX, joint_ranges, track_reprojection_px, triangulate_tracks
 
 VERDICTS = ("ok", "doubtful", "failed")
 MIN_POINTS = 30  # a check needs this many measurements
@@ -130,8 +130,8 @@ def check_calibration(
         ``{"verdict", "cameras": {name: {"verdict", "checks": {check: {value, ok, failed,
         verdict}}}}, "rig": {"verdict", "checks"}}``
     """
-    X = _triangulated(obs, cameras)  # (Q, 3)
-    err = _reprojection_px(obs, cameras, X)  # (Q, V)
+    X = triangulate_tracks(obs, cameras)  # (Q, 3)
+    err = track_reprojection_px(obs, cameras, X)  # (Q, V)
     per_cam: dict[str, dict] = {c.name: {} for c in cameras}
     _image_checks(obs, cameras, X, tolerance_scale, per_cam)
     if use_depth:
@@ -203,7 +203,7 @@ def expected_depth_residual_mm(range_m: float, focal_px: float) -> float:
 
 def _depth_checks(obs, cameras, report, per_cam) -> None:
     """Depth residual against the expected one, and each camera's depth scale against the rig's."""
-    r_tri, r_dep, jid, view = _ranges(obs, cameras)
+    r_tri, r_dep, jid, view = joint_ranges(obs, cameras)
     offsets = np.array([report["scale"]["surface_offset_mm"][COCO17[j]] for j in obs.joints]) / 1000
     ratio = (r_dep + offsets[jid]) / r_tri  # the scale fit's model: depth = s * range - offset
     rig_ratio = float(np.median(ratio)) if len(ratio) else np.nan

@@ -25,13 +25,14 @@ NOSE_TO_ANKLE_PER_STATURE = 0.89  # nose height minus ankle height, as a fractio
 CONSISTENT_PX = 10.0
 
 
-def _triangulated(obs: Observations, cameras: Sequence[Camera]) -> np.ndarray:
+def triangulate_tracks(obs: Observations, cameras: Sequence[Camera]) -> np.ndarray:
+    """(Q, 3) every (frame, person, joint) track triangulated from all cameras that saw it."""
     x, _, w, _ = obs.flat()
     P = np.stack([np.hstack([c.pose.R, c.pose.t[:, None]]) for c in cameras])
     return triangulate_dlt(P, x, w)  # (Q, 3)
 
 
-def _reprojection_px(obs: Observations, cameras: Sequence[Camera], X: np.ndarray) -> np.ndarray:
+def track_reprojection_px(obs: Observations, cameras: Sequence[Camera], X: np.ndarray) -> np.ndarray:
     """(Q, V) pixel error of triangulated tracks X (Q, 3) in every view that saw them (NaN elsewhere)."""
     x, _, w, _ = obs.flat()
     err = np.full(w.shape, np.nan)
@@ -44,20 +45,20 @@ def _reprojection_px(obs: Observations, cameras: Sequence[Camera], X: np.ndarray
 
 def keypoint_error_px(obs: Observations, cameras: Sequence[Camera]) -> np.ndarray:
     """(V,) median reprojection error in pixels of the keypoints triangulated from all cameras."""
-    err = _reprojection_px(obs, cameras, _triangulated(obs, cameras))
+    err = track_reprojection_px(obs, cameras, triangulate_tracks(obs, cameras))
     return np.array([np.nanmedian(e) if np.isfinite(e).any() else np.nan for e in err.T])
 
 
-def _ranges(obs: Observations, cameras: Sequence[Camera]) -> tuple[np.ndarray, ...]:
+def joint_ranges(obs: Observations, cameras: Sequence[Camera]) -> tuple[np.ndarray, ...]:
     """Per keypoint with depth (K,): triangulated and measured distance from the camera, joint, camera.
 
     Only tracks that reproject within ``CONSISTENT_PX`` in every view count: a wrong cross-view
     match triangulates to a point that no view agrees with.
     """
-    X = _triangulated(obs, cameras)
+    X = triangulate_tracks(obs, cameras)
     _, _, w, p = obs.flat()
     with np.errstate(invalid="ignore"):
-        consistent = ~(np.nan_to_num(_reprojection_px(obs, cameras, X), nan=0.0) > CONSISTENT_PX).any(axis=1)
+        consistent = ~(np.nan_to_num(track_reprojection_px(obs, cameras, X), nan=0.0) > CONSISTENT_PX).any(axis=1)
     joint = np.tile(np.arange(len(obs.joints)), len(X) // len(obs.joints))
     out: list[list[np.ndarray]] = [[], [], [], []]
     for v, c in enumerate(cameras):
@@ -72,7 +73,7 @@ def _ranges(obs: Observations, cameras: Sequence[Camera]) -> tuple[np.ndarray, .
 
 def depth_residual_mm(obs: Observations, cameras: Sequence[Camera], offsets: np.ndarray) -> np.ndarray:
     """(V,) median |measured - triangulated distance + surface offset| per camera, millimetres."""
-    r_tri, r_dep, jid, view = _ranges(obs, cameras)
+    r_tri, r_dep, jid, view = joint_ranges(obs, cameras)
     res = np.abs(r_dep - (r_tri - offsets[jid])) * 1000
     return np.array([np.median(res[view == v]) if np.any(view == v) else np.nan for v in range(len(cameras))])
 
@@ -85,7 +86,7 @@ def scale_from_depth(
     Raises:
         CalibrationError: fewer than 50 keypoints have both depth and a triangulation.
     """
-    r_tri, r_dep, jid, _ = _ranges(obs, cameras)
+    r_tri, r_dep, jid, _ = joint_ranges(obs, cameras)
     J = len(obs.joints)
     if len(r_tri) < 50:
         raise CalibrationError(f"only {len(r_tri)} keypoints have depth readings; too few to fix the metric scale")
@@ -106,7 +107,7 @@ def scale_from_stature(obs: Observations, cameras: Sequence[Camera], stature_m: 
     if not {"nose", "left_ankle", "right_ankle"} <= set(names):
         raise CalibrationError("scale from stature needs the nose and both ankles among the joints")
     T, P, _, J = obs.weights.shape
-    X = _triangulated(obs, cameras).reshape(T, P, J, 3)
+    X = triangulate_tracks(obs, cameras).reshape(T, P, J, 3)
     ankle = 0.5 * (X[:, :, names.index("left_ankle")] + X[:, :, names.index("right_ankle")])
     h = np.linalg.norm(X[:, :, names.index("nose")] - ankle, axis=-1)
     h = h[np.isfinite(h)]

@@ -314,22 +314,50 @@ class SessionWriter:
         cam = self.cameras.get(view)
         if cam is None:
             raise InputError(f"unknown camera {view!r}; cameras: {list(self.cameras)}")
-        color = np.asarray(color)
-        if color.dtype != np.uint8 or color.shape != (cam.color.height, cam.color.width, 3):
-            expected = (cam.color.height, cam.color.width, 3)
-            raise InputError(f"colour frame of {view} must be uint8 {expected}, got {color.dtype} {color.shape}")
-        ok, buf = cv2.imencode(self.color_format, cv2.cvtColor(color, cv2.COLOR_RGB2BGR))
-        write_bytes(self.root / view / "color" / f"{frame:06d}{self.color_format}", buf.tobytes())
+        self._write_color(cam, frame, color)
         if (depth is None) != (cam.depth is None):
             raise InputError(f"camera {view} {'needs' if cam.depth is not None else 'has no'} depth frames")
         if depth is not None:
-            if depth.shape != (cam.depth.height, cam.depth.width):
-                expected = (cam.depth.height, cam.depth.width)
-                raise InputError(f"depth frame of {view} must be {expected}, got {depth.shape}")
+            self._check_depth(cam, depth)
             if np.nanmax(depth, initial=0.0) > 65.535:
                 raise InputError(f"depth frame of {view} reads up to {np.nanmax(depth):g}: write_frame takes metres")
-            ok, buf = cv2.imencode(".png", depth_to_mm(depth))
-            write_bytes(self.root / view / "depth" / f"{frame:06d}.png", buf.tobytes())
+            self._write_depth_mm(view, frame, depth_to_mm(depth))
+
+    def _write_color(self, cam: Camera, frame: int, color: np.ndarray) -> None:
+        color = np.asarray(color)
+        if color.dtype != np.uint8 or color.shape != (cam.color.height, cam.color.width, 3):
+            expected = (cam.color.height, cam.color.width, 3)
+            raise InputError(f"colour frame of {cam.name} must be uint8 {expected}, got {color.dtype} {color.shape}")
+        ok, buf = cv2.imencode(self.color_format, cv2.cvtColor(color, cv2.COLOR_RGB2BGR))
+        write_bytes(self.root / cam.name / "color" / f"{frame:06d}{self.color_format}", buf.tobytes())
+
+    @staticmethod
+    def _check_depth(cam: Camera, depth: np.ndarray) -> None:
+        if depth.shape != (cam.depth.height, cam.depth.width):
+            expected = (cam.depth.height, cam.depth.width)
+            raise InputError(f"depth frame of {cam.name} must be {expected}, got {depth.shape}")
+
+    def _write_depth_mm(self, view: str, frame: int, depth_mm: np.ndarray) -> None:
+        ok, buf = cv2.imencode(".png", depth_mm)
+        write_bytes(self.root / view / "depth" / f"{frame:06d}.png", buf.tobytes())
+
+    def write_recorded_frame(self, view: str, frame: int, color: np.ndarray | bytes, depth_mm: np.ndarray) -> None:
+        """Write one RGBD camera's frame as a device recorded it: colour (H, W, 3) uint8 RGB or the bytes of
+        a JPEG (stored as they are; checked by the reader), depth (Hd, Wd) uint16 millimetres (stored as they are)."""
+        cam = self.cameras.get(view)
+        if cam is None or cam.depth is None:
+            raise InputError(f"{view!r} is not an RGBD camera of this session; cameras: {list(self.cameras)}")
+        depth_mm = np.asarray(depth_mm)
+        if depth_mm.dtype != np.uint16:
+            raise InputError(f"depth frame of {view} must be uint16 millimetres, got {depth_mm.dtype}")
+        self._check_depth(cam, depth_mm)
+        if isinstance(color, bytes):
+            if not color.startswith(b"\xff\xd8"):
+                raise InputError(f"colour frame {frame} of {view} is not JPEG bytes")
+            write_bytes(self.root / view / "color" / f"{frame:06d}.jpg", color)
+        else:
+            self._write_color(cam, frame, color)
+        self._write_depth_mm(view, frame, depth_mm)
 
     def write_ground_truth(
         self,

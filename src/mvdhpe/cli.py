@@ -116,6 +116,16 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_import(args: argparse.Namespace) -> int:
+    from .io.recordings import import_recordings
+
+    report = import_recordings(args.out, args.recordings, args.overwrite, ".png" if args.png else ".jpg")
+    print(f"mvdhpe import: {len(report.cameras)} cameras -> {Path(report.root).resolve()}")
+    for line in report.lines:
+        print(f"  {line}")
+    return 0
+
+
 def _cmd_associate(args: argparse.Namespace) -> int:
     from .association.session import associate
     from .io.labels import save_labels
@@ -339,6 +349,13 @@ def build_parser() -> argparse.ArgumentParser:
     syn.add_argument("--preview", action="store_true", help="save pictures of the result under OUT/preview")
     syn.add_argument("--overwrite", action="store_true", help="replace an existing session at OUT")
     syn.set_defaults(func=_cmd_synth)
+
+    imp = sub.add_parser("import", help="Azure Kinect .mkv recordings (one per camera) into a session folder")
+    imp.add_argument("out", metavar="SESSION_OUT", help="session folder to write")
+    imp.add_argument("recordings", nargs="+", metavar="RECORDING", help="one recording per camera")
+    imp.add_argument("--png", action="store_true", help="store raw colour (NV12, YUY2, BGRA) as PNG, not JPEG")
+    imp.add_argument("--overwrite", action="store_true", help="replace an existing session at SESSION_OUT")
+    imp.set_defaults(func=_cmd_import)
 
     add_bench_parsers(sub)
 

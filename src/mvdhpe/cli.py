@@ -120,7 +120,8 @@ def _cmd_import(args: argparse.Namespace) -> int:
     from .io.recordings import import_recordings
 
     report = import_recordings(args.out, args.recordings, args.overwrite, ".png" if args.png else ".jpg")
-    print(f"mvdhpe import: {len(report.cameras)} cameras -> {Path(report.root).resolve()}")
+    n = len(report.cameras)
+    print(f"mvdhpe import: {n} camera{'s' * (n != 1)} -> {Path(report.root).resolve()}")
     for line in report.lines:
         print(f"  {line}")
     return 0

@@ -32,7 +32,8 @@ from ..io.session import Session
 
 _TRACKS, _TRACK_ENTRY, _CODEC_PRIVATE = 0x1654AE6B, 0xAE, 0x63A2
 _INFO, _TIMESTAMP_SCALE, _TAGS = 0x1549A966, 0x2AD7B1, 0x1254C367
-PIX_FMTS = {"MJPG": "bgr24", "NV12": "nv12", "YUY2": "yuyv422", "BGRA": "bgra", "b16g": "gray16be"}
+#: FOURCC -> bits per pixel; FFmpeg is given a raw RGB format (it writes those as V_MS/VFW/FOURCC)
+BITS = {"MJPG": 24, "NV12": 12, "YUY2": 16, "BGRA": 32, "b16g": 16}
 
 
 @dataclass(frozen=True)
@@ -118,8 +119,15 @@ def _duration_us_to_ms(match: re.Match) -> bytes:
     return f"{ns // 3_600_000_000_000:02d}:{ns // 60_000_000_000 % 60:02d}:{ns % 60_000_000_000 / 1e9:012.9f}".encode()
 
 
-def _patch(path: Path, fourccs: list[bytes], heights: list[int]) -> None:
-    """Set the TimestampScale to 1 µs and each video track's FOURCC and (positive) height."""
+def _bitmap_info(intr: Intrinsics, fourcc: str) -> list[tuple[int, bytes]]:
+    """(offset, bytes) to set in a track's BITMAPINFOHEADER: height, bit count, FOURCC, image size."""
+    bits = BITS[fourcc]
+    return [(8, intr.height.to_bytes(4, "little")), (14, bits.to_bytes(2, "little")), (16, fourcc.encode()),
+            (20, (intr.width * intr.height * bits // 8).to_bytes(4, "little"))]  # fmt: skip
+
+
+def _patch(path: Path, tracks: list[tuple[Intrinsics, str]]) -> None:
+    """Set the TimestampScale to 1 µs and each video track's BITMAPINFOHEADER (see :func:`_bitmap_info`)."""
     with path.open("r+b") as f:
         head = ebml.read_element(f)
         f.seek(head.end)
@@ -136,12 +144,11 @@ def _patch(path: Path, fourccs: list[bytes], heights: list[int]) -> None:
                 f.write(re.sub(rb"\d\d:\d\d:\d\d\.\d{9}", _duration_us_to_ms, data))
             if top.id == _TRACKS:
                 entries = [e for e in ebml.children(f, top.data_offset, top.end) if e.id == _TRACK_ENTRY]
-                for entry, fourcc, height in zip(entries, fourccs, heights, strict=False):
+                for entry, (intr, fourcc) in zip(entries, tracks, strict=True):
                     cp = next(e for e in ebml.children(f, entry.data_offset, entry.end) if e.id == _CODEC_PRIVATE)
-                    f.seek(cp.data_offset + 8)
-                    f.write(height.to_bytes(4, "little", signed=True))
-                    f.seek(cp.data_offset + 16)
-                    f.write(fourcc)
+                    for offset, value in _bitmap_info(intr, fourcc):
+                        f.seek(cp.data_offset + offset)
+                        f.write(value)
 
 
 def _device_ns(s: K4ASettings, frame: int) -> int:
@@ -189,13 +196,12 @@ def write_k4a_recording(
                  src.depth_to_color)  # fmt: skip
     container = av.open(str(path), "w", format="matroska",
                         options={"allow_raw_vfw": "1", "write_crc32": "0", "fflags": "+bitexact"})  # fmt: skip
-    layout = {"COLOR": (cam.color, PIX_FMTS[fmt], fmt.encode()), "DEPTH": (cam.depth, "gray16be", b"b16g"),
-              "IR": (cam.depth, "gray16be", b"b16g")}  # fmt: skip
+    layout = {"COLOR": (cam.color, fmt), "DEPTH": (cam.depth, "b16g"), "IR": (cam.depth, "b16g")}
     streams = {}
     for name in tracks:
-        intr, pix, _ = layout[name]
+        intr, _ = layout[name]
         s = streams[name] = container.add_stream("rawvideo", rate=settings.fps)
-        s.width, s.height, s.pix_fmt = intr.width, intr.height, pix
+        s.width, s.height, s.pix_fmt = intr.width, intr.height, "bgr24"
         s.metadata["title"] = name
     frames = list(session.frames if frames is None else frames)
     offset = _device_ns(settings, frames[0]) + min(0, settings.depth_delay_ns)
@@ -218,7 +224,7 @@ def write_k4a_recording(
                 p = av.Packet(data)
                 p.stream, p.pts, p.dts, p.time_base, p.is_keyframe = streams[name], t, t, Fraction(1, 1000), True
                 container.mux(p)
-    _patch(path, [layout[n][2] for n in tracks], [layout[n][0].height for n in tracks])
+    _patch(path, [layout[n] for n in tracks])
     return cam
 
 

@@ -40,3 +40,34 @@ def office_small(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("cal") / "office"
     assert main(["-q", "synth", "--preset", "office", "--frames", "24", "--size", "small", "--out", str(root)]) == 0
     return root
+
+
+def without_depth(src: Path, dest: Path, cameras: tuple[str, ...] | None = None) -> Path:
+    """A copy of session ``src`` at ``dest`` whose ``cameras`` (default: all) are colour-only:
+    no depth_* keys in cameras.toml, no depth/ folder."""
+    import shutil
+
+    import tomli_w
+
+    from mvdhpe.io.calibration import tomllib
+
+    shutil.copytree(src, dest)
+    table = tomllib.loads((dest / "cameras.toml").read_text())
+    for cam in (t for t in table.values() if "name" in t and (cameras is None or t["name"] in cameras)):
+        for key in [k for k in cam if k.startswith("depth_")]:
+            del cam[key]
+        shutil.rmtree(dest / cam["name"] / "depth")
+    (dest / "cameras.toml").write_text(tomli_w.dumps(table))
+    return dest
+
+
+@pytest.fixture(scope="session")
+def office_mixed(office_small, tmp_path_factory) -> Path:
+    """``office_small`` with kinect_3 colour-only (3 RGBD cameras + 1 colour camera); read-only."""
+    return without_depth(office_small, tmp_path_factory.mktemp("mixed") / "office", ("kinect_3",))
+
+
+@pytest.fixture(scope="session")
+def office_rgb(office_small, tmp_path_factory) -> Path:
+    """``office_small`` without any depth (4 colour cameras); read-only."""
+    return without_depth(office_small, tmp_path_factory.mktemp("rgb") / "office")

@@ -185,18 +185,23 @@ def shape_lengths(joints: np.ndarray) -> np.ndarray:
     return out
 
 
-def describe_3d(kps: np.ndarray, color: np.ndarray, depth: np.ndarray, intr: Intrinsics) -> Features:
-    """3D descriptors of (N, 17, 3) detections in one view with its colour (H, W, 3) and registered depth (H, W)."""
+def describe_3d(kps: np.ndarray, color: np.ndarray, depth: np.ndarray | None, intr: Intrinsics) -> Features:
+    """3D descriptors of (N, 17, 3) detections in one view with its colour (H, W, 3) and registered depth (H, W).
+
+    Without depth (``None``: a colour-only camera of a mixed rig) only the 2D part is filled: the
+    crop histograms and the part colours along the 2D bones; the body lengths stay unknown.
+    """
     lab = cv2.cvtColor(color.astype(np.float32) / 255.0, cv2.COLOR_RGB2Lab)
     crop = describe_rgb(kps, color)  # the first blocks; the rest are filled below
     values = np.zeros((len(kps), DEPTH_LAYOUT.size - RGB_LAYOUT.size))
     weights = np.zeros((len(kps), len(DEPTH_LAYOUT.blocks) - len(RGB_LAYOUT.blocks)))
     for n, kp in enumerate(kps):
-        joints = lift(kp, depth, intr)
+        joints = lift(kp, depth, intr) if depth is not None else np.full((len(kp), 3), np.nan)
         if not plausible_body(shape_lengths(joints)):  # colours then come from the 2D bones, as without depth
             joints = np.full_like(joints, np.nan)
         if (kp[:, 2] >= MIN_SCORE).sum() >= 2:
-            _, colors, part = person_points(kp, joints, depth, lab, intr)
+            no_points = (np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, int))
+            _, colors, part = person_points(kp, joints, depth, lab, intr) if depth is not None else no_points
             flat_colors = flat_part = None
             for p in range(len(PARTS)):
                 c, trust = colors[part == p], 1.0

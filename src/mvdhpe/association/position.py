@@ -33,11 +33,13 @@ POSITION_LAYOUT = Layout(
 )
 
 
-def describe_position(kps: np.ndarray, depth: np.ndarray, camera: Camera) -> Features:
+def describe_position(kps: np.ndarray, depth: np.ndarray | None, camera: Camera) -> Features:
     """Where (N, 17, 3) detections of one view stand, from its registered depth (H, W): world midpoints of the
-    shoulders and of the hips (weight 1 with both sides, 0.5 with one, 0 without depth); left/right swaps
-    do not change them."""
+    shoulders and of the hips (weight 1 with both sides, 0.5 with one, 0 without depth, as for every
+    detection of a camera without depth, ``None``); left/right swaps do not change them."""
     values, weights = np.zeros((len(kps), 6)), np.zeros((len(kps), 2))
+    if depth is None:
+        return Features(POSITION_LAYOUT, values, weights)
     to_world = camera.pose.inverse()
     for n, kp in enumerate(kps):
         joints = lift(kp, depth, camera.color)

@@ -41,16 +41,18 @@ def describe_frame(
 ) -> FrameDetections:  # fmt: skip
     """Descriptors of every detection of one frame (``method``: one of METHODS or EMBEDDING_METHODS).
 
-    With ``cameras`` (calibrated, in the session's order) and depth, each descriptor also
-    holds where the person stands (:mod:`.position`).
+    With ``cameras`` (calibrated, in the session's order), each descriptor of an RGBD camera also
+    holds where the person stands (:mod:`.position`). A camera without depth gets the 2D part of
+    the 3D descriptor (see :func:`.descriptors.describe_3d`).
     """
     det = session.load_keypoints_cached()
     parts, views, kps, keys, boxes = [], [], [], [], []
     for v, cam in enumerate(session.cameras):
         kp = det.get(cam.name, frame)
         color = session.color_image(cam.name, frame)
+        depth = session.registered_depth(cam.name, frame) if cam.is_rgbd and method.startswith("3d") else None
         if method.startswith("3d"):
-            parts.append(describe_3d(kp, color, session.registered_depth(cam.name, frame), cam.color))
+            parts.append(describe_3d(kp, color, depth, cam.color))
         elif method == "rgb":
             parts.append(describe_rgb(kp, color))
         if method == "embedding":
@@ -58,7 +60,8 @@ def describe_frame(
         elif method == "3d+embedding":
             parts[-1] = append_blocks(parts[-1], describe_embedding(kp, color, embedder, EMBEDDING_IMPORTANCE))
         if cameras is not None:
-            where = describe_position(kp, session.registered_depth(cam.name, frame), cameras[v])
+            depth = session.registered_depth(cam.name, frame) if cam.is_rgbd else None
+            where = describe_position(kp, depth, cameras[v])
             parts[-1] = append_blocks(parts[-1], where)
         views += [v] * len(kp)
         kps.append(kp)
@@ -87,8 +90,8 @@ def associate(
     """Describe and track the detections of every frame of a session.
 
     ``method`` "embedding" / "3d+embedding" use ``embedder`` (default: :class:`MobileNetV2Embedder`).
-    With calibrated ``cameras`` (any order; matched by name) and depth, where each person
-    stands joins appearance in the descriptor distance (:mod:`.position`).
+    With calibrated ``cameras`` (any order; matched by name), where each person stands (from the
+    depth of the RGBD cameras) joins appearance in the descriptor distance (:mod:`.position`).
     """
     if method not in METHODS + EMBEDDING_METHODS:
         choices = ", ".join(METHODS + EMBEDDING_METHODS)
@@ -97,8 +100,8 @@ def associate(
         embedder = MobileNetV2Embedder()
     if cameras is not None:
         cameras = _in_session_order(session, cameras)
-        if not all(c.is_rgbd for c in session.cameras):
-            raise InputError("appearance with position needs depth in every camera; use the geometric association")
+        if not any(c.is_rgbd for c in session.cameras):
+            raise InputError("appearance with position needs depth; use the geometric association")
     tracker = Tracker(config, np.random.default_rng(seed))
     labels: dict[tuple[str, int], np.ndarray] = {}
     t_desc = t_assoc = 0.0

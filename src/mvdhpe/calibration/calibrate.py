@@ -29,7 +29,15 @@ from .observations import Observations, gather_observations, lift_detections
 from .pairwise import METHODS, PairConfig
 from .scale import ASSUMED_STATURE_M, depth_residual_mm, keypoint_error_px, scale_from_depth, scale_from_stature
 from .scene_cloud import scene_cloud
-from .view_graph import PNP_INLIER_PX, build_view_graph, cameras_with_poses, chain_poses, register_incrementally
+from .view_graph import (
+    PNP_INLIER_PX,
+    build_view_graph,
+    cameras_with_poses,
+    chain_poses,
+    first_edge_metric,
+    register_incrementally,
+    tree_metric,
+)
 
 log = logging.getLogger(__name__)
 
@@ -133,7 +141,10 @@ def calibrate_observations(obs: Observations, config: CalibrationConfig | None =
         }  # fmt: skip
         timings["bundle adjustment"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    cams = _make_metric(obs, cameras_with_poses(obs.cameras, poses), report, has_depth, paper_chain and not cfg.bundle)
+    chained = paper_chain and not cfg.bundle and tree_metric(graph)
+    cams = _make_metric(obs, cameras_with_poses(obs.cameras, poses), report, has_depth, chained)
+    if report["scale"]["source"] == "depth":  # the factor is near 1 only when the first pair already was metric
+        report["scale"]["from_metric_pair"] = first_edge_metric(graph)
     timings["scale"] = time.perf_counter() - t0
     report["metric"] = has_depth
     return CalibrationResult(cams, report, timings, graph.order)

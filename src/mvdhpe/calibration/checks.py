@@ -35,7 +35,8 @@ Per camera
 Rig
 - ``scale_factor_error``: |s - 1| of the metric scale from depth; the first camera pair is
   already metric (its translation comes from depth), so the rest of the chain only corrects
-  small drifts. ok <= 0.05, failed > 0.2.
+  small drifts. ok <= 0.05, failed > 0.2. Left out when the first pair was scale-free (a camera
+  without depth, or depth for the scale only).
 - ``surface_offset_mm``: largest |surface-to-joint offset| of the scale fit; depth points are
   already moved from the skin to the joint centre, what remains is clothing and model error.
   ok <= 100 mm, failed > 300 mm.
@@ -265,7 +266,8 @@ def _rig_checks(obs, cameras, X, err, report) -> dict[str, float]:
     out: dict[str, float] = {}
     scale = report.get("scale", {})
     if scale.get("source") == "depth":
-        out["scale_factor_error"] = abs(float(scale["factor"]) - 1.0)
+        if scale.get("from_metric_pair", True):
+            out["scale_factor_error"] = abs(float(scale["factor"]) - 1.0)
         out["surface_offset_mm"] = max(abs(float(o)) for o in scale["surface_offset_mm"].values())
     consistent = ~(np.nan_to_num(err, nan=0.0) > CONSISTENT_PX).any(axis=1)
     T, P, _, J = obs.weights.shape

@@ -69,15 +69,20 @@ def span_tree(
     edges: dict[tuple[int, int], RelativePose], cameras: list[Camera], reference: int = 0,
     shared: str = "view of any person",
 ) -> ViewGraph:  # fmt: skip
-    """Maximum spanning tree (weights: inlier counts) of the pairwise results, rooted at ``reference``.
+    """Maximum spanning tree of the pairwise results, rooted at ``reference``.
+
+    Weights are inlier counts, metric pairs (depth in both cameras) before every scale-free one:
+    in a mixed rig the cameras without depth hang off the metric core, so the first edge (which
+    fixes the scale of :func:`register_incrementally`) is metric wherever the reference has one.
 
     Raises:
         CalibrationError: naming the cameras the tree cannot reach.
     """
     V = len(cameras)
     weight = np.zeros((V, V))
+    bonus = 1 + max((rel.n_inliers for rel in edges.values()), default=0)
     for (a, b), rel in edges.items():
-        weight[a, b] = weight[b, a] = max(rel.n_inliers, 1)
+        weight[a, b] = weight[b, a] = max(rel.n_inliers, 1) + (bonus if rel.metric else 0)
     tree = minimum_spanning_tree(-weight)  # negative weights: maximum spanning tree
     sym = (tree + tree.T) != 0
     order, pred = breadth_first_order(sym, reference, directed=False, return_predecessors=True)
@@ -91,6 +96,19 @@ def span_tree(
     parent = np.where(pred < 0, -1, pred)
     parent[reference] = -1
     return ViewGraph(edges, parent, order)
+
+
+def first_edge_metric(graph: ViewGraph) -> bool:
+    """Whether the tree's first edge (the scale of :func:`register_incrementally`) is metric."""
+    if len(graph.order) < 2:
+        return False
+    a, b = int(graph.parent[graph.order[1]]), int(graph.order[1])
+    return graph.edges[(min(a, b), max(a, b))].metric
+
+
+def tree_metric(graph: ViewGraph) -> bool:
+    """Whether every edge of the tree is metric (so that :func:`chain_poses` gives metres)."""
+    return all(graph.edges[(min(p, v), max(p, v))].metric for v, p in enumerate(graph.parent.tolist()) if p >= 0)
 
 
 def _relative(graph: ViewGraph, a: int, b: int) -> Pose:

@@ -1,0 +1,37 @@
+"""Sessions with colour-only cameras: mixed rigs (some cameras without depth) and rigs without any depth."""
+
+from __future__ import annotations
+
+import json
+
+from mvdhpe.association.descriptors import DEPTH_LAYOUT, LENGTHS, PARTS, describe_3d
+from mvdhpe.cli import main
+from mvdhpe.io.session import load_session
+
+
+def test_a_camera_without_depth_gets_the_2d_part_of_the_3d_descriptor(office_small):
+    s = load_session(office_small)
+    kp, color = s.load_keypoints().get("kinect_3", 2), s.color_image("kinect_3", 2)
+    flat = describe_3d(kp, color, None, s.cameras[3].color)
+    assert flat.layout == DEPTH_LAYOUT
+    blocks = [b.name for b in DEPTH_LAYOUT.blocks]
+    lengths = [blocks.index(n) for n in LENGTHS]
+    colours = [blocks.index(f"{p}_color") for p in PARTS]
+    assert (flat.weights[:, lengths] == 0).all()  # no body lengths without depth
+    assert (flat.weights[:, colours] > 0).any(axis=1).all()  # part colours from the 2D bones
+    assert (flat.weights[:, :2] > 0).all()  # the crop histograms
+
+
+def _run(session, out) -> dict:
+    assert main(["-q", "run", str(session), "--out", str(out)]) == 0
+    return json.loads((out / "metrics.json").read_text())
+
+
+def test_a_mixed_rig_runs_end_to_end_as_well_as_the_all_rgbd_one(office_small, office_mixed, tmp_path):
+    full, mixed = _run(office_small, tmp_path / "full"), _run(office_mixed, tmp_path / "mixed")
+    # measured: all RGBD 0.12 deg, 12 mm, PCP 99.4 %, MPJPE 31 mm; kinect_3 without depth 0.13 deg, 12 mm, 99.4 %, 31 mm
+    assert mixed["camera.rotation_deg_mean"] < 0.3 and mixed["camera.position_mm_mean"] < 30
+    assert mixed["pcp.average"] > full["pcp.average"] - 2 and mixed["mpjpe_mm"] < full["mpjpe_mm"] + 15
+    report = json.loads((tmp_path / "mixed" / "calibration_report.json").read_text())
+    assert report["scale"]["source"] == "depth" and report["checks"]["verdict"] == "ok"
+    assert "recovery" not in report  # the first try passed: the metric pairs span the rig first

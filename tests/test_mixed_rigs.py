@@ -4,9 +4,13 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
+
 from mvdhpe.association.descriptors import DEPTH_LAYOUT, LENGTHS, PARTS, describe_3d
 from mvdhpe.cli import main
+from mvdhpe.io.labels import load_labels
 from mvdhpe.io.session import load_session
+from mvdhpe.poses import load_poses
 
 
 def test_a_camera_without_depth_gets_the_2d_part_of_the_3d_descriptor(office_small):
@@ -35,3 +39,29 @@ def test_a_mixed_rig_runs_end_to_end_as_well_as_the_all_rgbd_one(office_small, o
     report = json.loads((tmp_path / "mixed" / "calibration_report.json").read_text())
     assert report["scale"]["source"] == "depth" and report["checks"]["verdict"] == "ok"
     assert "recovery" not in report  # the first try passed: the metric pairs span the rig first
+
+
+def _poses(path):
+    from mvdhpe.io.calibration import load_calibration
+
+    return {c.name: (c.pose.R, c.pose.t) for c in load_calibration(path)}
+
+
+def test_stage_commands_on_a_colour_only_session_do_what_run_does(office_rgb, tmp_path, capsys, caplog):
+    run_out, cal, rec = tmp_path / "run", tmp_path / "cal", tmp_path / "rec"
+    assert main(["-q", "run", str(office_rgb), "--out", str(run_out)]) == 0
+    assert main(["-q", "calibrate", str(office_rgb), "--out", str(cal)]) == 0  # no labels: associates first
+    report = json.loads((cal / "calibration_report.json").read_text())
+    assert report["method"] == "rgb" and report["depth_guidance"] is False and "rounds" in report
+    assert not json.loads((run_out / "calibration_report.json").read_text())["depth_guidance"]
+    ours, theirs = _poses(cal / "calibration.toml"), _poses(run_out / "calibration.toml")
+    for name, (R, t) in ours.items():  # the same method, descriptor, tolerance and second round as run
+        np.testing.assert_allclose(R, theirs[name][0], atol=1e-9)
+        np.testing.assert_allclose(t, theirs[name][1], atol=1e-9)
+    capsys.readouterr()
+    calibration = str(cal / "calibration.toml")
+    assert main(["reconstruct", str(office_rgb), "--calibration", calibration, "--out", str(rec)]) == 0
+    assert "by geometry" in caplog.text  # no labels: associated with the calibration
+    assert "depth" not in capsys.readouterr().out.replace("no depth", "")
+    assert load_labels(rec / "associations.json").keys() == load_labels(run_out / "associations.json").keys()
+    np.testing.assert_allclose(load_poses(rec / "poses3d.npz").joints, load_poses(run_out / "poses3d.npz").joints)

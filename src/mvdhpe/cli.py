@@ -159,9 +159,10 @@ def _cmd_detect(args: argparse.Namespace) -> int:
     return 0
 
 
-def _labels_for(session, args: argparse.Namespace):
-    """Association labels: --labels, else OUT/associations.json, else computed now (and saved)."""
-    from .association.session import associate
+def _labels_for(session, args: argparse.Namespace, cameras=None):
+    """Association labels: --labels, else OUT/associations.json, else computed now (and saved): by
+    geometry with calibrated ``cameras``, else by appearance (the descriptor ``mvdhpe run`` picks)."""
+    from .association.session import associate, associate_with_cameras, auto_method
     from .io.labels import load_labels, save_labels
 
     given = Path(args.labels) if args.labels else Path(args.out) / ASSOCIATIONS_FILE
@@ -169,31 +170,29 @@ def _labels_for(session, args: argparse.Namespace):
         return load_labels(given)
     if args.labels:
         raise MvdhpeError(f"label file {given} does not exist")
-    log.warning("no association labels given; associating %s first", session.root)
-    labels = associate(session, "3d", seed=args.seed).labels
+    if cameras is not None:
+        log.warning("no association labels given; associating %s by geometry first", session.root)
+        labels = associate_with_cameras(session, cameras).labels
+    else:
+        log.warning("no association labels given; associating %s first (%s)", session.root, auto_method(session))
+        labels = associate(session, auto_method(session), seed=args.seed).labels
     save_labels(given, labels)
     return labels
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
-    from .calibration.calibrate import CalibrationConfig, calibrate, real_detector_tolerance
+    from .calibration.calibrate import CalibrationConfig, auto_method, calibrate, real_keypoints
     from .calibration.checks import enforce
-    from .config import check_setting
     from .io.atomic import write_json
     from .io.calibration import save_calibration
     from .io.session import load_session
 
     session = load_session(args.session)
-    if args.tolerance_scale == "real":
-        tolerance = real_detector_tolerance(session.cameras)
-    else:
-        try:
-            tolerance = float(args.tolerance_scale)
-        except ValueError:
-            raise MvdhpeError(f"--tolerance-scale takes a number or 'real', got {args.tolerance_scale!r}") from None
-        check_setting("--tolerance-scale", tolerance, "calibrate", "tolerance_scale")
-    cfg = CalibrationConfig(method=args.method, icp=not args.no_icp, floor=not args.no_floor, seed=args.seed,
-                            reassociate=args.reassociate, tolerance_scale=tolerance)  # fmt: skip
+    method = auto_method(session.cameras) if args.method == "auto" else args.method
+    reassociate = args.reassociate or real_keypoints(session.cameras)  # as mvdhpe run
+    tolerance = _tolerance(args.tolerance_scale, session)
+    cfg = CalibrationConfig(method=method, icp=not args.no_icp, floor=not args.no_floor, seed=args.seed,
+                            reassociate=reassociate, tolerance_scale=tolerance)  # fmt: skip
     res = calibrate(session, _labels_for(session, args), cfg)
     out = Path(args.out)
     report = {**res.report, "timings_s": res.timings}
@@ -205,10 +204,25 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     write_json(out / "calibration_report.json", report)
     _print_checks(report["checks"])
     enforce(report["checks"], args.accept_doubtful)
-    save_calibration(out / "calibration.toml", res.cameras, {"source": f"mvdhpe calibrate ({args.method})",
+    save_calibration(out / "calibration.toml", res.cameras, {"source": f"mvdhpe calibrate ({method})",
                      "world": report.get("world", {}).get("frame", "reference camera")})  # fmt: skip
     _print_calibration(report, res, out)
     return 0
+
+
+def _tolerance(value: str, session) -> float:
+    """--tolerance-scale: 'auto' (as mvdhpe run: a real detector's without depth, else 1), 'real' or a number."""
+    from .calibration.calibrate import auto_tolerance, real_detector_tolerance
+    from .config import check_setting
+
+    if value in ("auto", "real"):
+        return auto_tolerance(session.cameras) if value == "auto" else real_detector_tolerance(session.cameras)
+    try:
+        tolerance = float(value)
+    except ValueError:
+        raise MvdhpeError(f"--tolerance-scale takes a number, 'auto' or 'real', got {value!r}") from None
+    check_setting("--tolerance-scale", tolerance, "calibrate", "tolerance_scale")
+    return tolerance
 
 
 def _print_calibration(report: dict, res, out: Path) -> None:
@@ -248,14 +262,15 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
     session = load_session(args.session)
     cameras = load_calibration(args.calibration)
     config = mode_config(args.mode, fix_swaps=not args.keep_swaps, pictorial=args.pictorial)
-    poses = reconstruct(session, _labels_for(session, args), cameras, config)
+    poses = reconstruct(session, _labels_for(session, args, cameras), cameras, config)
     poses = smooth_poses(poses, session.fps, args.smooth)
     out = Path(args.out)
     save_poses(out / "poses3d.npz", poses)
     save_poses(out / "poses3d.jsonl", poses)
     people = len(poses.person_ids())
     single = int(((poses.views == 1) & (poses.ids[..., None] >= 0)).sum())
-    print(f"mvdhpe reconstruct: {poses.num_frames} frames, {people} persons, {single} joints from one view's depth "
+    source = "one view's depth" if any(c.is_rgbd for c in session.cameras) else "one view (no depth: body prior)"
+    print(f"mvdhpe reconstruct: {poses.num_frames} frames, {people} persons, {single} joints from {source} "
           f"-> {out.resolve() / 'poses3d.npz'}")  # fmt: skip
     gt = session.load_gt_poses()
     if gt is not None and session.load_gt_cameras():
@@ -376,13 +391,15 @@ def build_parser() -> argparse.ArgumentParser:
     calib.add_argument("session")
     calib.add_argument("--out", required=True, help="output folder for calibration.toml and calibration_report.json")
     calib.add_argument("--labels", help="association labels (default: OUT/associations.json, else associate now)")
-    calib.add_argument("--method", default="ours", choices=["ours", "paper", "rgb"], help="pairwise estimator")
+    calib.add_argument("--method", default="auto", choices=["auto", "ours", "paper", "rgb"],
+                       help="pairwise estimator (auto: ours with depth, rgb without, as mvdhpe run)")  # fmt: skip
     calib.add_argument("--no-icp", action="store_true", help="skip the scene ICP refinement")
     calib.add_argument("--no-floor", action="store_true", help="keep the reference camera as the world frame")
-    calib.add_argument("--reassociate", action="store_true", help="second round: re-associate with geometry "
-                       "and the first cameras; kept if it fits better")  # fmt: skip
-    calib.add_argument("--tolerance-scale", default="1", help="multiply every pixel threshold: 1 for simulated "
-                       "detections, 'real' for a real 2D detector's (4 at 1920 px wide, in proportion)")  # fmt: skip
+    calib.add_argument("--reassociate", action="store_true", help="second round: re-associate with geometry and "
+                       "the first cameras; kept if it fits better (always without depth, as mvdhpe run)")  # fmt: skip
+    calib.add_argument("--tolerance-scale", default="auto", help="multiply every pixel threshold: 1 for simulated "
+                       "detections, 'real' for a real 2D detector's (4 at 1920 px wide, in proportion); "
+                       "auto (default): 'real' without depth, else 1, as mvdhpe run")  # fmt: skip
     calib.add_argument("--seed", type=seed_arg, default=0)
     calib.add_argument(
         "--accept-doubtful",
@@ -415,7 +432,8 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("session")
     rec.add_argument("--calibration", required=True, help="calibration.toml (from mvdhpe calibrate)")
     rec.add_argument("--out", required=True, help="output folder for poses3d.npz and poses3d.jsonl")
-    rec.add_argument("--labels", help="association labels (default: OUT/associations.json, else associate now)")
+    rec.add_argument("--labels", help="association labels (default: OUT/associations.json, else associate now "
+                     "by geometry with the calibration)")  # fmt: skip
     rec.add_argument("--mode", default="selected", choices=["selected", "all_depth", "naive"],
                      help="depth constraint: selected depth points (default), every depth point, or none")  # fmt: skip
     rec.add_argument("--seed", type=seed_arg, default=0)

@@ -131,8 +131,9 @@ def _stage_digest(stage: str, session_digests: dict[str, str], out: Path, settin
 def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], None]]:
     """Stage functions; ``ctx["session"]`` is the session they read (with the detect stage's
     detections once it has run), ``ctx["detected"]`` whether those came from the detect stage."""
-    from .association.session import associate, associate_with_cameras
-    from .calibration.calibrate import CalibrationConfig, calibrate, real_detector_tolerance
+    from .association.session import associate, associate_with_cameras, auto_method
+    from .calibration.calibrate import CalibrationConfig, auto_tolerance, calibrate, real_keypoints
+    from .calibration.calibrate import auto_method as auto_pairwise
     from .calibration.checks import enforce
     from .detection import RefineConfig, TopDownRefiner, detect_images
     from .detection.run import build_detector
@@ -149,9 +150,6 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
     def s() -> Session:
         return ctx["session"]
 
-    def rgbd() -> bool:
-        return any(c.is_rgbd for c in s().cameras)
-
     def do_detect():
         d = cfg.detect
         threshold = d.person_threshold if d.person_threshold >= 0 else None
@@ -163,15 +161,15 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
         save_coco_keypoints(out / DETECTIONS, detect_images(detector, images, refine)[0])
 
     def do_associate():
-        method = cfg.associate.method if cfg.associate.method != "auto" else "3d" if rgbd() else "rgb"
+        method = cfg.associate.method if cfg.associate.method != "auto" else auto_method(s())
         save_labels(out / "associations_appearance.json", associate(s(), method, seed=cfg.seed).labels)
 
     def do_calibrate():
         c = cfg.calibrate
-        real = ctx["detected"] or not rgbd()  # a real network's keypoints (not simulated ones)
-        tolerance = c.tolerance_scale or (real_detector_tolerance(s().cameras) if real else 1.0)
+        real = real_keypoints(s().cameras, ctx["detected"])  # a real network's keypoints (not simulated ones)
+        tolerance = c.tolerance_scale or auto_tolerance(s().cameras, ctx["detected"])
         reassociate = real if c.reassociate == "auto" else c.reassociate == "yes"
-        method = c.method if c.method != "auto" else "ours" if rgbd() else "rgb"
+        method = c.method if c.method != "auto" else auto_pairwise(s().cameras)
         config = CalibrationConfig(method=method, icp=c.icp, floor=c.floor, reassociate=reassociate,
                                    tolerance_scale=tolerance, seed=cfg.seed)  # fmt: skip
         res = calibrate(s(), load_labels(out / "associations_appearance.json"), config)

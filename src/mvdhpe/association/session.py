@@ -35,6 +35,11 @@ class FrameDetections:
     keys: list[tuple[str, int]] = field(default_factory=list)  # (camera, index in that camera's list)
 
 
+def auto_method(session: Session) -> str:
+    """The appearance descriptor for a session: "3d" with depth in any camera, else "rgb"."""
+    return "3d" if any(c.is_rgbd for c in session.cameras) else "rgb"
+
+
 def describe_frame(
     session: Session, frame: int, method: str, embedder: Embedder | None = None,
     cameras: Sequence[Camera] | None = None,

@@ -100,6 +100,22 @@ def real_detector_tolerance(cameras: Sequence[Camera]) -> float:
     return REAL_DETECTOR_TOLERANCE_PER_PX * float(np.median([c.color.width for c in cameras]))
 
 
+def auto_method(cameras: Sequence[Camera]) -> str:
+    """The pairwise estimator for a rig: "ours" with depth in any camera, else "rgb"."""
+    return "ours" if any(c.is_rgbd for c in cameras) else "rgb"
+
+
+def real_keypoints(cameras: Sequence[Camera], detected: bool = False) -> bool:
+    """Whether keypoints are taken for a real detector's: ``detected`` by the run, or a rig without
+    depth (the simulator writes its keypoints with depth)."""
+    return detected or not any(c.is_rgbd for c in cameras)
+
+
+def auto_tolerance(cameras: Sequence[Camera], detected: bool = False) -> float:
+    """``tolerance_scale`` for a rig: :func:`real_detector_tolerance` for :func:`real_keypoints`, else 1."""
+    return real_detector_tolerance(cameras) if real_keypoints(cameras, detected) else 1.0
+
+
 def _tolerances(cfg: CalibrationConfig) -> tuple[PairConfig, BundleConfig, float]:
     """Pair, bundle and PnP pixel thresholds scaled by ``cfg.tolerance_scale``."""
     k = cfg.tolerance_scale
@@ -127,7 +143,7 @@ def calibrate_observations(obs: Observations, config: CalibrationConfig | None =
     paper_chain = cfg.method == "paper" and guided is obs
     poses = chain_poses(graph, len(obs.cameras)) if paper_chain else register_incrementally(graph, guided, pnp_px)
     timings["pairwise"] = time.perf_counter() - t0
-    report: dict = {"method": cfg.method, "depth_guidance": cfg.depth_guidance, "pairs": _pair_report(graph, obs),
+    report: dict = {"method": cfg.method, "depth_guidance": guided is obs, "pairs": _pair_report(graph, obs),
                     "reference": obs.cameras[cfg.reference].name}  # fmt: skip
     if cfg.bundle:
         t0 = time.perf_counter()

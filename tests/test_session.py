@@ -102,6 +102,10 @@ def test_existing_session_is_not_overwritten_and_failed_write_is_not_a_session(t
     assert not (tmp_path / "u" / "cameras.toml").exists()
     with pytest.raises(DataError, match="not a session folder"):
         load_session(tmp_path / "u")
+    with SessionWriter(tmp_path / "u", small_rig()) as w:  # the unfinished folder is cleared first
+        for cam in ("cam0", "cam1"):
+            w.write_frame(cam, 5, np.zeros((48, 64, 3), np.uint8), np.ones((32, 40)))
+    assert load_session(tmp_path / "u").frames == (5,)
 
 
 def test_overwrite_replaces_every_frame(tmp_path, rng):

@@ -225,3 +225,51 @@ def test_groups_preset_renders(tmp_path):
     nearest = np.sort(np.linalg.norm(hips[:, None] - hips[None], axis=-1), axis=1)[:, 1]
     assert np.all(nearest < 1.5)  # everyone stands close to someone of their group
     assert np.isclose(Pose().R, np.eye(3)).all()
+
+
+def _children(pid: int) -> list[int]:
+    """Process ids whose parent is ``pid`` (Linux /proc)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def _running(pid: int) -> bool:
+    try:
+        return (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc (Linux)")
+def test_killed_synth_leaves_no_worker_and_a_rerun_starts_clean(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "s"
+    cmd = [sys.executable, "-m", "mvdhpe", "-q", "synth", "--size", "small", "--out", str(out)]
+    proc = subprocess.Popen(cmd + ["--frames", "300"])
+    deadline = time.monotonic() + 60
+    while len(list(out.glob("*/color/*.jpg"))) < 4 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    workers = _children(proc.pid)
+    assert workers, "the renderers are running"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    deadline = time.monotonic() + 10
+    while any(_running(w) for w in workers) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not any(_running(w) for w in workers)
+    assert not (out / "cameras.toml").exists() and len(list(out.glob("*/color/*.jpg"))) >= 4
+    subprocess.run(cmd + ["--frames", "2"], check=True)  # no --overwrite needed: it was no session
+    session = load_session(out)
+    assert session.frames == (0, 1) and len(list(out.glob("*/color/*.jpg"))) == 2 * len(session.cameras)
+    assert not list(out.glob(".mvdhpe-partial"))

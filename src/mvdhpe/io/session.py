@@ -46,6 +46,7 @@ GT_CALIBRATION = Path("gt") / "calibration.toml"
 GT_POSES = (Path("gt") / "poses3d.npz", Path("gt") / "poses3d.jsonl")
 KEYPOINTS_FILE = "keypoints2d.json"
 GT_DETECTION_IDS = Path("gt") / "detection_ids.json"
+PARTIAL_FILE = ".mvdhpe-partial"  # a SessionWriter is (or was, when interrupted) writing this folder
 
 
 def is_session(root: Path) -> bool:
@@ -265,6 +266,8 @@ class SessionWriter:
     Use as a context manager: the folder becomes a session only when the block ends
     without an error. An existing session is never overwritten unless ``overwrite``; then
     its frame, keypoint and ground-truth files are removed first (other files are kept).
+    A folder that a writer left unfinished (``PARTIAL_FILE``, no ``cameras.toml``: interrupted,
+    killed) is cleared the same way, so that no frame of the earlier attempt survives.
     """
 
     def __init__(
@@ -287,12 +290,15 @@ class SessionWriter:
         self.cameras = {c.name: c for c in cameras}
         self.fps = check_fps(fps, "fps", InputError)
         self.color_format = color_format
-        if overwrite and (self.root / CAMERAS_FILE).exists():
+        finished = (self.root / CAMERAS_FILE).exists()
+        if (overwrite and finished) or (not finished and (self.root / PARTIAL_FILE).exists()):
             self._clear_previous()
+        self.root.mkdir(parents=True, exist_ok=True)
+        (self.root / PARTIAL_FILE).touch()
 
     def _clear_previous(self) -> None:
         """Remove the files of the session being replaced (cameras.toml first), nothing else."""
-        (self.root / CAMERAS_FILE).unlink()
+        (self.root / CAMERAS_FILE).unlink(missing_ok=True)
         old = [p.name for p in self.root.iterdir() if (p / "color").is_dir()]
         for name in old:
             for sub, suffixes in (("color", COLOR_SUFFIXES), ("depth", (".png",))):
@@ -370,4 +376,5 @@ class SessionWriter:
         """Write ``cameras.toml``; returns the session folder."""
         text = dumps_calibration(list(self.cameras.values()), {"fps": self.fps}, with_pose=False)
         write_text(self.root / CAMERAS_FILE, text)
+        (self.root / PARTIAL_FILE).unlink(missing_ok=True)
         return self.root

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import os
+import signal
+import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
@@ -26,6 +29,8 @@ log = logging.getLogger(__name__)
 
 COLOR_NOISE = 2.0  # colour sensor noise std in 8-bit levels
 CAMERA_CLEARANCE = 1.0  # metres people keep from a camera (Azure Kinect minimum range 0.5 m)
+PR_SET_PDEATHSIG = 1  # prctl option (linux/prctl.h): signal this process when its parent ends
+_parent: int | None = None  # in a render worker: the process it stops without (see _die_with)
 
 
 @dataclass
@@ -96,6 +101,7 @@ class _CameraJob:
         radii = np.stack([joint_radii(lk) for lk in self.looks])
         out = {}
         for t, poses in enumerate(self.poses):
+            _stop_if_orphaned()
             prims = body_primitives(poses, self.looks)
             color_layer = render(color_rays, room_c, prims, self.looks)
             depth = self.depth_noise.apply(render(depth_rays, room_d, prims, self.looks), bias, rng)
@@ -108,6 +114,26 @@ class _CameraJob:
 
 def _run_job(job: _CameraJob, cam: Camera, seed: int):
     return job.run(cam, seed)
+
+
+def _die_with(synth_pid: int) -> None:
+    """Render worker initializer: the worker ends with the process that started it (a killed
+    ``mvdhpe synth`` leaves no renderer behind): on Linux the kernel kills it (PR_SET_PDEATHSIG),
+    elsewhere it stops at its next frame (:func:`_stop_if_orphaned`)."""
+    global _parent
+    if sys.platform.startswith("linux"):
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    _parent = os.getppid()
+    try:
+        os.kill(synth_pid, 0)  # it may have ended before prctl took effect
+    except ProcessLookupError:
+        os._exit(1)
+
+
+def _stop_if_orphaned() -> None:
+    """In a render worker whose parent has ended (it was re-parented): stop at once."""
+    if _parent is not None and os.getppid() != _parent:
+        os._exit(1)
 
 
 def synthesize(
@@ -146,7 +172,7 @@ def synthesize(
                          DETECTOR_LEVELS[detector], DepthNoise(), writer)  # fmt: skip
         workers = min(workers or os.cpu_count() or 1, len(cams))
         if workers > 1:
-            with ProcessPoolExecutor(workers) as pool:
+            with ProcessPoolExecutor(workers, initializer=_die_with, initargs=(os.getpid(),)) as pool:
                 results = list(pool.map(_run_job, [job] * len(cams), cams, seeds))
         else:
             results = [job.run(cam, s) for cam, s in zip(cams, seeds, strict=True)]

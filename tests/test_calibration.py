@@ -200,3 +200,33 @@ def test_shelf_cameras_from_real_openpose_detections_without_depth():
     assert out["camera.similarity.rotation_deg_mean"] < 0.8  # measured 0.53 (0.89 with the simulator's tolerances)
     assert out["camera.similarity.position_mm_mean"] < 60  # measured 35
     assert 0.9 < out["camera.similarity.scale"] < 1.1  # from the assumed stature; measured 1.01
+
+
+def _without(obs: Observations, names: tuple[str, ...]) -> Observations:
+    """``obs`` with the joints ``names`` unseen (an upper-body detector's skeleton)."""
+    from dataclasses import replace
+
+    from mvdhpe.skeleton import COCO17
+
+    keep = np.array([COCO17[j] not in names for j in obs.joints])
+    return replace(obs, weights=obs.weights * keep)
+
+
+def test_the_scale_without_depth_or_ankles_comes_from_the_limbs_or_what_the_user_gives(rig, people, rng):
+    legs = ("left_ankle", "right_ankle", "left_knee", "right_knee")
+    obs = _without(observe(rig, people, rng, px_noise=1.0, depth=False), legs)
+    res = calibrate_observations(obs, CalibrationConfig(method="rgb", **NO_SCENE))
+    assert res.report["scale"]["lengths"] == "limbs"  # arms (and hips' absence) are enough
+    assert 0.8 < errors(res.cameras, rig)["camera.similarity.scale"] < 1.25
+    true_m = float(np.linalg.norm(rig[0].center - rig[2].center))
+    cfg = CalibrationConfig(method="rgb", baseline=(rig[0].name, rig[2].name, true_m), **NO_SCENE)
+    given = calibrate_observations(obs, cfg)
+    assert given.report["scale"]["source"].startswith("given baseline")
+    assert errors(given.cameras, rig)["camera.similarity.scale"] == pytest.approx(1.0, abs=0.01)
+    tall = calibrate_observations(obs, CalibrationConfig(method="rgb", stature_m=2 * 1.7, **NO_SCENE))
+    assert tall.report["scale"]["factor"] == pytest.approx(2 * res.report["scale"]["factor"])
+    arms = ("left_elbow", "right_elbow", "left_wrist", "right_wrist", "left_hip", "right_hip")
+    with pytest.raises(CalibrationError, match="--baseline"):
+        calibrate_observations(_without(obs, arms), CalibrationConfig(method="rgb", **NO_SCENE))
+    with pytest.raises(CalibrationError, match="no camera named nope"):
+        calibrate_observations(obs, CalibrationConfig(method="rgb", baseline=("nope", rig[0].name, 1.0), **NO_SCENE))

@@ -65,3 +65,17 @@ def test_stage_commands_on_a_colour_only_session_do_what_run_does(office_rgb, tm
     assert "depth" not in capsys.readouterr().out.replace("no depth", "")
     assert load_labels(rec / "associations.json").keys() == load_labels(run_out / "associations.json").keys()
     np.testing.assert_allclose(load_poses(rec / "poses3d.npz").joints, load_poses(run_out / "poses3d.npz").joints)
+
+
+def test_a_known_baseline_makes_a_colour_only_calibration_metric(office_rgb, tmp_path):
+    gt = {c.name: c.center for c in load_session(office_rgb).load_gt_cameras()}
+    metres = f"{np.linalg.norm(gt['kinect_0'] - gt['kinect_1']):.4f}"
+    out = tmp_path / "cal"
+    baseline = ["--baseline", "kinect_0", "kinect_1", metres]
+    assert main(["-q", "calibrate", str(office_rgb), "--out", str(out), *baseline]) == 0
+    report = json.loads((out / "calibration_report.json").read_text())
+    assert report["scale"]["source"] == f"given baseline kinect_0-kinect_1 {float(metres):g} m"
+    assert report["ground_truth"]["camera.position_mm_mean"] < 20  # measured 4 mm; 234 mm from the assumed stature
+    (tmp_path / "bad.toml").write_text('[calibrate]\nbaseline = "kinect_0 2.5"\n')
+    assert main(["config", "--check", str(tmp_path / "bad.toml")]) == 2
+    assert main(["calibrate", str(office_rgb), "--out", str(out), "--stature", "7"]) == 2

@@ -192,7 +192,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     reassociate = args.reassociate or real_keypoints(session.cameras)  # as mvdhpe run
     tolerance = _tolerance(args.tolerance_scale, session)
     cfg = CalibrationConfig(method=method, icp=not args.no_icp, floor=not args.no_floor, seed=args.seed,
-                            reassociate=reassociate, tolerance_scale=tolerance)  # fmt: skip
+                            reassociate=reassociate, tolerance_scale=tolerance, **_scale_settings(args))  # fmt: skip
     res = calibrate(session, _labels_for(session, args), cfg)
     out = Path(args.out)
     report = {**res.report, "timings_s": res.timings}
@@ -223,6 +223,18 @@ def _tolerance(value: str, session) -> float:
         raise MvdhpeError(f"--tolerance-scale takes a number, 'auto' or 'real', got {value!r}") from None
     check_setting("--tolerance-scale", tolerance, "calibrate", "tolerance_scale")
     return tolerance
+
+
+def _scale_settings(args: argparse.Namespace) -> dict:
+    """--stature and --baseline as ``CalibrationConfig`` fields (the scale without depth)."""
+    from .config import CalibrateSettings, scale_settings
+
+    baseline = " ".join(args.baseline) if args.baseline else ""
+    try:
+        return scale_settings(CalibrateSettings(stature_m=args.stature or 0.0, baseline=baseline))
+    except MvdhpeError as exc:
+        raise MvdhpeError(str(exc).replace("[calibrate] stature_m", "--stature").replace(
+            "[calibrate] baseline", "--baseline")) from None  # fmt: skip
 
 
 def _print_calibration(report: dict, res, out: Path) -> None:
@@ -400,6 +412,10 @@ def build_parser() -> argparse.ArgumentParser:
     calib.add_argument("--tolerance-scale", default="auto", help="multiply every pixel threshold: 1 for simulated "
                        "detections, 'real' for a real 2D detector's (4 at 1920 px wide, in proportion); "
                        "auto (default): 'real' without depth, else 1, as mvdhpe run")  # fmt: skip
+    calib.add_argument("--stature", type=float, metavar="METRES",
+                       help="the people's height, for the metric scale without depth (default: 1.70)")  # fmt: skip
+    calib.add_argument("--baseline", nargs=3, metavar=("CAM_A", "CAM_B", "METRES"),
+                       help="distance between two camera centres, for the metric scale without depth")  # fmt: skip
     calib.add_argument("--seed", type=seed_arg, default=0)
     calib.add_argument(
         "--accept-doubtful",

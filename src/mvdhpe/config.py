@@ -55,6 +55,8 @@ class CalibrateSettings:
     floor: bool = True  # floor-aligned world, z up (depth only)
     reassociate: str = "auto"  # second round with geometric labels: auto (for real detections) | yes | no
     accept_doubtful: bool = False  # go on with a calibration whose self-checks are doubtful (never failed)
+    stature_m: float = 0.0  # the people's height (m), for the metric scale without depth; 0 = assume 1.70
+    baseline: str = ""  # "CAM_A CAM_B METRES": distance of two camera centres, for the scale without depth
 
     def __post_init__(self) -> None:
         _validate("calibrate", self)
@@ -135,6 +137,29 @@ def _input_sizes(where: str, value: list[int]) -> None:
         raise InputError(f"{where} must be multiples of 32 between 32 and 4096 (e.g. [512]), got {value}")
 
 
+def parse_baseline(where: str, value: str) -> tuple[str, str, float] | None:
+    """A baseline setting "CAM_A CAM_B METRES" (None for ""); InputError naming ``where``."""
+    if not value.strip():
+        return None
+    parts = value.split()
+    try:
+        metres = float(parts[2]) if len(parts) == 3 else math.nan
+    except ValueError:
+        metres = math.nan
+    if not (math.isfinite(metres) and metres > 0) or parts[0] == parts[1]:
+        raise InputError(f"{where} must be two camera names and their distance in metres "
+                         f"(e.g. 'kinect_0 kinect_1 2.5'), got {value!r}")  # fmt: skip
+    return parts[0], parts[1], metres
+
+
+def scale_settings(c: CalibrateSettings) -> dict:
+    """The ``CalibrationConfig`` fields of the scale without depth: ``stature_m`` and ``baseline`` when set."""
+    out: dict = {"baseline": parse_baseline("[calibrate] baseline", c.baseline)}
+    if c.stature_m:
+        out["stature_m"] = c.stature_m
+    return out
+
+
 def _frame_rate(where: str, value: float) -> None:
     from .io.session_checks import check_fps
 
@@ -151,6 +176,8 @@ RULES = {
     ("detect", "person_threshold"): _between(0, 1, -1),
     ("detect", "keypoint_threshold"): _between(0, 1),
     ("calibrate", "tolerance_scale"): _between(0.1, 100, 0),
+    ("calibrate", "stature_m"): _between(0.5, 2.5, 0),
+    ("calibrate", "baseline"): parse_baseline,
     ("export", "fps"): _frame_rate,
 }
 

@@ -135,6 +135,7 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
     from .calibration.calibrate import CalibrationConfig, auto_tolerance, calibrate, real_keypoints
     from .calibration.calibrate import auto_method as auto_pairwise
     from .calibration.checks import enforce
+    from .config import scale_settings
     from .detection import RefineConfig, TopDownRefiner, detect_images
     from .detection.run import build_detector
     from .evaluation import evaluate_cameras, evaluate_poses, gauge_transform
@@ -171,7 +172,7 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
         reassociate = real if c.reassociate == "auto" else c.reassociate == "yes"
         method = c.method if c.method != "auto" else auto_pairwise(s().cameras)
         config = CalibrationConfig(method=method, icp=c.icp, floor=c.floor, reassociate=reassociate,
-                                   tolerance_scale=tolerance, seed=cfg.seed)  # fmt: skip
+                                   tolerance_scale=tolerance, seed=cfg.seed, **scale_settings(c))  # fmt: skip
         res = calibrate(s(), load_labels(out / "associations_appearance.json"), config)
         write_json(out / "calibration_report.json", {**res.report, "timings_s": res.timings})
         try:

@@ -27,7 +27,14 @@ from .floor import cameras_up, fit_floor, floor_frame, to_frame
 from .icp import ICPConfig, refine_with_icp
 from .observations import Observations, gather_observations, lift_detections
 from .pairwise import METHODS, PairConfig
-from .scale import ASSUMED_STATURE_M, depth_residual_mm, keypoint_error_px, scale_from_depth, scale_from_stature
+from .scale import (
+    ASSUMED_STATURE_M,
+    depth_residual_mm,
+    keypoint_error_px,
+    scale_from_baseline,
+    scale_from_depth,
+    scale_from_stature,
+)
 from .scene_cloud import scene_cloud
 from .view_graph import (
     PNP_INLIER_PX,
@@ -54,6 +61,8 @@ class CalibrationConfig:
     ``tolerance_scale`` multiplies the pixel thresholds of the pairwise RANSAC, the PnP
     registration and the bundle adjustment; 1 suits the simulator's detector noise at 1280x720,
     detections of real networks want :func:`real_detector_tolerance`.
+    Without depth the metric scale comes from ``baseline`` (camera, camera, metres between their
+    centres) when given, else from people of ``stature_m``.
     """
 
     method: str = "ours"
@@ -67,6 +76,8 @@ class CalibrationConfig:
     seed: int = 0
     tolerance_scale: float = 1.0  # multiplies every pixel threshold (see real_detector_tolerance)
     recover: bool = True  # when a self-check is not ok, try the alternatives of recovery_variants
+    stature_m: float = ASSUMED_STATURE_M  # the people's height, for the scale without depth
+    baseline: tuple[str, str, float] | None = None  # known distance between two cameras, for the scale without depth
     pair: PairConfig = field(default_factory=PairConfig)
     bundle_config: BundleConfig = field(default_factory=BundleConfig)
     icp_config: ICPConfig = field(default_factory=ICPConfig)
@@ -158,7 +169,7 @@ def calibrate_observations(obs: Observations, config: CalibrationConfig | None =
         timings["bundle adjustment"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     chained = paper_chain and not cfg.bundle and tree_metric(graph)
-    cams = _make_metric(obs, cameras_with_poses(obs.cameras, poses), report, has_depth, chained)
+    cams = _make_metric(obs, cameras_with_poses(obs.cameras, poses), report, has_depth, chained, cfg)
     if report["scale"]["source"] == "depth":  # the factor is near 1 only when the first pair already was metric
         report["scale"]["from_metric_pair"] = first_edge_metric(graph)
     timings["scale"] = time.perf_counter() - t0
@@ -166,8 +177,11 @@ def calibrate_observations(obs: Observations, config: CalibrationConfig | None =
     return CalibrationResult(cams, report, timings, graph.order)
 
 
-def _make_metric(obs: Observations, cams: list[Camera], report: dict, has_depth: bool, chained: bool) -> list[Camera]:
-    """Scale the cameras to metres: from depth, or kept (a chain of metric pairs), or from stature."""
+def _make_metric(
+    obs: Observations, cams: list[Camera], report: dict, has_depth: bool, chained: bool, cfg: CalibrationConfig
+) -> list[Camera]:  # fmt: skip
+    """Scale the cameras to metres: from depth, or kept (a chain of metric pairs), or without depth from
+    the given baseline or the people's stature."""
     if has_depth and not chained:
         s, offsets = scale_from_depth(obs, cams)
         offset_mm = {COCO17[j]: 1000 * float(o) for j, o in zip(obs.joints, offsets, strict=True)}
@@ -179,8 +193,14 @@ def _make_metric(obs: Observations, cams: list[Camera], report: dict, has_depth:
     if has_depth:
         report["scale"] = {"source": "pairwise depth", "factor": 1.0}
         return cams
-    s = scale_from_stature(obs, cams)
-    report["scale"] = {"source": f"assumed stature {ASSUMED_STATURE_M} m", "factor": s}
+    if cfg.baseline is not None:
+        a, b, metres = cfg.baseline
+        s = scale_from_baseline(cams, cfg.baseline)
+        report["scale"] = {"source": f"given baseline {a}-{b} {metres:g} m", "factor": s}
+        return _scaled(cams, s)
+    s, lengths = scale_from_stature(obs, cams, cfg.stature_m)
+    given = "assumed" if cfg.stature_m == ASSUMED_STATURE_M else "given"
+    report["scale"] = {"source": f"{given} stature {cfg.stature_m:g} m", "factor": s, "lengths": lengths}
     return _scaled(cams, s)
 
 
@@ -211,6 +231,8 @@ def calibrate(session: Session, labels: Labels, config: CalibrationConfig | None
     _check(session, cfg)
     t0 = time.perf_counter()
     use_depth = cfg.method != "rgb" and any(c.is_rgbd for c in session.cameras)
+    if use_depth and (cfg.baseline is not None or cfg.stature_m != ASSUMED_STATURE_M):
+        log.warning("depth fixes the metric scale; the given stature or baseline is not used")
     lifted = lift_detections(session, cfg.surface_correction) if use_depth else None
     obs = gather_observations(session, labels, use_depth, cfg.surface_correction, lifted)
     t_obs = time.perf_counter() - t0

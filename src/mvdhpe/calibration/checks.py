@@ -62,7 +62,7 @@ from ..skeleton import COCO17
 from .essential import sampson_distance
 from .observations import Observations
 from .pairwise import skew
-from .scale import CONSISTENT_PX, _ranges, _reprojection_px, _triangulated
+from .scale import CONSISTENT_PX, _ranges, _reprojection_px, _triangulated, implied_stature
 
 VERDICTS = ("ok", "doubtful", "failed")
 MIN_POINTS = 30  # a check needs this many measurements
@@ -101,9 +101,6 @@ RIG_BOUNDS = {
     "feet_low_m": Bound(-0.15, -0.5, upper=False),
     "feet_high_m": Bound(0.35, 1.0),
 }
-# limb length as a fraction of stature (Winter, Biomechanics and Motor Control of Human Movement)
-LIMB_PER_STATURE = {("shoulder", "elbow"): 0.186, ("elbow", "wrist"): 0.146, ("hip", "knee"): 0.245,
-                    ("knee", "ankle"): 0.246}  # fmt: skip
 
 
 def _entry(value: float, bound: Bound) -> dict:
@@ -272,7 +269,7 @@ def _rig_checks(obs, cameras, X, err, report) -> dict[str, float]:
     consistent = ~(np.nan_to_num(err, nan=0.0) > CONSISTENT_PX).any(axis=1)
     T, P, _, J = obs.weights.shape
     skel = np.where(consistent[:, None], X, np.nan).reshape(T, P, J, 3)
-    stature = _implied_stature(skel, [COCO17[j] for j in obs.joints])
+    stature = implied_stature(skel, [COCO17[j] for j in obs.joints], MIN_POINTS // 3)
     if np.isfinite(stature):
         out["stature_low_m"] = out["stature_high_m"] = stature
     world = report.get("world", {})
@@ -281,20 +278,6 @@ def _rig_checks(obs, cameras, X, err, report) -> dict[str, float]:
         if np.isfinite(feet):
             out["feet_low_m"] = out["feet_high_m"] = feet
     return out
-
-
-def _implied_stature(skel: np.ndarray, names: list[str]) -> float:
-    """Median over limbs of (median limb length / its share of stature); NaN with too few limbs."""
-    estimates = []
-    for (a, b), share in LIMB_PER_STATURE.items():
-        for side in ("left", "right"):
-            if f"{side}_{a}" not in names or f"{side}_{b}" not in names:
-                continue
-            d = np.linalg.norm(skel[:, :, names.index(f"{side}_{a}")] - skel[:, :, names.index(f"{side}_{b}")], axis=-1)
-            d = d[np.isfinite(d)]
-            if len(d) >= MIN_POINTS // 3:
-                estimates.append(float(np.median(d)) / share)
-    return float(np.median(estimates)) if estimates else float("nan")
 
 
 def _ankle_heights(skel: np.ndarray, names: list[str]) -> float:

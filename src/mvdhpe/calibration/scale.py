@@ -1,4 +1,5 @@
-"""Metric scale of a reconstruction: from depth readings, or from an assumed body height.
+"""Metric scale of a reconstruction: from depth readings, from the people's body height (assumed or
+given), or from a known distance between two cameras.
 
 Depth sees the body surface, a joint-dependent distance in front of the joint centre that
 the 2D keypoints triangulate to. A robust linear fit of ``depth = s * range - offset_j``
@@ -22,6 +23,11 @@ from .observations import Observations
 
 ASSUMED_STATURE_M = 1.70  # adult average used when no depth exists
 NOSE_TO_ANKLE_PER_STATURE = 0.89  # nose height minus ankle height, as a fraction of stature
+# limb length as a fraction of stature (Winter, Biomechanics and Motor Control of Human Movement)
+LIMB_PER_STATURE = {("shoulder", "elbow"): 0.186, ("elbow", "wrist"): 0.146, ("hip", "knee"): 0.245,
+                    ("knee", "ankle"): 0.246}  # fmt: skip
+MIN_HEIGHTS = 5  # nose-to-ankle distances needed to scale from them
+MIN_LIMBS = 10  # lengths of one limb needed for it to count in implied_stature
 CONSISTENT_PX = 10.0
 
 
@@ -100,16 +106,65 @@ def scale_from_depth(
     return float(sol.x[0]), sol.x[1:]
 
 
-def scale_from_stature(obs: Observations, cameras: Sequence[Camera], stature_m: float = ASSUMED_STATURE_M) -> float:
-    """Scale that gives the median nose-to-ankle distance of an adult of ``stature_m``."""
-    names = [COCO17[j] for j in obs.joints]
+def implied_stature(skel: np.ndarray, names: list[str], min_lengths: int = MIN_LIMBS) -> float:
+    """Median over limbs of (median limb length / its share of stature) of skeletons (T, P, J, 3);
+    NaN without a limb measured ``min_lengths`` times."""
+    estimates = []
+    for (a, b), share in LIMB_PER_STATURE.items():
+        for side in ("left", "right"):
+            if f"{side}_{a}" not in names or f"{side}_{b}" not in names:
+                continue
+            d = np.linalg.norm(skel[:, :, names.index(f"{side}_{a}")] - skel[:, :, names.index(f"{side}_{b}")], axis=-1)
+            d = d[np.isfinite(d)]
+            if len(d) >= min_lengths:
+                estimates.append(float(np.median(d)) / share)
+    return float(np.median(estimates)) if estimates else float("nan")
+
+
+def _nose_to_ankle(X: np.ndarray, names: list[str]) -> np.ndarray:
+    """Finite nose-to-mid-ankle distances of skeletons (T, P, J, 3); empty without those joints."""
     if not {"nose", "left_ankle", "right_ankle"} <= set(names):
-        raise CalibrationError("scale from stature needs the nose and both ankles among the joints")
-    T, P, _, J = obs.weights.shape
-    X = _triangulated(obs, cameras).reshape(T, P, J, 3)
+        return np.zeros(0)
     ankle = 0.5 * (X[:, :, names.index("left_ankle")] + X[:, :, names.index("right_ankle")])
     h = np.linalg.norm(X[:, :, names.index("nose")] - ankle, axis=-1)
-    h = h[np.isfinite(h)]
-    if len(h) < 5:
-        raise CalibrationError("too few people with nose and ankles triangulated to fix the scale from their height")
-    return stature_m * NOSE_TO_ANKLE_PER_STATURE / float(np.median(h))
+    return h[np.isfinite(h)]
+
+
+def scale_from_stature(
+    obs: Observations, cameras: Sequence[Camera], stature_m: float = ASSUMED_STATURE_M
+) -> tuple[float, str]:
+    """Scale that gives people of ``stature_m``, and the lengths it came from: the median nose-to-ankle
+    distance ("nose to ankle"), else (no ankles: upper-body detections) the limbs ("limbs",
+    :func:`implied_stature`).
+
+    Raises:
+        CalibrationError: neither enough nose-to-ankle distances nor limbs triangulated.
+    """
+    names = [COCO17[j] for j in obs.joints]
+    T, P, _, J = obs.weights.shape
+    X = _triangulated(obs, cameras).reshape(T, P, J, 3)
+    h = _nose_to_ankle(X, names)
+    if len(h) >= MIN_HEIGHTS:
+        return stature_m * NOSE_TO_ANKLE_PER_STATURE / float(np.median(h)), "nose to ankle"
+    stature = implied_stature(X, names)
+    if np.isfinite(stature):
+        return stature_m / stature, "limbs"
+    raise CalibrationError("too few people with nose and ankles, or with whole limbs, triangulated to fix the scale "
+                           "from their height; give the scale: --baseline CAM_A CAM_B METRES")  # fmt: skip
+
+
+def scale_from_baseline(cameras: Sequence[Camera], baseline: tuple[str, str, float]) -> float:
+    """Scale that puts cameras ``baseline[0]`` and ``baseline[1]`` ``baseline[2]`` metres apart.
+
+    Raises:
+        CalibrationError: an unknown camera, or two cameras at one place.
+    """
+    a, b, metres = baseline
+    centres = {c.name: c.center for c in cameras}
+    unknown = [n for n in (a, b) if n not in centres]
+    if unknown:
+        raise CalibrationError(f"baseline: no camera named {', '.join(unknown)}; cameras: {', '.join(centres)}")
+    distance = float(np.linalg.norm(centres[a] - centres[b]))
+    if a == b or distance <= 0:
+        raise CalibrationError(f"baseline: cameras {a} and {b} are at one place; give two different cameras")
+    return metres / distance

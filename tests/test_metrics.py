@@ -113,3 +113,18 @@ def test_shelf_head_from_the_ears_along_the_trunk(truth):
     one_ear[..., idx("right_ear"), :] = np.nan  # the other ear stands in
     top = shelf_from_coco(type(truth)(truth.frames, truth.ids, one_ear)).joints[..., SHELF15.index("head_top"), :]
     np.testing.assert_allclose(top, j[..., idx("left_ear"), :] + SHELF_HEAD_TOP_ABOVE_EARS_M * up, atol=1e-9)
+
+
+def test_poses_are_scored_metric_and_after_similarity_alignment(rig, truth):
+    from mvdhpe.evaluation import evaluate
+
+    # the rig and the poses in another world frame, scaled x2 (a wrong metric scale)
+    T = Pose(Rotation.from_rotvec([0.3, -0.2, 1.0]).as_matrix(), [1.0, 2.0, 0.5])
+    moved = [c.with_pose(Pose(c.pose.R @ T.R.T, 2.0 * (c.pose.t - c.pose.R @ T.R.T @ T.t))) for c in rig]
+    est = Poses3D(truth.frames, truth.ids, 2.0 * T.apply(truth.joints), truth.skeleton)
+    m = evaluate(moved, rig, est, truth)
+    assert m["similarity.pcp.average"] == 100.0 and m["similarity.mpjpe_mm"] == pytest.approx(0.0, abs=1e-6)
+    assert m["pcp.average"] < 50 and m["mpjpe_mm"] > 100  # the metric figures show the scale
+    assert evaluate(rig, rig, truth, truth)["pcp.average"] == 100.0
+    assert "similarity.pcp.average" not in evaluate(rig[:2], rig[:2], truth, truth)  # 2 cameras: no similarity
+    assert set(evaluate(None, None, truth, truth)) == set(evaluate_poses(truth, truth).summary())  # poses alone

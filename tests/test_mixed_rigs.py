@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from mvdhpe.association.descriptors import DEPTH_LAYOUT, LENGTHS, PARTS, describe_3d
 from mvdhpe.cli import main
@@ -47,9 +48,31 @@ def _poses(path):
     return {c.name: (c.pose.R, c.pose.t) for c in load_calibration(path)}
 
 
-def test_stage_commands_on_a_colour_only_session_do_what_run_does(office_rgb, tmp_path, capsys, caplog):
-    run_out, cal, rec = tmp_path / "run", tmp_path / "cal", tmp_path / "rec"
-    assert main(["-q", "run", str(office_rgb), "--out", str(run_out)]) == 0
+@pytest.fixture(scope="module")
+def rgb_run(office_rgb, tmp_path_factory):
+    """The results of ``mvdhpe run`` on the colour-only office (read-only)."""
+    out = tmp_path_factory.mktemp("rgb_run") / "out"
+    assert main(["-q", "run", str(office_rgb), "--out", str(out)]) == 0
+    return out
+
+
+def test_colour_only_results_are_scored_metric_and_up_to_scale(office_rgb, rgb_run, capsys):
+    m = json.loads((rgb_run / "metrics.json").read_text())
+    # measured: PCP 67.9 % metric (scale from an assumed stature, 6 % off), 99.5 % after similarity alignment
+    assert m["similarity.pcp.average"] > 95 and m["similarity.mpjpe_mm"] < 50
+    assert m["pcp.average"] < m["similarity.pcp.average"]
+    capsys.readouterr()
+    assert main(["eval", str(rgb_run), str(office_rgb)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert "not from depth" in lines[1] and lines[2].startswith("camera.similarity.")  # the aligned figures lead
+    assert main(["run", str(office_rgb), "--out", str(rgb_run)]) == 0  # every stage up to date
+    shown = capsys.readouterr().out.split("self-checks")[1].splitlines()[1:]
+    assert "not from depth" in shown[0] and shown[1].startswith("  cameras after similarity alignment")
+    assert shown[2].startswith("  poses after similarity alignment") and "poses (metric)" in shown[-1]
+
+
+def test_stage_commands_on_a_colour_only_session_do_what_run_does(office_rgb, rgb_run, tmp_path, capsys, caplog):
+    run_out, cal, rec = rgb_run, tmp_path / "cal", tmp_path / "rec"
     assert main(["-q", "calibrate", str(office_rgb), "--out", str(cal)]) == 0  # no labels: associates first
     report = json.loads((cal / "calibration_report.json").read_text())
     assert report["method"] == "rgb" and report["depth_guidance"] is False and "rounds" in report
@@ -62,7 +85,9 @@ def test_stage_commands_on_a_colour_only_session_do_what_run_does(office_rgb, tm
     calibration = str(cal / "calibration.toml")
     assert main(["reconstruct", str(office_rgb), "--calibration", calibration, "--out", str(rec)]) == 0
     assert "by geometry" in caplog.text  # no labels: associated with the calibration
-    assert "depth" not in capsys.readouterr().out.replace("no depth", "")
+    printed = capsys.readouterr().out.splitlines()
+    assert "joints from one view (no depth" in printed[0] and "depth" not in printed[0].replace("(no depth", "")
+    assert "not from depth" in printed[1] and "similarity alignment" in printed[2]
     assert load_labels(rec / "associations.json").keys() == load_labels(run_out / "associations.json").keys()
     np.testing.assert_allclose(load_poses(rec / "poses3d.npz").joints, load_poses(run_out / "poses3d.npz").joints)
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import sys
 from collections.abc import Sequence
@@ -56,28 +57,42 @@ def _cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _scale_source(folder: Path) -> str | None:
+    """Where a results folder's calibration took its metric scale from ("depth", "assumed stature 1.7 m",
+    ...; its calibration_report.json), None when unknown."""
+    try:
+        return json.loads((folder / "calibration_report.json").read_text()).get("scale", {}).get("source")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
+def _scaled_without_depth(source: str | None) -> bool:
+    return source is not None and "depth" not in source
+
+
 def _cmd_eval(args: argparse.Namespace) -> int:
-    from .evaluation import evaluate_cameras, evaluate_poses, gauge_transform
+    from .evaluation import ALIGNED, evaluate
     from .io.datasets import load_reference
 
     pred_cams, pred_poses = load_reference(args.pred)
     gt_cams, gt_poses = load_reference(args.gt)
-    out: dict = {}
-    if pred_cams and gt_cams:
-        out.update(evaluate_cameras(pred_cams, gt_cams, args.reference).summary())
-    if pred_poses is not None and gt_poses is not None:
-        if pred_cams and gt_cams:  # compare poses in the reference camera's gauge, as the cameras
-            pred_poses = pred_poses.transformed(gauge_transform(pred_cams, gt_cams, args.reference))
-        actors = [int(a) for a in args.actors.split(",")] if args.actors else None
-        out.update(evaluate_poses(pred_poses, gt_poses, actors, args.alpha).summary())
+    actors = [int(a) for a in args.actors.split(",")] if args.actors else None
+    out = evaluate(pred_cams, gt_cams, pred_poses, gt_poses, args.reference, actors, args.alpha)
     if not out:
         raise MvdhpeError(f"nothing to compare: {args.pred} and {args.gt} share neither cameras nor 3D poses")
     if args.json:
         print(dumps_json(out))
-    else:
-        for key, value in out.items():
-            shown = ", ".join(f"{k}: {v:.1f}" for k, v in value.items()) if isinstance(value, dict) else value
-            print(f"{key:38s} {shown:.3f}" if isinstance(shown, float) else f"{key:38s} {shown}")
+        return 0
+    source = _scale_source(Path(args.pred))
+    if any(k.startswith(ALIGNED) for k in out):
+        print(f"poses: metric (as estimated, in the reference camera's gauge) and {ALIGNED}* (after the similarity "
+              "that maps the estimated camera centres onto the true ones: right up to scale)")  # fmt: skip
+    if _scaled_without_depth(source):
+        print(f"the metric scale is from {source}, not from depth: the similarity-aligned figures come first")
+        out = dict(sorted(out.items(), key=lambda kv: not kv[0].startswith(("camera.similarity.", ALIGNED))))
+    for key, value in out.items():
+        shown = ", ".join(f"{k}: {v:.1f}" for k, v in value.items()) if isinstance(value, dict) else value
+        print(f"{key:38s} {shown:.3f}" if isinstance(shown, float) else f"{key:38s} {shown}")
     return 0
 
 
@@ -286,10 +301,12 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
           f"-> {out.resolve() / 'poses3d.npz'}")  # fmt: skip
     gt = session.load_gt_poses()
     if gt is not None and session.load_gt_cameras():
-        from .evaluation import evaluate_poses, gauge_transform
+        from .evaluation import evaluate
 
-        m = evaluate_poses(poses.transformed(gauge_transform(cameras, session.load_gt_cameras())), gt).summary()
-        print(f"  vs ground truth: PCP {m['pcp.average']:.1f} %, MPJPE {m['mpjpe_mm']:.1f} mm")
+        m = evaluate(cameras, session.load_gt_cameras(), poses, gt)
+        for line in _score_lines(m, _scale_source(Path(args.calibration).parent)):
+            if not line.startswith("cameras"):
+                print(f"  vs ground truth: {line}" if line.startswith("poses") else f"  {line}")
     return 0
 
 
@@ -302,15 +319,28 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"  {stage:12s} " + ("up to date, skipped" if info["skipped"] else f"{info['seconds']:7.1f} s"))
     if res.checks:
         _print_checks(res.checks)
-    m = res.metrics
-    if m:
-        rot, pos = m["camera.rotation_deg_mean"], m["camera.position_mm_mean"]
-        srot, spos = m["camera.similarity.rotation_deg_mean"], m["camera.similarity.position_mm_mean"]
-        print(f"  cameras: rotation {rot:.3f} deg, position {pos:.1f} mm "
-              f"({srot:.3f} deg, {spos:.1f} mm after similarity alignment)")  # fmt: skip
-    if "pcp.average" in m:
-        print(f"  poses: PCP {m['pcp.average']:.1f} %, MPJPE {m['mpjpe_mm']:.1f} mm")
+    if res.metrics:
+        for line in _score_lines(res.metrics, _scale_source(Path(args.out))):
+            print(f"  {line}")
     return 0
+
+
+def _score_lines(m: dict, source: str | None) -> list[str]:
+    """Camera and pose figures, metric and after similarity alignment; the aligned ones first (with the
+    reason) when the scale is not from depth."""
+    first = _scaled_without_depth(source)
+    cams = [f"cameras{' (metric)' * first}: rotation {m['camera.rotation_deg_mean']:.3f} deg, position "
+            f"{m['camera.position_mm_mean']:.1f} mm", f"cameras after similarity alignment: rotation "
+            f"{m['camera.similarity.rotation_deg_mean']:.3f} deg, position "
+            f"{m['camera.similarity.position_mm_mean']:.1f} mm"]  # fmt: skip
+    poses = []
+    for prefix, name in (("", "poses (metric)"), ("similarity.", "poses after similarity alignment")):
+        if f"{prefix}pcp.average" in m:
+            poses.append(f"{name}: PCP {m[prefix + 'pcp.average']:.1f} %, MPJPE {m[prefix + 'mpjpe_mm']:.1f} mm")
+    if not first:
+        return [cams[0] + f" ({cams[1].split(': ', 1)[1]} after similarity alignment)", *poses]
+    why = f"scale from {source}, not from depth: scored up to scale first"
+    return [f"({why})", cams[1], *poses[1:], cams[0], *poses[:1]]
 
 
 def _cmd_config(args: argparse.Namespace) -> int:

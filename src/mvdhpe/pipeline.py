@@ -10,7 +10,8 @@ Stages and what they write in the output folder:
 - ``reconstruct``: depth-constrained triangulation -> ``poses3d.npz``, ``poses3d.jsonl``
 - ``export``: one OpenSim TRC file per person -> ``trc/person_<id>.trc``, and the 2D
   detections of every camera as COCO keypoint JSON -> ``keypoints2d.json``
-- ``evaluate`` (only when the session has true cameras; poses scored when it has true poses) -> ``metrics.json``
+- ``evaluate`` (only when the session has true cameras; poses scored when it has true poses, also after
+  similarity alignment: ``similarity.*``) -> ``metrics.json``
 - ``report``: one self-contained page with a 3D view, overlays, tables and timings -> ``report.html``
 
 A session without depth (colour-only cameras) is associated with the RGB descriptor and
@@ -138,7 +139,7 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
     from .config import scale_settings
     from .detection import RefineConfig, TopDownRefiner, detect_images
     from .detection.run import build_detector
-    from .evaluation import evaluate_cameras, evaluate_poses, gauge_transform
+    from .evaluation import evaluate
     from .io.calibration import load_calibration, save_calibration
     from .io.keypoints2d import save_coco_keypoints
     from .io.labels import load_labels, save_labels
@@ -205,11 +206,8 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
         save_coco_keypoints(out / "keypoints2d.json", s().load_keypoints_cached())
 
     def do_evaluate():
-        cams, gt_cams = load_calibration(out / "calibration.toml"), s().load_gt_cameras()
-        metrics = evaluate_cameras(cams, gt_cams).summary()
-        if s().gt_poses_path is not None:
-            poses = load_poses(out / "poses3d.npz").transformed(gauge_transform(cams, gt_cams))
-            metrics.update(evaluate_poses(poses, s().load_gt_poses()).summary())
+        cams, poses = load_calibration(out / "calibration.toml"), load_poses(out / "poses3d.npz")
+        metrics = evaluate(cams, s().load_gt_cameras(), poses, s().load_gt_poses())  # also similarity.* for poses
         write_json(out / "metrics.json", metrics)
 
     def do_report():

@@ -2,8 +2,12 @@
 
 from .camera_metrics import CameraErrors, evaluate_cameras, gauge_transform
 from .pose_metrics import PoseScores, evaluate_poses, match_persons, pcp_correct
+from .scores import ALIGNED, aligned_poses, evaluate
 
 __all__ = [
+    "ALIGNED",
+    "aligned_poses",
+    "evaluate",
     "CameraErrors",
     "PoseScores",
     "evaluate_cameras",

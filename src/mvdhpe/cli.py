@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import sys
 from collections.abc import Sequence
@@ -56,28 +57,42 @@ def _cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _scale_source(folder: Path) -> str | None:
+    """Where a results folder's calibration took its metric scale from ("depth", "assumed stature 1.7 m",
+    ...; its calibration_report.json), None when unknown."""
+    try:
+        return json.loads((folder / "calibration_report.json").read_text()).get("scale", {}).get("source")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
+def _scaled_without_depth(source: str | None) -> bool:
+    return source is not None and "depth" not in source
+
+
 def _cmd_eval(args: argparse.Namespace) -> int:
-    from .evaluation import evaluate_cameras, evaluate_poses, gauge_transform
+    from .evaluation import ALIGNED, evaluate
     from .io.datasets import load_reference
 
     pred_cams, pred_poses = load_reference(args.pred)
     gt_cams, gt_poses = load_reference(args.gt)
-    out: dict = {}
-    if pred_cams and gt_cams:
-        out.update(evaluate_cameras(pred_cams, gt_cams, args.reference).summary())
-    if pred_poses is not None and gt_poses is not None:
-        if pred_cams and gt_cams:  # compare poses in the reference camera's gauge, as the cameras
-            pred_poses = pred_poses.transformed(gauge_transform(pred_cams, gt_cams, args.reference))
-        actors = [int(a) for a in args.actors.split(",")] if args.actors else None
-        out.update(evaluate_poses(pred_poses, gt_poses, actors, args.alpha).summary())
+    actors = [int(a) for a in args.actors.split(",")] if args.actors else None
+    out = evaluate(pred_cams, gt_cams, pred_poses, gt_poses, args.reference, actors, args.alpha)
     if not out:
         raise MvdhpeError(f"nothing to compare: {args.pred} and {args.gt} share neither cameras nor 3D poses")
     if args.json:
         print(dumps_json(out))
-    else:
-        for key, value in out.items():
-            shown = ", ".join(f"{k}: {v:.1f}" for k, v in value.items()) if isinstance(value, dict) else value
-            print(f"{key:38s} {shown:.3f}" if isinstance(shown, float) else f"{key:38s} {shown}")
+        return 0
+    source = _scale_source(Path(args.pred))
+    if any(k.startswith(ALIGNED) for k in out):
+        print(f"poses: metric (as estimated, in the reference camera's gauge) and {ALIGNED}* (after the similarity "
+              "that maps the estimated camera centres onto the true ones: right up to scale)")  # fmt: skip
+    if _scaled_without_depth(source):
+        print(f"the metric scale is from {source}, not from depth: the similarity-aligned figures come first")
+        out = dict(sorted(out.items(), key=lambda kv: not kv[0].startswith(("camera.similarity.", ALIGNED))))
+    for key, value in out.items():
+        shown = ", ".join(f"{k}: {v:.1f}" for k, v in value.items()) if isinstance(value, dict) else value
+        print(f"{key:38s} {shown:.3f}" if isinstance(shown, float) else f"{key:38s} {shown}")
     return 0
 
 
@@ -170,9 +185,10 @@ def _cmd_detect(args: argparse.Namespace) -> int:
     return 0
 
 
-def _labels_for(session, args: argparse.Namespace):
-    """Association labels: --labels, else OUT/associations.json, else computed now (and saved)."""
-    from .association.session import associate
+def _labels_for(session, args: argparse.Namespace, cameras=None):
+    """Association labels: --labels, else OUT/associations.json, else computed now (and saved): by
+    geometry with calibrated ``cameras``, else by appearance (the descriptor ``mvdhpe run`` picks)."""
+    from .association.session import associate, associate_with_cameras, auto_method
     from .io.labels import load_labels, save_labels
 
     given = Path(args.labels) if args.labels else Path(args.out) / ASSOCIATIONS_FILE
@@ -180,30 +196,28 @@ def _labels_for(session, args: argparse.Namespace):
         return load_labels(given)
     if args.labels:
         raise MvdhpeError(f"label file {given} does not exist")
-    log.warning("no association labels given; associating %s first", session.root)
-    labels = associate(session, "3d", seed=args.seed).labels
+    if cameras is not None:
+        log.warning("no association labels given; associating %s by geometry first", session.root)
+        labels = associate_with_cameras(session, cameras).labels
+    else:
+        log.warning("no association labels given; associating %s first (%s)", session.root, auto_method(session))
+        labels = associate(session, auto_method(session), seed=args.seed).labels
     save_labels(given, labels)
     return labels
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
-    from .calibration.calibrate import CalibrationConfig, calibrate, real_detector_tolerance
+    from .calibration.calibrate import CalibrationConfig, auto_method, calibrate, real_keypoints
     from .calibration.checks import save_if_accepted
-    from .config import check_setting
     from .io.atomic import write_json
     from .io.session import load_session
 
     session = load_session(args.session)
-    if args.tolerance_scale == "real":
-        tolerance = real_detector_tolerance(session.cameras)
-    else:
-        try:
-            tolerance = float(args.tolerance_scale)
-        except ValueError:
-            raise MvdhpeError(f"--tolerance-scale takes a number or 'real', got {args.tolerance_scale!r}") from None
-        check_setting("--tolerance-scale", tolerance, "calibrate", "tolerance_scale")
-    cfg = CalibrationConfig(method=args.method, icp=not args.no_icp, floor=not args.no_floor, seed=args.seed,
-                            reassociate=args.reassociate, tolerance_scale=tolerance)  # fmt: skip
+    method = auto_method(session.cameras) if args.method == "auto" else args.method
+    reassociate = args.reassociate or real_keypoints(session.cameras)  # as mvdhpe run
+    tolerance = _tolerance(args.tolerance_scale, session)
+    cfg = CalibrationConfig(method=method, icp=not args.no_icp, floor=not args.no_floor, seed=args.seed,
+                            reassociate=reassociate, tolerance_scale=tolerance, **_scale_settings(args))  # fmt: skip
     res = calibrate(session, _labels_for(session, args), cfg)
     out = Path(args.out)
     report = {**res.report, "timings_s": res.timings}
@@ -215,10 +229,37 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     write_json(out / "calibration_report.json", report)
     _print_checks(report["checks"])
     world = report.get("world", {}).get("frame", "reference camera")
-    meta = {"source": f"mvdhpe calibrate ({args.method})", "world": world}
+    meta = {"source": f"mvdhpe calibrate ({method})", "world": world}
     save_if_accepted(out, res.cameras, report["checks"], args.accept_doubtful, meta)
     _print_calibration(report, res, out)
     return 0
+
+
+def _tolerance(value: str, session) -> float:
+    """--tolerance-scale: 'auto' (as mvdhpe run: a real detector's without depth, else 1), 'real' or a number."""
+    from .calibration.calibrate import auto_tolerance, real_detector_tolerance
+    from .config import check_setting
+
+    if value in ("auto", "real"):
+        return auto_tolerance(session.cameras) if value == "auto" else real_detector_tolerance(session.cameras)
+    try:
+        tolerance = float(value)
+    except ValueError:
+        raise MvdhpeError(f"--tolerance-scale takes a number, 'auto' or 'real', got {value!r}") from None
+    check_setting("--tolerance-scale", tolerance, "calibrate", "tolerance_scale")
+    return tolerance
+
+
+def _scale_settings(args: argparse.Namespace) -> dict:
+    """--stature and --baseline as ``CalibrationConfig`` fields (the scale without depth)."""
+    from .config import CalibrateSettings, scale_settings
+
+    baseline = " ".join(args.baseline) if args.baseline else ""
+    try:
+        return scale_settings(CalibrateSettings(stature_m=args.stature or 0.0, baseline=baseline))
+    except MvdhpeError as exc:
+        raise MvdhpeError(str(exc).replace("[calibrate] stature_m", "--stature").replace(
+            "[calibrate] baseline", "--baseline")) from None  # fmt: skip
 
 
 def _print_calibration(report: dict, res, out: Path) -> None:
@@ -258,21 +299,24 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
     session = load_session(args.session)
     cameras = load_calibration(args.calibration)
     config = mode_config(args.mode, fix_swaps=not args.keep_swaps, pictorial=args.pictorial)
-    poses = reconstruct(session, _labels_for(session, args), cameras, config)
+    poses = reconstruct(session, _labels_for(session, args, cameras), cameras, config)
     poses = smooth_poses(poses, session.fps, args.smooth)
     out = Path(args.out)
     save_poses(out / "poses3d.npz", poses)
     save_poses(out / "poses3d.jsonl", poses)
     people = len(poses.person_ids())
     single = int(((poses.views == 1) & (poses.ids[..., None] >= 0)).sum())
-    print(f"mvdhpe reconstruct: {poses.num_frames} frames, {people} persons, {single} joints from one view's depth "
+    source = "one view's depth" if any(c.is_rgbd for c in session.cameras) else "one view (no depth: body prior)"
+    print(f"mvdhpe reconstruct: {poses.num_frames} frames, {people} persons, {single} joints from {source} "
           f"-> {out.resolve() / 'poses3d.npz'}")  # fmt: skip
     gt = session.load_gt_poses()
     if gt is not None and session.load_gt_cameras():
-        from .evaluation import evaluate_poses, gauge_transform
+        from .evaluation import evaluate
 
-        m = evaluate_poses(poses.transformed(gauge_transform(cameras, session.load_gt_cameras())), gt).summary()
-        print(f"  vs ground truth: PCP {m['pcp.average']:.1f} %, MPJPE {m['mpjpe_mm']:.1f} mm")
+        m = evaluate(cameras, session.load_gt_cameras(), poses, gt)
+        for line in _score_lines(m, _scale_source(Path(args.calibration).parent)):
+            if not line.startswith("cameras"):
+                print(f"  vs ground truth: {line}" if line.startswith("poses") else f"  {line}")
     return 0
 
 
@@ -285,15 +329,28 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"  {stage:12s} " + ("up to date, skipped" if info["skipped"] else f"{info['seconds']:7.1f} s"))
     if res.checks:
         _print_checks(res.checks)
-    m = res.metrics
-    if m:
-        rot, pos = m["camera.rotation_deg_mean"], m["camera.position_mm_mean"]
-        srot, spos = m["camera.similarity.rotation_deg_mean"], m["camera.similarity.position_mm_mean"]
-        print(f"  cameras: rotation {rot:.3f} deg, position {pos:.1f} mm "
-              f"({srot:.3f} deg, {spos:.1f} mm after similarity alignment)")  # fmt: skip
-    if "pcp.average" in m:
-        print(f"  poses: PCP {m['pcp.average']:.1f} %, MPJPE {m['mpjpe_mm']:.1f} mm")
+    if res.metrics:
+        for line in _score_lines(res.metrics, _scale_source(Path(args.out))):
+            print(f"  {line}")
     return 0
+
+
+def _score_lines(m: dict, source: str | None) -> list[str]:
+    """Camera and pose figures, metric and after similarity alignment; the aligned ones first (with the
+    reason) when the scale is not from depth."""
+    first = _scaled_without_depth(source)
+    cams = [f"cameras{' (metric)' * first}: rotation {m['camera.rotation_deg_mean']:.3f} deg, position "
+            f"{m['camera.position_mm_mean']:.1f} mm", f"cameras after similarity alignment: rotation "
+            f"{m['camera.similarity.rotation_deg_mean']:.3f} deg, position "
+            f"{m['camera.similarity.position_mm_mean']:.1f} mm"]  # fmt: skip
+    poses = []
+    for prefix, name in (("", "poses (metric)"), ("similarity.", "poses after similarity alignment")):
+        if f"{prefix}pcp.average" in m:
+            poses.append(f"{name}: PCP {m[prefix + 'pcp.average']:.1f} %, MPJPE {m[prefix + 'mpjpe_mm']:.1f} mm")
+    if not first:
+        return [cams[0] + f" ({cams[1].split(': ', 1)[1]} after similarity alignment)", *poses]
+    why = f"scale from {source}, not from depth: scored up to scale first"
+    return [f"({why})", cams[1], *poses[1:], cams[0], *poses[:1]]
 
 
 def _cmd_config(args: argparse.Namespace) -> int:
@@ -393,13 +450,19 @@ def build_parser() -> argparse.ArgumentParser:
     calib.add_argument("session")
     calib.add_argument("--out", required=True, help="output folder for calibration.toml and calibration_report.json")
     calib.add_argument("--labels", help="association labels (default: OUT/associations.json, else associate now)")
-    calib.add_argument("--method", default="ours", choices=["ours", "paper", "rgb"], help="pairwise estimator")
+    calib.add_argument("--method", default="auto", choices=["auto", "ours", "paper", "rgb"],
+                       help="pairwise estimator (auto: ours with depth, rgb without, as mvdhpe run)")  # fmt: skip
     calib.add_argument("--no-icp", action="store_true", help="skip the scene ICP refinement")
     calib.add_argument("--no-floor", action="store_true", help="keep the reference camera as the world frame")
-    calib.add_argument("--reassociate", action="store_true", help="second round: re-associate with geometry "
-                       "and the first cameras; kept if it fits better")  # fmt: skip
-    calib.add_argument("--tolerance-scale", default="1", help="multiply every pixel threshold: 1 for simulated "
-                       "detections, 'real' for a real 2D detector's (4 at 1920 px wide, in proportion)")  # fmt: skip
+    calib.add_argument("--reassociate", action="store_true", help="second round: re-associate with geometry and "
+                       "the first cameras; kept if it fits better (always without depth, as mvdhpe run)")  # fmt: skip
+    calib.add_argument("--tolerance-scale", default="auto", help="multiply every pixel threshold: 1 for simulated "
+                       "detections, 'real' for a real 2D detector's (4 at 1920 px wide, in proportion); "
+                       "auto (default): 'real' without depth, else 1, as mvdhpe run")  # fmt: skip
+    calib.add_argument("--stature", type=float, metavar="METRES",
+                       help="the people's height, for the metric scale without depth (default: 1.70)")  # fmt: skip
+    calib.add_argument("--baseline", nargs=3, metavar=("CAM_A", "CAM_B", "METRES"),
+                       help="distance between two camera centres, for the metric scale without depth")  # fmt: skip
     calib.add_argument("--seed", type=seed_arg, default=0)
     calib.add_argument(
         "--accept-doubtful",
@@ -432,7 +495,8 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("session")
     rec.add_argument("--calibration", required=True, help="calibration.toml (from mvdhpe calibrate)")
     rec.add_argument("--out", required=True, help="output folder for poses3d.npz and poses3d.jsonl")
-    rec.add_argument("--labels", help="association labels (default: OUT/associations.json, else associate now)")
+    rec.add_argument("--labels", help="association labels (default: OUT/associations.json, else associate now "
+                     "by geometry with the calibration)")  # fmt: skip
     rec.add_argument("--mode", default="selected", choices=["selected", "all_depth", "naive"],
                      help="depth constraint: selected depth points (default), every depth point, or none")  # fmt: skip
     rec.add_argument("--seed", type=seed_arg, default=0)

@@ -12,7 +12,8 @@ Stages and what they write in the output folder:
 - ``reconstruct``: depth-constrained triangulation -> ``poses3d.npz``, ``poses3d.jsonl``
 - ``export``: one OpenSim TRC file per person -> ``trc/person_<id>.trc``, and the 2D
   detections of every camera as COCO keypoint JSON -> ``keypoints2d.json``
-- ``evaluate`` (only when the session has true cameras; poses scored when it has true poses) -> ``metrics.json``
+- ``evaluate`` (only when the session has true cameras; poses scored when it has true poses, also after
+  similarity alignment: ``similarity.*``) -> ``metrics.json``
 - ``report``: one self-contained page with a 3D view, overlays, tables and timings -> ``report.html``
 
 A session without depth (colour-only cameras) is associated with the RGB descriptor and
@@ -132,13 +133,15 @@ def _stage_digest(stage: str, session_digests: dict[str, str], out: Path, settin
 def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], None]]:
     """Stage functions; ``ctx["session"]`` is the session they read (with the detect stage's
     detections once it has run), ``ctx["detected"]`` whether those came from the detect stage."""
-    from .association.session import associate, associate_with_cameras
-    from .calibration.calibrate import CalibrationConfig, calibrate, real_detector_tolerance
+    from .association.session import associate, associate_with_cameras, auto_method
+    from .calibration.calibrate import CalibrationConfig, auto_tolerance, calibrate, real_keypoints
+    from .calibration.calibrate import auto_method as auto_pairwise
     from .calibration.checks import save_if_accepted
     from .calibration.sample import calibration_frames
+    from .config import scale_settings
     from .detection import RefineConfig, TopDownRefiner, detect_images
     from .detection.run import build_detector
-    from .evaluation import evaluate_cameras, evaluate_poses, gauge_transform
+    from .evaluation import evaluate
     from .io.calibration import load_calibration
     from .io.keypoints2d import save_coco_keypoints
     from .io.labels import load_labels, save_labels
@@ -151,9 +154,6 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
     def s() -> Session:
         return ctx["session"]
 
-    def rgbd() -> bool:
-        return any(c.is_rgbd for c in s().cameras)
-
     def do_detect():
         d = cfg.detect
         threshold = d.person_threshold if d.person_threshold >= 0 else None
@@ -165,7 +165,7 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
         save_coco_keypoints(out / DETECTIONS, detect_images(detector, images, refine)[0])
 
     def do_associate():
-        method = cfg.associate.method if cfg.associate.method != "auto" else "3d" if rgbd() else "rgb"
+        method = cfg.associate.method if cfg.associate.method != "auto" else auto_method(s())
         det, names = s().load_keypoints_cached(), [c.name for c in s().cameras]
         sample = s().subset(calibration_frames(det, names, s().frames, cfg.associate.sample_frames))
         log.info("appearance association (for calibration) on %d of %d frame-sets", len(sample.frames), len(s().frames))
@@ -173,12 +173,12 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
 
     def do_calibrate():
         c = cfg.calibrate
-        real = ctx["detected"] or not rgbd()  # a real network's keypoints (not simulated ones)
-        tolerance = c.tolerance_scale or (real_detector_tolerance(s().cameras) if real else 1.0)
+        real = real_keypoints(s().cameras, ctx["detected"])  # a real network's keypoints (not simulated ones)
+        tolerance = c.tolerance_scale or auto_tolerance(s().cameras, ctx["detected"])
         reassociate = real if c.reassociate == "auto" else c.reassociate == "yes"
-        method = c.method if c.method != "auto" else "ours" if rgbd() else "rgb"
+        method = c.method if c.method != "auto" else auto_pairwise(s().cameras)
         config = CalibrationConfig(method=method, icp=c.icp, floor=c.floor, reassociate=reassociate,
-                                   tolerance_scale=tolerance, seed=cfg.seed)  # fmt: skip
+                                   tolerance_scale=tolerance, seed=cfg.seed, **scale_settings(c))  # fmt: skip
         labels = load_labels(out / "associations_appearance.json")
         res = calibrate(s().subset(sorted({f for _, f in labels} & set(s().frames))), labels, config)
         write_json(out / "calibration_report.json", {**res.report, "timings_s": res.timings})
@@ -205,11 +205,8 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
         save_coco_keypoints(out / "keypoints2d.json", s().load_keypoints_cached())
 
     def do_evaluate():
-        cams, gt_cams = load_calibration(out / "calibration.toml"), s().load_gt_cameras()
-        metrics = evaluate_cameras(cams, gt_cams).summary()
-        if s().gt_poses_path is not None:
-            poses = load_poses(out / "poses3d.npz").transformed(gauge_transform(cams, gt_cams))
-            metrics.update(evaluate_poses(poses, s().load_gt_poses()).summary())
+        cams, poses = load_calibration(out / "calibration.toml"), load_poses(out / "poses3d.npz")
+        metrics = evaluate(cams, s().load_gt_cameras(), poses, s().load_gt_poses())  # also similarity.* for poses
         write_json(out / "metrics.json", metrics)
 
     def do_report():

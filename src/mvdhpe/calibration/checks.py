@@ -36,7 +36,8 @@ Per camera
 Rig
 - ``scale_factor_error``: |s - 1| of the metric scale from depth; the first camera pair is
   already metric (its translation comes from depth), so the rest of the chain only corrects
-  small drifts. ok <= 0.05, failed > 0.2.
+  small drifts. ok <= 0.05, failed > 0.2. Left out when the first pair was scale-free (a camera
+  without depth, or depth for the scale only).
 - ``surface_offset_mm``: largest |surface-to-joint offset| of the scale fit; depth points are
   already moved from the skin to the joint centre, what remains is clothing and model error.
   ok <= 100 mm, failed > 300 mm.
@@ -64,7 +65,7 @@ from ..skeleton import COCO17
 from .essential import sampson_distance
 from .observations import Observations
 from .pairwise import skew
-from .scale import CONSISTENT_PX, joint_ranges, track_reprojection_px, triangulate_tracks
+from .scale import CONSISTENT_PX, implied_stature, joint_ranges, track_reprojection_px, triangulate_tracks
 
 VERDICTS = ("ok", "doubtful", "failed")
 MIN_POINTS = 30  # a check needs this many measurements
@@ -103,9 +104,6 @@ RIG_BOUNDS = {
     "feet_low_m": Bound(-0.15, -0.5, upper=False),
     "feet_high_m": Bound(0.35, 1.0),
 }
-# limb length as a fraction of stature (Winter, Biomechanics and Motor Control of Human Movement)
-LIMB_PER_STATURE = {("shoulder", "elbow"): 0.186, ("elbow", "wrist"): 0.146, ("hip", "knee"): 0.245,
-                    ("knee", "ankle"): 0.246}  # fmt: skip
 
 
 def _entry(value: float, bound: Bound) -> dict:
@@ -268,12 +266,13 @@ def _rig_checks(obs, cameras, X, err, report) -> dict[str, float]:
     out: dict[str, float] = {}
     scale = report.get("scale", {})
     if scale.get("source") == "depth":
-        out["scale_factor_error"] = abs(float(scale["factor"]) - 1.0)
+        if scale.get("from_metric_pair", True):
+            out["scale_factor_error"] = abs(float(scale["factor"]) - 1.0)
         out["surface_offset_mm"] = max(abs(float(o)) for o in scale["surface_offset_mm"].values())
     consistent = ~(np.nan_to_num(err, nan=0.0) > CONSISTENT_PX).any(axis=1)
     T, P, _, J = obs.weights.shape
     skel = np.where(consistent[:, None], X, np.nan).reshape(T, P, J, 3)
-    stature = _implied_stature(skel, [COCO17[j] for j in obs.joints])
+    stature = implied_stature(skel, [COCO17[j] for j in obs.joints], MIN_POINTS // 3)
     if np.isfinite(stature):
         out["stature_low_m"] = out["stature_high_m"] = stature
     world = report.get("world", {})
@@ -282,20 +281,6 @@ def _rig_checks(obs, cameras, X, err, report) -> dict[str, float]:
         if np.isfinite(feet):
             out["feet_low_m"] = out["feet_high_m"] = feet
     return out
-
-
-def _implied_stature(skel: np.ndarray, names: list[str]) -> float:
-    """Median over limbs of (median limb length / its share of stature); NaN with too few limbs."""
-    estimates = []
-    for (a, b), share in LIMB_PER_STATURE.items():
-        for side in ("left", "right"):
-            if f"{side}_{a}" not in names or f"{side}_{b}" not in names:
-                continue
-            d = np.linalg.norm(skel[:, :, names.index(f"{side}_{a}")] - skel[:, :, names.index(f"{side}_{b}")], axis=-1)
-            d = d[np.isfinite(d)]
-            if len(d) >= MIN_POINTS // 3:
-                estimates.append(float(np.median(d)) / share)
-    return float(np.median(estimates)) if estimates else float("nan")
 
 
 def _ankle_heights(skel: np.ndarray, names: list[str]) -> float:

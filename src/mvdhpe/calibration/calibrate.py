@@ -48,6 +48,7 @@ from .view_graph import (
 
 log = logging.getLogger(__name__)
 
+MIN_WINDOW_FRAMES = 50  # recovery tries halves of the frames only when each has this many
 ROUND_TWO_GAIN = 0.02  # the second round must lower the keypoint error by this fraction to be kept
 
 
@@ -267,9 +268,11 @@ def _attempt(session: Session, obs: Observations, lifted, clouds, cfg: Calibrati
 def recovery_variants(cfg: CalibrationConfig, obs: Observations, first: CalibrationResult):
     """(name, config, observations) alternatives to try when a calibration fails its checks: the
     worst camera's pairs left out of the view graph (it is then registered by PnP against the
-    others; not with two cameras), other random samples, depth for the metric scale only (the
-    RGB route), each half of the frames."""
+    others; not with two cameras; the first camera placed when only rig checks failed), other
+    random samples, depth for the metric scale only (the RGB route), each half of the frames."""
     worst = _worst_camera(first)
+    if worst is None and len(first.order) > 1:  # only rig checks failed: doubt the pair the rest hangs on
+        worst = int(first.order[1])
     V = len(obs.cameras)
     if worst is not None and V >= 3 and worst != cfg.reference:
         pairs = frozenset((min(worst, b), max(worst, b)) for b in range(V) if b != worst)
@@ -282,7 +285,7 @@ def recovery_variants(cfg: CalibrationConfig, obs: Observations, first: Calibrat
     if cfg.depth_guidance and cfg.method != "rgb" and np.isfinite(obs.points).any():
         yield "depth for the scale only", replace(cfg, depth_guidance=False), obs
     T = len(obs.frames)
-    if T >= 20:
+    if T >= 2 * MIN_WINDOW_FRAMES:  # a shorter half calibrates worse than the whole, even if it passes
         yield "first half of the frames", cfg, obs.window(0, T // 2)
         yield "second half of the frames", cfg, obs.window(T // 2, T)
 

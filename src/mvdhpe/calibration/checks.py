@@ -19,17 +19,19 @@ Per camera
   empty).
 - ``depth_residual``: median |depth - triangulated range + surface offset| over the residual
   expected at the camera's median range z: ``hypot(30 mm body surface, 1 % of z (ToF error),
-  z * 2 px / f (keypoint error along the ray))``. ok <= 3, failed > 6.
+  z * 2 px / f (keypoint error along the ray))``. ok <= 6, failed > 12 (correct calibrations of
+  the sweep reach 5.5: a person in front of another lends the other its depth).
 - ``depth_scale_error``: |the camera's median (depth + surface offset) / triangulated range over
   the rig's - 1| (a depth image scaled or in other units), over the difference expected:
   ``hypot(1 % (sensor scale), 4 px / f (triangulated range))``, 1.2 % at a 605 px focal length,
-  2.8 % at 151 px. ok <= 2.5, failed > 6.
+  2.8 % at 151 px. ok <= 4, failed > 8 (correct calibrations of the sweep reach 3.8).
 - ``rotation_gap``: median over the camera's pairs of the angle between the calibrated
   relative rotation and the rigid (Kabsch) rotation of that pair's depth points, over the angle
   that Kabsch fit resolves (its residual over the points' spread across the weakest axis, one
   sample per person and frame; at least 2 degrees: the surface-to-joint correction of opposite
   views differs by centimetres over a spread of a metre or two): people in a line leave one axis
-  loose. ok <= 3, failed > 8.
+  loose. It judges gross errors only: ok <= 8, failed > 20 (correct calibrations of the sweep
+  reach 7; a wrong camera is tens of degrees off).
 - ``in_front``: share of its triangulated keypoints in front of it (a few wrong cross-view
   labels triangulate anywhere). ok >= 0.97, failed < 0.8.
 
@@ -91,9 +93,9 @@ CAMERA_BOUNDS = {
     "keypoints_in_image": Bound(0.98, 0.8, upper=False),
     "epipolar_px": Bound(4.0, 8.0),
     "depth_coverage": Bound(0.1, 0.02, upper=False),
-    "depth_residual": Bound(3.0, 6.0),
-    "depth_scale_error": Bound(2.5, 6.0),
-    "rotation_gap": Bound(3.0, 8.0),
+    "depth_residual": Bound(6.0, 12.0),
+    "depth_scale_error": Bound(4.0, 8.0),
+    "rotation_gap": Bound(8.0, 20.0),
     "in_front": Bound(0.97, 0.8, upper=False),
 }
 RIG_BOUNDS = {

@@ -194,7 +194,13 @@ MISLEADING = {
         lambda s: _edit_keypoints(s / "kinect_3" / KP, lambda d: _every(d, "keypoint_scores", [math.nan] * 17)),
         ["kinect_3/keypoints2d.json", "every keypoint score is NaN"],
     ),
+    "blank colour images": (lambda s: _blank_colour(s, "kinect_2"), ["kinect_2/color", "'kinect_2'", "blank"]),
 }
+
+
+def _blank_colour(s: Path, camera: str) -> None:
+    for f in sorted((s / camera / "color").iterdir()):
+        cv2.imwrite(str(f), np.zeros_like(cv2.imread(str(f))))
 
 
 @pytest.mark.parametrize("case", MISLEADING)

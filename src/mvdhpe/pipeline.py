@@ -54,6 +54,7 @@ from .io.atomic import remove, write_dir, write_json, write_text
 from .io.keypoints2d import load_coco_keypoints
 from .io.lock import folder_lock
 from .io.session import CAMERAS_FILE, GT_CALIBRATION, GT_POSES, KEYPOINTS_FILE, Session, load_session
+from .io.session_checks import check_color
 
 log = logging.getLogger(__name__)
 
@@ -322,6 +323,7 @@ def run(
     if from_stage is not None and from_stage not in STAGES:
         raise InputError(f"unknown stage {from_stage!r}; stages are {', '.join(STAGES)}")
     session = load_session(session_path)
+    check_color(session)  # before any stage: the appearance association needs the people's colours
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     with folder_lock(out, "wait for that run to finish, or choose another output folder (--out)"):

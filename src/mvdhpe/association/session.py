@@ -11,6 +11,7 @@ import numpy as np
 from ..camera import Camera
 from ..errors import DataError, InputError
 from ..io.session import Session
+from ..io.session_checks import check_color
 from ..progress import progress
 from .descriptors import describe_3d, describe_rgb
 from .embedding import EMBEDDING_IMPORTANCE, Embedder, MobileNetV2Embedder, append_blocks, describe_embedding
@@ -101,6 +102,7 @@ def associate(
     if method not in METHODS + EMBEDDING_METHODS:
         choices = ", ".join(METHODS + EMBEDDING_METHODS)
         raise InputError(f"unknown association method {method!r}; choose one of {choices}")
+    check_color(session)  # every appearance descriptor reads the people's colours
     if method in EMBEDDING_METHODS and embedder is None:
         embedder = MobileNetV2Embedder()
     if cameras is not None:

@@ -78,6 +78,30 @@ def check_depth(session) -> None:
             )
 
 
+MIN_COLOUR_SPREAD = 1.0  # grey levels: a colour frame with less spread is blank
+
+
+def check_color(session) -> None:
+    """Colour of every camera, from its first, middle and last frame: all blank (one colour) is an error
+    for the appearance association, which would then match people at random (placeholder images serve
+    every other stage)."""
+    frames = sorted({session.frames[0], session.frames[len(session.frames) // 2], session.frames[-1]})
+    for cam in session.cameras:
+        files = session.color_files.get(cam.name, {})
+        readable = [f for f in frames if f in files]
+        spreads = []
+        for f in readable:
+            try:
+                spreads.append(float(session.color_image(cam.name, f).std()))
+            except DataError:  # one bad frame is left to the stage that reads it
+                continue
+        if spreads and max(spreads) < MIN_COLOUR_SPREAD:
+            raise DataError(
+                f"{session.root / cam.name / 'color'}: colour frames {span(readable)} of camera {cam.name!r} are "
+                "blank (one colour): the appearance association needs the people's colours; re-export the colour frames"
+            )
+
+
 def check_keypoint_files(paths: dict[str, Path]) -> list[str]:
     """Cameras with a keypoint file; an error when some cameras have one and others not."""
     present = [name for name, p in paths.items() if p.is_file()]

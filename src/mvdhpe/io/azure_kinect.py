@@ -155,6 +155,11 @@ class K4ARecording:
         """Whether the device clock is shared with other devices (wired sync)."""
         return self.sync_mode != "STANDALONE"
 
+    @property
+    def clock(self) -> str:
+        """The device clock, as the recording names it."""
+        return f"K4A_WIRED_SYNC_MODE {self.sync_mode}"
+
     def captures(self, report: bool = False) -> Iterator[Capture]:
         """Every capture in file order, read packet by packet (nothing decoded); ``report`` logs bad frames."""
         return _captures(self, report)
@@ -315,14 +320,21 @@ def _packets(rec: K4ARecording) -> Iterator[tuple[bool, int, bytes]]:
 
 
 def _captures(rec: K4ARecording, report: bool) -> Iterator[Capture]:
-    """Group colour and depth packets less than half a frame apart into captures."""
-    tolerance = 0.5e9 / rec.fps
+    packets = ((c, t, data, _valid(rec, c, data)) for c, t, data in _packets(rec))
+    return group_captures(packets, rec.fps, rec.path, report)
+
+
+def group_captures(
+    packets: Iterator[tuple[bool, int, Any, str | None]], fps: float, path: Path, report: bool
+) -> Iterator[Capture]:
+    """Group (is colour, time in ns, data, why it is not a whole frame or None) colour and depth images less
+    than half a frame apart into captures; ``report`` logs the bad ones."""
+    tolerance = 0.5e9 / fps
     pending: dict[str, Any] | None = None
-    for is_color, t, data in _packets(rec):
+    for is_color, t, data, bad in packets:
         kind = "color" if is_color else "depth"
-        bad = _valid(rec, is_color, data)
         if bad and report:
-            log.warning("%s: %s frame at %.3f s is %s; dropped", rec.path, kind, t / 1e9, bad)
+            log.warning("%s: %s frame at %.3f s is %s; dropped", path, kind, t / 1e9, bad)
         if pending is not None and kind not in pending and abs(t - pending["t"]) < tolerance:
             pending[kind] = None if bad else data
             pending["t"] = t if is_color else pending["t"]

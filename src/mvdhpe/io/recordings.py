@@ -19,10 +19,12 @@ from pathlib import Path
 
 from ..errors import DataError
 from .azure_kinect import K4ARecording
+from .realsense import BagRecording
 from .session import SessionWriter
 
 log = logging.getLogger(__name__)
 
+Recording = K4ARecording | BagRecording
 Times = Sequence[tuple[int, bool]]  # (shared-clock time in ns, capture complete) of one camera's captures
 
 
@@ -83,8 +85,8 @@ def pair_captures(times: Sequence[Times], fps: float) -> Pairing:
     return Pairing(frames, slots, missing, incomplete, extra, off)
 
 
-def open_recording(path: str | Path) -> K4ARecording:
-    """Open one camera's recording by its file type (.mkv: Azure Kinect)."""
+def open_recording(path: str | Path) -> Recording:
+    """Open one camera's recording by its file type (.mkv: Azure Kinect, .bag: RealSense)."""
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix == ".mkv":
@@ -92,8 +94,12 @@ def open_recording(path: str | Path) -> K4ARecording:
 
         return open_mkv(path)
     if suffix == ".bag":
-        raise DataError(f"{path}: RealSense .bag import is not implemented yet (Azure Kinect .mkv is)")
-    raise DataError(f"{path}: unknown recording type {suffix!r}; mvdhpe import reads Azure Kinect .mkv files")
+        from .realsense import open_bag
+
+        return open_bag(path)
+    raise DataError(
+        f"{path}: unknown recording type {suffix!r}; mvdhpe import reads Azure Kinect .mkv and RealSense .bag files"
+    )
 
 
 @dataclass
@@ -113,7 +119,7 @@ class ImportReport:
         return self.frames / self.seconds if self.seconds > 0 else float("inf")
 
 
-def _names(recs: Sequence[K4ARecording]) -> list[str]:
+def _names(recs: Sequence[Recording]) -> list[str]:
     """Camera names: serial numbers, or file names when serials repeat or are missing."""
     serials = [r.serial for r in recs]
     names = serials if len(set(serials)) == len(serials) else [r.path.stem for r in recs]
@@ -122,17 +128,17 @@ def _names(recs: Sequence[K4ARecording]) -> list[str]:
     return names
 
 
-def _shared_times(recs: Sequence[K4ARecording]) -> list[list[tuple[int, bool]]]:
+def _shared_times(recs: Sequence[Recording]) -> list[list[tuple[int, bool]]]:
     """Capture times of every recording on one clock (pass 1)."""
     times = [[(c.time_ns, c.complete) for c in r.captures(report=True)] for r in recs]
     for r, ts in zip(recs, times, strict=True):
         if not ts:
             raise DataError(f"{r.path} holds no frames")
     if len(recs) > 1 and not all(r.shares_clock for r in recs):
-        alone = [str(r.path) for r in recs if not r.shares_clock]
+        alone = [f"{r.path} ({r.clock})" for r in recs if not r.shares_clock]
         log.warning(
-            "%s recorded without wired sync (K4A_WIRED_SYNC_MODE STANDALONE): device clocks are not shared, so "
-            "each recording's first capture is taken as the same moment (estimating the offset is not implemented)",
+            "%s recorded on a clock of its own: device clocks are not shared, so each recording's first capture "
+            "is taken as the same moment (estimating the offset is not implemented)",
             ", ".join(alone),
         )
         times = [[(t - ts[0][0], ok) for t, ok in ts] for ts in times]

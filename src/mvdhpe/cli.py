@@ -407,10 +407,14 @@ def build_parser() -> argparse.ArgumentParser:
     syn.add_argument("--overwrite", action="store_true", help="replace an existing session at OUT")
     syn.set_defaults(func=_cmd_synth)
 
-    imp = sub.add_parser("import", help="Azure Kinect .mkv recordings (one per camera) into a session folder")
+    imp = sub.add_parser(
+        "import", help="Azure Kinect .mkv or RealSense .bag recordings (one per camera) into a session folder"
+    )
     imp.add_argument("out", metavar="SESSION_OUT", help="session folder to write")
     imp.add_argument("recordings", nargs="+", metavar="RECORDING", help="one recording per camera")
-    imp.add_argument("--png", action="store_true", help="store raw colour (NV12, YUY2, BGRA) as PNG, not JPEG")
+    imp.add_argument(
+        "--png", action="store_true", help="store raw colour (NV12, YUY2, BGRA; every .bag colour) as PNG, not JPEG"
+    )
     imp.add_argument("--overwrite", action="store_true", help="replace an existing session at SESSION_OUT")
     imp.set_defaults(func=_cmd_import)
 

@@ -197,6 +197,7 @@ def import_recordings(
                     writer.write_recorded_frame(name, plan[idx], color, depth_mm)
     seconds = time.perf_counter() - start
     report = ImportReport(Path(out), names, len(pairing.kept), pairing.slots, seconds, lines)
-    report.lines.append(f"imported {report.frames} frames x {len(names)} cameras in {seconds:.1f} s "
+    cams = f"{len(names)} camera{'s' * (len(names) != 1)}"
+    report.lines.append(f"imported {report.frames} frames x {cams} in {seconds:.1f} s "
                         f"({report.frames_per_second:.1f} frames/s)")  # fmt: skip
     return report

@@ -370,6 +370,14 @@ def _cmd_config(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_accept_doubtful(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--accept-doubtful",
+        action="store_true",
+        help="go on with a calibration whose self-checks are doubtful (never with a failed one)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mvdhpe", description="Multi-person 3D poses from uncalibrated RGBD cameras.")
     p.add_argument("--version", action="version", version=f"mvdhpe {__version__}")
@@ -468,11 +476,7 @@ def build_parser() -> argparse.ArgumentParser:
     calib.add_argument("--baseline", nargs=3, metavar=("CAM_A", "CAM_B", "METRES"),
                        help="distance between two camera centres, for the metric scale without depth")  # fmt: skip
     calib.add_argument("--seed", type=seed_arg, default=0)
-    calib.add_argument(
-        "--accept-doubtful",
-        action="store_true",
-        help="go on with a calibration whose self-checks are doubtful (never with a failed one)",
-    )
+    _add_accept_doubtful(calib)
     calib.set_defaults(func=_cmd_calibrate)
 
     runp = sub.add_parser("run", help="every stage on a session, resuming what is still valid")
@@ -482,11 +486,7 @@ def build_parser() -> argparse.ArgumentParser:
                       "detect, associate, calibrate, reassociate, reconstruct, export or evaluate")  # fmt: skip
     runp.add_argument("--config", help="mvdhpe.toml with the settings to change (mvdhpe config --print-defaults)")
     runp.add_argument("--seed", type=seed_arg, help="seed of every random choice (overrides the config's; default 0)")
-    runp.add_argument(
-        "--accept-doubtful",
-        action="store_true",
-        help="go on with a calibration whose self-checks are doubtful (never with a failed one)",
-    )
+    _add_accept_doubtful(runp)
     runp.set_defaults(func=_cmd_run)
 
     conf = sub.add_parser("config", help="the settings file of mvdhpe run: print the defaults or check a file")

@@ -192,3 +192,50 @@ def test_recovery_registers_a_camera_whose_pair_pose_is_wrong(office_small, monk
     assert res.report["recovery"]["kept"] == "camera kinect_2 registered by PnP"
     assert res.report["checks"]["verdict"] == "ok"
     assert evaluate_cameras(res.cameras, session.load_gt_cameras()).summary()["camera.rotation_deg_mean"] < 0.3
+
+
+def _calibrated(root):
+    from mvdhpe.calibration.observations import gather_observations
+
+    session = load_session(root)
+    labels = load_labels(root / "gt" / "detection_ids.json")
+    res = calibrate(session, labels, NO_RECOVERY)
+    return gather_observations(session, labels, True), res
+
+
+def test_a_camera_turned_a_few_degrees_is_flagged_alone(office_small):
+    from dataclasses import replace
+
+    from mvdhpe.calibration.checks import check_calibration
+    from mvdhpe.camera import Pose
+
+    obs, res = _calibrated(office_small)
+    cams = list(res.cameras)
+    assert check_calibration(obs, cams, res.report)["verdict"] == "ok"
+    c = cams[2]  # turned 8 degrees about its own centre: PnP from the other three puts it back
+    turn = Pose.from_rvec(np.radians([0.0, 8.0, 0.0]), np.zeros(3))
+    R = turn.R @ c.pose.R
+    cams[2] = c.with_pose(replace(c.pose, R=R, t=-R @ c.pose.center))
+    checks = check_calibration(obs, cams, res.report)
+    entry = checks["cameras"][c.name]["checks"]["pose_from_others_deg"]
+    assert entry["verdict"] == "failed" and entry["value"] == pytest.approx(8.0, abs=1.0)
+    others = [n for n in checks["cameras"] if n != c.name]
+    assert all(_verdict(checks, n, "pose_from_others_deg") == "ok" for n in others), checks
+
+
+@pytest.mark.parametrize(("metres", "verdict"), [(-1.0, "ok"), (1.0, "failed")])  # 40 %: beyond the median
+def test_depth_of_occluders_is_told_from_wrong_depth(office_small, metres, verdict):
+    """Depth 1 m in front of 40 % of a camera's keypoints is an occluder (a desk, another person);
+    1 m behind them is impossible (the body would be seen) and fails."""
+    from mvdhpe.calibration.checks import check_calibration
+
+    obs, res = _calibrated(office_small)
+    p = obs.points[:, :, 1]  # (T, P, J, 3) of kinect_1
+    hit = np.isfinite(p).all(-1) & (np.random.default_rng(0).random(p.shape[:-1]) < 0.4)
+    r = np.linalg.norm(p[hit], axis=-1, keepdims=True)
+    p[hit] *= (r + metres) / r
+    cam = check_calibration(obs, res.cameras, res.report)["cameras"]["kinect_1"]["checks"]
+    assert cam["depth_behind"]["verdict"] == verdict
+    assert cam["depth_residual"]["verdict"] == "ok"  # the median sees the other 60 %
+    if verdict == "ok":
+        assert cam["depth_scale_error"]["verdict"] == "ok" and 0.4 < cam["depth_agreement"]["value"] < 0.7

@@ -18,21 +18,41 @@ Per camera
   image covers less than the colour image (Azure Kinect NFOV: about half; 0.3-0.85 seen), but a
   person inside it has depth on most joints. ok >= 0.1, failed < 0.02 (depth in other units, or
   empty).
-- ``depth_residual``: median |depth - triangulated range + surface offset| over the residual
-  expected at the camera's median range z: ``hypot(30 mm body surface, 1 % of z (ToF error),
-  z * 2 px / f (keypoint error along the ray))``. ok <= 6, failed > 12 (correct calibrations of
-  the sweep reach 5.5: a person in front of another lends the other its depth).
-- ``depth_scale_error``: |the camera's median (depth + surface offset) / triangulated range over
-  the rig's - 1| (a depth image scaled or in other units), over the difference expected:
-  ``hypot(1 % (sensor scale), 4 px / f (triangulated range))``, 1.2 % at a 605 px focal length,
-  2.8 % at 151 px. ok <= 4, failed > 8 (correct calibrations of the sweep reach 3.8).
+- ``depth_agreement``, ``depth_behind``, ``depth_residual``, ``depth_scale_error`` compare each
+  depth reading with the range of its triangulated joint (plus the fitted surface offset), in
+  units of the residual expected at the camera's median range z: ``hypot(30 mm body surface,
+  1 % of z (ToF error), z * 2 px / f (keypoint error along the ray))``. A reading more than
+  ``OCCLUDER_UNITS`` (3) of them in front of its joint sees an occluder (a desk, another person,
+  the body's far side turned away), which is normal: in a classroom half of a camera's readings
+  can be such. A reading as far behind it would see through the body, which only a few
+  readings at the silhouette's edge do.
+  ``depth_agreement``: share of readings within 3 units either way; wrong depth units or a
+  scale far below 1 put every reading "in front". ok >= 0.1, failed < 0.03 (correct
+  calibrations of the sweep: 0.18 and up).
+  ``depth_behind``: share of readings more than 3 units behind. ok <= 0.15, failed > 0.3.
+  ``depth_residual``: median |residual| of the readings not in front, in those units (about 1
+  when all is right). ok <= 3, failed > 6.
+  ``depth_scale_error``: |the camera's median (depth + surface offset) / triangulated range
+  over the rig's - 1| on those readings (a depth image scaled or in other units), over the
+  difference expected: ``hypot(1 % (sensor scale), 4 px / f (triangulated range))``, 1.2 % at a
+  605 px focal length, 2.8 % at 151 px. ok <= 4, failed > 8.
 - ``rotation_gap``: median over the camera's pairs of the angle between the calibrated
-  relative rotation and the rigid (Kabsch) rotation of that pair's depth points, over the angle
-  that Kabsch fit resolves (its residual over the points' spread across the weakest axis, one
-  sample per person and frame; at least 2 degrees: the surface-to-joint correction of opposite
-  views differs by centimetres over a spread of a metre or two): people in a line leave one axis
-  loose. It judges gross errors only: ok <= 8, failed > 20 (correct calibrations of the sweep
-  reach 7; a wrong camera is tens of degrees off).
+  relative rotation and the rigid (Kabsch) rotation of that pair's depth points (readings of
+  occluders left out), over the angle that Kabsch fit resolves (its residual over the points'
+  spread across the weakest axis, one sample per person and frame; at least 2 degrees: the
+  surface-to-joint correction of opposite views differs by centimetres over a spread of a
+  metre or two): people in a line leave one axis loose. It judges gross errors only: ok <= 8,
+  failed > 20 (a wrong camera is tens of degrees off).
+- ``pose_from_others_deg``, ``pose_from_others_range`` (3 cameras or more): the camera's pose
+  against the one PnP (RANSAC, inliers within the pairwise tolerance) gives it from the people
+  that a pair of the other cameras triangulates, the pair whose points most of its keypoints
+  agree with (so that another wrong camera does not spoil its figure): the rotation between the
+  two in degrees, and the distance of their centres over the median range to the people. It
+  finds one camera that bundle adjustment bent to fit wrong matches, which the image checks do
+  not see because the adjustment spread the error. Right cameras agree within 0.9 degrees and
+  1.6 % on simulated recordings, within 2.1 degrees and 3.2 % on five real photographs (CMU
+  Panoptic, MoveNet keypoints); one bent by wrong matches was 6 degrees off. ok <= 2.5 degrees
+  and 5 %, failed > 6 degrees and 15 %.
 - ``in_front``: share of its triangulated keypoints in front of it (a few wrong cross-view
   labels triangulate anywhere). ok >= 0.97, failed < 0.8.
 
@@ -41,9 +61,11 @@ Rig
   already metric (its translation comes from depth), so the rest of the chain only corrects
   small drifts. ok <= 0.05, failed > 0.2. Left out when the first pair was scale-free (a camera
   without depth, or depth for the scale only).
-- ``surface_offset_mm``: largest |surface-to-joint offset| of the scale fit; depth points are
-  already moved from the skin to the joint centre, what remains is clothing and model error.
-  ok <= 100 mm, failed > 300 mm.
+- ``surface_offset_mm``: largest |surface-to-joint offset| of the scale fit; depth points of
+  joints are already moved from the skin to the joint centre, what remains is clothing and
+  model error; the nose is a point of the skin, read on the face from the front and on the back
+  of the head from behind, so its offset reaches part of a head's depth (80-100 mm seen on
+  correct calibrations). ok <= 150 mm, failed > 300 mm.
 - ``stature_m``: median stature implied by the people's limb lengths (anthropometric ratios,
   Winter 2009); children of 1 m to tall adults. ok 1.0-2.2 m, failed outside 0.6-3.0 m.
 - ``feet_above_floor_m``: median ankle height above the fitted floor. ok -0.15..0.35 m,
@@ -58,20 +80,24 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 
-from ..camera import Camera
+from ..camera import Camera, Pose
 from ..errors import CalibrationRejected
 from ..io.calibration import save_calibration
 from ..rigid import rigid_transform, rotation_angle_deg
 from ..skeleton import COCO17
+from ..triangulation import triangulate_dlt
 from .essential import sampson_distance
 from .observations import Observations
 from .pairwise import skew
 from .scale import CONSISTENT_PX, implied_stature, joint_ranges, track_reprojection_px, triangulate_tracks
+from .view_graph import PNP_INLIER_PX
 
 VERDICTS = ("ok", "doubtful", "failed")
 MIN_POINTS = 30  # a check needs this many measurements
+OCCLUDER_UNITS = 3.0  # a depth reading this many expected residuals in front of its joint sees an occluder
 MIN_RESOLVABLE_DEG = 2.0  # the rotation gap is never judged finer than this (systematic surface error)
 
 
@@ -94,14 +120,18 @@ CAMERA_BOUNDS = {
     "keypoints_in_image": Bound(0.98, 0.8, upper=False),
     "epipolar_px": Bound(5.0, 10.0),
     "depth_coverage": Bound(0.1, 0.02, upper=False),
-    "depth_residual": Bound(6.0, 12.0),
+    "depth_agreement": Bound(0.1, 0.03, upper=False),
+    "depth_behind": Bound(0.15, 0.3),
+    "depth_residual": Bound(3.0, 6.0),
     "depth_scale_error": Bound(4.0, 8.0),
     "rotation_gap": Bound(8.0, 20.0),
     "in_front": Bound(0.97, 0.8, upper=False),
+    "pose_from_others_deg": Bound(2.5, 6.0),
+    "pose_from_others_range": Bound(0.05, 0.15),
 }
 RIG_BOUNDS = {
     "scale_factor_error": Bound(0.05, 0.2),
-    "surface_offset_mm": Bound(100.0, 300.0),
+    "surface_offset_mm": Bound(150.0, 300.0),
     "stature_low_m": Bound(1.0, 0.6, upper=False),
     "stature_high_m": Bound(2.2, 3.0),
     "feet_low_m": Bound(-0.15, -0.5, upper=False),
@@ -135,11 +165,12 @@ def check_calibration(
     err = track_reprojection_px(obs, cameras, X)  # (Q, V)
     per_cam: dict[str, dict] = {c.name: {} for c in cameras}
     _image_checks(obs, cameras, X, tolerance_scale, per_cam)
+    _pose_checks(obs, cameras, tolerance_scale, per_cam)
     if use_depth:
         _coverage_checks(obs, cameras, per_cam)
     if np.isfinite(obs.points).any() and report.get("scale", {}).get("source") == "depth":
-        _depth_checks(obs, cameras, report, per_cam)
-        _rotation_checks(obs, cameras, err, per_cam)
+        occluded = _depth_checks(obs, cameras, report, per_cam)
+        _rotation_checks(obs, cameras, err, occluded, per_cam)
     rig = _rig_checks(obs, cameras, X, err, report)
     out_cams = {}
     for name, checks in per_cam.items():
@@ -188,6 +219,45 @@ def _epipolar_px(obs: Observations, cameras, v: int) -> np.ndarray:
     return np.concatenate(out) if out else np.zeros(0)
 
 
+def _pose_checks(obs: Observations, cameras, tolerance_scale: float, per_cam) -> None:
+    """Each camera's pose against the poses PnP gives it from the people triangulated by each pair
+    of the other cameras: the pose with the most inliers counts (a pair with a wrong camera
+    triangulates points that few keypoints agree with), so one wrong camera spoils no other's
+    figure (3 cameras or more)."""
+    V = len(cameras)
+    if V < 3:
+        return
+    x, _, w, _ = obs.flat()
+    P = np.stack([np.hstack([c.pose.R, c.pose.t[:, None]]) for c in cameras])
+    pairs = {(a, b): triangulate_dlt(P[[a, b]], x[:, [a, b]], w[:, [a, b]]) for a in range(V) for b in range(a + 1, V)}
+    for v, c in enumerate(cameras):
+        found = [_pnp_gap(X, x[:, v], w[:, v], c, tolerance_scale) for (a, b), X in pairs.items() if v not in (a, b)]
+        found = [f for f in found if f is not None]
+        if found:
+            deg, rel, _ = max(found, key=lambda f: f[2])
+            per_cam[c.name]["pose_from_others_deg"] = deg
+            per_cam[c.name]["pose_from_others_range"] = rel
+
+
+def _pnp_gap(X: np.ndarray, x: np.ndarray, w: np.ndarray, cam: Camera, tolerance_scale: float):
+    """(rotation in degrees, centre distance over the median range to the points, inliers) between
+    ``cam``'s pose and the PnP pose of its keypoints x (Q, 2) (normalised; weights w (Q,)) of
+    points X (Q, 3); None with fewer than MIN_POINTS inliers."""
+    ok = np.isfinite(X).all(axis=1) & (w > 0)
+    if ok.sum() < MIN_POINTS:
+        return None
+    cv2.setRNGSeed(0)  # the same calibration always gets the same verdict
+    tol = PNP_INLIER_PX * tolerance_scale / float(cam.color.K[0, 0])
+    found, rvec, tvec, inliers = cv2.solvePnPRansac(X[ok], x[ok], np.eye(3), None, reprojectionError=tol,
+                                                    iterationsCount=200)  # fmt: skip
+    if not found or inliers is None or len(inliers) < MIN_POINTS:
+        return None
+    alone = Pose.from_rvec(rvec.ravel(), tvec.ravel())
+    span = float(np.median(np.linalg.norm(X[ok] - cam.pose.center, axis=1)))
+    gap = float(np.linalg.norm(alone.center - cam.pose.center)) / span
+    return rotation_angle_deg(alone.R, cam.pose.R), gap, len(inliers)
+
+
 def _coverage_checks(obs, cameras, per_cam) -> None:
     """Share of each RGBD camera's keypoints that found a depth reading."""
     _, _, w, p = obs.flat()
@@ -202,22 +272,37 @@ def expected_depth_residual_mm(range_m: float, focal_px: float) -> float:
     return float(np.hypot(np.hypot(30.0, 10.0 * range_m), 1000.0 * range_m * 2.0 / focal_px))
 
 
-def _depth_checks(obs, cameras, report, per_cam) -> None:
-    """Depth residual against the expected one, and each camera's depth scale against the rig's."""
-    r_tri, r_dep, jid, view = joint_ranges(obs, cameras)
+def _depth_checks(obs, cameras, report, per_cam) -> np.ndarray:
+    """Depth agreement, residual and scale of each camera (in place); returns the (Q, V) mask of
+    depth readings in front of their triangulated joint by more than ``OCCLUDER_UNITS`` expected
+    residuals: an occluder (a desk, another person, the body's other side) seen instead."""
+    r_tri, r_dep, jid, view, q = joint_ranges(obs, cameras)
     offsets = np.array([report["scale"]["surface_offset_mm"][COCO17[j]] for j in obs.joints]) / 1000
-    ratio = (r_dep + offsets[jid]) / r_tri  # the scale fit's model: depth = s * range - offset
-    rig_ratio = float(np.median(ratio)) if len(ratio) else np.nan
+    signed = r_dep + offsets[jid] - r_tri  # the scale fit's model: depth = range - offset
+    expected = np.full(len(cameras), np.nan)
+    for v, c in enumerate(cameras):
+        if np.any(view == v):
+            expected[v] = expected_depth_residual_mm(float(np.median(r_dep[view == v])), float(c.color.K[0, 0]))
+    tol = OCCLUDER_UNITS * expected[view] / 1000
+    occluded = signed < -tol
+    ratio = (r_dep + offsets[jid]) / r_tri
+    rig_ratio = float(np.median(ratio[~occluded])) if np.any(~occluded) else np.nan
     for v, c in enumerate(cameras):
         sel = view == v
         if sel.sum() < MIN_POINTS:
             continue
-        res = 1000 * float(np.median(np.abs(r_dep[sel] - (r_tri[sel] - offsets[jid[sel]]))))
-        per_cam[c.name]["depth_residual"] = res / expected_depth_residual_mm(
-            float(np.median(r_dep[sel])), float(c.color.K[0, 0])
-        )
-        error = abs(float(np.median(ratio[sel])) / rig_ratio - 1.0)
+        per_cam[c.name]["depth_agreement"] = float(np.mean(np.abs(signed[sel]) <= tol[sel]))
+        per_cam[c.name]["depth_behind"] = float(np.mean(signed[sel] > tol[sel]))
+        seen = sel & ~occluded
+        if seen.sum() < MIN_POINTS // 3:
+            continue
+        per_cam[c.name]["depth_residual"] = 1000 * float(np.median(np.abs(signed[seen]))) / expected[v]
+        error = abs(float(np.median(ratio[seen])) / rig_ratio - 1.0)
         per_cam[c.name]["depth_scale_error"] = error / expected_scale_error(float(c.color.K[0, 0]))
+    T, P, V, J = obs.weights.shape
+    mask = np.zeros((T * P * J, V), bool)
+    mask[q[occluded], view[occluded]] = True
+    return mask
 
 
 def expected_scale_error(focal_px: float) -> float:
@@ -226,14 +311,15 @@ def expected_scale_error(focal_px: float) -> float:
     return float(np.hypot(0.01, 4.0 / focal_px))
 
 
-def _pair_gap(obs: Observations, cameras, consistent: np.ndarray, a: int, b: int) -> tuple[float, float]:
+def _pair_gap(obs: Observations, cameras, usable: np.ndarray, a: int, b: int) -> tuple[float, float]:
     """Angle (degrees) between the calibrated rotation of b relative to a and the Kabsch rotation of
     their depth points (trimmed twice to the best 80 %), and the angle that Kabsch fit can resolve:
     its residual over the points' spread across the weakest axis, one independent sample per person
     and frame. NaNs with fewer than MIN_POINTS points."""
     T, P, _, J = obs.weights.shape
     _, _, w, p = obs.flat()
-    ok = consistent & (w[:, a] > 0) & (w[:, b] > 0) & np.isfinite(p[:, a]).all(1) & np.isfinite(p[:, b]).all(1)
+    ok = usable[:, a] & usable[:, b] & (w[:, a] > 0) & (w[:, b] > 0)
+    ok &= np.isfinite(p[:, a]).all(1) & np.isfinite(p[:, b]).all(1)
     pa, pb = p[ok, a], p[ok, b]
     if len(pa) < MIN_POINTS:
         return float("nan"), float("nan")
@@ -249,13 +335,14 @@ def _pair_gap(obs: Observations, cameras, consistent: np.ndarray, a: int, b: int
     return float(rotation_angle_deg(R, fit.R)), float(resolvable)
 
 
-def _rotation_checks(obs, cameras, err, per_cam) -> None:
-    consistent = ~(np.nan_to_num(err, nan=0.0) > CONSISTENT_PX).any(axis=1)
+def _rotation_checks(obs, cameras, err, occluded, per_cam) -> None:
+    """Rotation gap of each camera, from the (Q, V) depth readings of consistent tracks not ``occluded``."""
+    usable = ~(np.nan_to_num(err, nan=0.0) > CONSISTENT_PX).any(axis=1)[:, None] & ~occluded
     V = len(cameras)
     gaps: dict[int, list[float]] = {v: [] for v in range(V)}
     for a in range(V):
         for b in range(a + 1, V):
-            gap, resolvable = _pair_gap(obs, cameras, consistent, a, b)
+            gap, resolvable = _pair_gap(obs, cameras, usable, a, b)
             if np.isfinite(gap):
                 g = gap / max(resolvable, MIN_RESOLVABLE_DEG)
                 gaps[a].append(g)

@@ -56,7 +56,8 @@ def keypoint_error_px(obs: Observations, cameras: Sequence[Camera]) -> np.ndarra
 
 
 def joint_ranges(obs: Observations, cameras: Sequence[Camera]) -> tuple[np.ndarray, ...]:
-    """Per keypoint with depth (K,): triangulated and measured distance from the camera, joint, camera.
+    """Per keypoint with depth (K,): triangulated and measured distance from the camera, joint, camera,
+    and the track's index in ``obs.flat()`` order.
 
     Only tracks that reproject within ``CONSISTENT_PX`` in every view count: a wrong cross-view
     match triangulates to a point that no view agrees with.
@@ -66,20 +67,32 @@ def joint_ranges(obs: Observations, cameras: Sequence[Camera]) -> tuple[np.ndarr
     with np.errstate(invalid="ignore"):
         consistent = ~(np.nan_to_num(track_reprojection_px(obs, cameras, X), nan=0.0) > CONSISTENT_PX).any(axis=1)
     joint = np.tile(np.arange(len(obs.joints)), len(X) // len(obs.joints))
-    out: list[list[np.ndarray]] = [[], [], [], []]
+    out: list[list[np.ndarray]] = [[], [], [], [], []]
     for v, c in enumerate(cameras):
         Xc = X @ c.pose.R.T + c.pose.t
         ok = np.isfinite(Xc).all(axis=1) & np.isfinite(p[:, v]).all(axis=1) & (w[:, v] > 0) & (Xc[:, 2] > 0)
         ok &= consistent
         for lst, val in zip(out, (np.linalg.norm(Xc[ok], axis=1), np.linalg.norm(p[ok, v], axis=1), joint[ok],
-                                  np.full(int(ok.sum()), v)), strict=True):  # fmt: skip
+                                  np.full(int(ok.sum()), v), np.flatnonzero(ok)), strict=True):  # fmt: skip
             lst.append(val)
     return tuple(np.concatenate(lst) for lst in out)
 
 
+def densest(values: np.ndarray, share: float = 0.25) -> float:
+    """Centre (median) of the shortest interval holding ``share`` of ``values`` (N,): the mode of a
+    tight cluster among values spread to one side, such as depth readings of the body among
+    readings of whatever stands in front of it."""
+    x = np.sort(values[np.isfinite(values)])
+    k = max(1, int(round(share * len(x))))
+    if len(x) <= k:
+        return float(np.median(x)) if len(x) else float("nan")
+    i = int(np.argmin(x[k:] - x[:-k]))
+    return float(np.median(x[i : i + k + 1]))
+
+
 def depth_residual_mm(obs: Observations, cameras: Sequence[Camera], offsets: np.ndarray) -> np.ndarray:
     """(V,) median |measured - triangulated distance + surface offset| per camera, millimetres."""
-    r_tri, r_dep, jid, view = joint_ranges(obs, cameras)
+    r_tri, r_dep, jid, view, _ = joint_ranges(obs, cameras)
     res = np.abs(r_dep - (r_tri - offsets[jid])) * 1000
     return np.array([np.median(res[view == v]) if np.any(view == v) else np.nan for v in range(len(cameras))])
 
@@ -92,11 +105,11 @@ def scale_from_depth(
     Raises:
         CalibrationError: fewer than 50 keypoints have both depth and a triangulation.
     """
-    r_tri, r_dep, jid, _ = joint_ranges(obs, cameras)
+    r_tri, r_dep, jid, _, _ = joint_ranges(obs, cameras)
     J = len(obs.joints)
     if len(r_tri) < 50:
         raise CalibrationError(f"only {len(r_tri)} keypoints have depth readings; too few to fix the metric scale")
-    s0 = float(np.median(r_dep / r_tri))
+    s0 = densest(r_dep / r_tri)  # not the median: occluders (desks, other people) all read short
     keep = np.abs(r_dep - s0 * r_tri) < 0.3  # background hits and flying pixels out
     r_tri, r_dep, jid = r_tri[keep], r_dep[keep], jid[keep]
 

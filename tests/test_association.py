@@ -363,3 +363,11 @@ def test_a_person_seen_by_one_camera_keeps_its_track(rig, rng):
     assert lone >= 0 and before == {lone}
     other = {int(labels[k][j]) for k in kps for j in np.flatnonzero(truth[k] == 1)}
     assert lone not in other
+
+
+def test_workers_give_the_labels_of_one_process(office_small):
+    session = load_session(office_small)
+    one = associate(session, "3d", seed=0, workers=1).labels
+    two = associate(session, "3d", seed=0, workers=2).labels
+    assert one.keys() == two.keys()
+    assert all(np.array_equal(one[k], two[k]) for k in one)

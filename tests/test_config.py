@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import pytest
 
 from mvdhpe.cli import main
@@ -27,6 +29,9 @@ def test_a_file_changes_only_its_keys(tmp_path):
     path = tmp_path / "mvdhpe.toml"
     path.write_text('seed = 3\n[reconstruct]\nmode = "naive"\n[calibrate]\ntolerance_scale = 2\n')
     cfg = load_config(path)
+    assert cfg.workers == 0 and load_config(path).stage_settings("associate") == replace(cfg, workers=1).stage_settings(
+        "associate"
+    )  # the worker count is no part of a result's digest
     assert cfg.seed == 3 and cfg.reconstruct.mode == "naive" and cfg.calibrate.tolerance_scale == 2.0
     assert cfg.calibrate.icp and cfg.detect == RunConfig().detect
     assert cfg.stage_settings("reconstruct") == {
@@ -47,6 +52,7 @@ def test_a_file_changes_only_its_keys(tmp_path):
         ("[calibrate]\nicp = 'yes'\n", "[calibrate] icp must be bool"),
         ("[detect]\ninput_size = 512\n", "[detect] input_size must be list"),
         ("seed = 1.5\n", "seed must be int"),
+        ("workers = -2\n", "workers must be between 0 and 1024"),
     ],
 )
 def test_bad_settings_name_the_key(tmp_path, text, message):
@@ -65,3 +71,9 @@ def test_unreadable_config_files(tmp_path, capsys):
         load_config(bad)
     assert main(["run", str(tmp_path), "--out", str(tmp_path / "out"), "--config", str(bad)]) == 2
     assert "not valid TOML" in capsys.readouterr().err and not (tmp_path / "out").exists()
+
+
+def test_workers_on_the_command_line(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main(["run", str(tmp_path), "--out", str(tmp_path / "out"), "--workers", "-1"])
+    assert "--workers: must be 0 (every core)" in capsys.readouterr().err

@@ -246,3 +246,20 @@ def test_unknown_backend_and_yolo_without_its_model(tmp_path):
     pytest.importorskip("onnxruntime", reason="onnxruntime (extra 'yolo') is not installed")
     with pytest.raises(DataError, match="not found"):
         build_detector("yolo", model_path=tmp_path / "missing.onnx")
+
+
+def test_two_workers_detect_exactly_what_one_does(movenet, astronaut):
+    """Each worker runs a one-thread interpreter; the people are the same, in the same order."""
+    from mvdhpe.detection import TopDownRefiner
+
+    images = {("cam", i): _in_frame(astronaut, 100 + 70 * i, 40 + 20 * i) for i in range(8)}
+    shown = []
+    refine = TopDownRefiner(movenet).refine
+    one, _ = detect_images(movenet, images, refine, workers=1)
+    two, seconds = detect_images(movenet, images, refine, lambda key, img, _: shown.append((key, img.shape)), workers=2)
+    assert sorted(one.keypoints) == sorted(two.keypoints) == sorted(images)
+    for key in images:
+        np.testing.assert_array_equal(one.keypoints[key], two.keypoints[key])
+        np.testing.assert_array_equal(one.boxes[key], two.boxes[key])
+    assert [k for k, _ in shown] == sorted(images) and shown[0][1] == (720, 1280, 3)
+    assert seconds["detect"] > 0

@@ -320,10 +320,19 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
     return 0
 
 
+def _workers_arg(text: str) -> int:
+    """argparse type of ``--workers``: 0 (every core) or a positive whole number."""
+    if not text.isdigit() or int(text) > 1024:
+        raise argparse.ArgumentTypeError(f"must be 0 (every core) or a whole number up to 1024, got {text!r}")
+    return int(text)
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from .pipeline import run
 
-    res = run(args.session, args.out, args.from_stage, args.seed, args.config, args.accept_doubtful or None)
+    res = run(
+        args.session, args.out, args.from_stage, args.seed, args.config, args.accept_doubtful or None, args.workers
+    )
     print(f"mvdhpe run: {Path(args.session)} -> {Path(args.out).resolve()}")
     for stage, info in res.stages.items():
         print(f"  {stage:12s} " + ("up to date, skipped" if info["skipped"] else f"{info['seconds']:7.1f} s"))
@@ -486,6 +495,8 @@ def build_parser() -> argparse.ArgumentParser:
                       "detect, associate, calibrate, reassociate, reconstruct, export or evaluate")  # fmt: skip
     runp.add_argument("--config", help="mvdhpe.toml with the settings to change (mvdhpe config --print-defaults)")
     runp.add_argument("--seed", type=seed_arg, help="seed of every random choice (overrides the config's; default 0)")
+    runp.add_argument("--workers", type=_workers_arg, metavar="N", help="worker processes for per-frame work "
+                      "(overrides the config's; default 0: every core); results do not depend on it")  # fmt: skip
     _add_accept_doubtful(runp)
     runp.set_defaults(func=_cmd_run)
 

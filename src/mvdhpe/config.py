@@ -89,9 +89,11 @@ class ExportSettings:
 
 @dataclass(frozen=True)
 class RunConfig:
-    """Settings of every stage, and the seed of every random choice."""
+    """Settings of every stage, the seed of every random choice, and the worker processes (0: every
+    core; results do not depend on them, so they are no part of any stage's digest)."""
 
     seed: int = 0
+    workers: int = 0
     detect: DetectSettings = field(default_factory=DetectSettings)
     associate: AssociateSettings = field(default_factory=AssociateSettings)
     calibrate: CalibrateSettings = field(default_factory=CalibrateSettings)
@@ -100,8 +102,9 @@ class RunConfig:
 
     def __post_init__(self) -> None:
         check_setting("seed", _value("seed", 0, self.seed), "", "seed")
+        check_setting("workers", _value("workers", 0, self.workers), "", "workers")
         for f in fields(self):
-            if f.name != "seed" and not isinstance(getattr(self, f.name), f.default_factory):
+            if f.name not in ("seed", "workers") and not isinstance(getattr(self, f.name), f.default_factory):
                 raise InputError(f"{f.name} must be a {f.default_factory.__name__}, got {getattr(self, f.name)!r}")
 
     def stage_settings(self, stage: str) -> dict:
@@ -118,7 +121,7 @@ CHOICES = {
     ("reconstruct", "mode"): ("selected", "all_depth", "naive"),
     ("reconstruct", "smoothing"): ("none", "savgol", "one_euro"),
 }
-SECTIONS = {f.name: f.type for f in fields(RunConfig) if f.name != "seed"}
+SECTIONS = {f.name: f.type for f in fields(RunConfig) if f.name not in ("seed", "workers")}
 
 
 def _between(lo: float, hi: float, *special: float):
@@ -173,6 +176,7 @@ def _frame_rate(where: str, value: float) -> None:
 #: Allowed values of each numeric key.
 RULES = {
     ("", "seed"): _between(0, 2**32 - 1),
+    ("", "workers"): _between(0, 1024),
     ("detect", "input_size"): _input_sizes,
     ("detect", "person_threshold"): _between(0, 1, -1),
     ("detect", "keypoint_threshold"): _between(0, 1),
@@ -240,14 +244,14 @@ def parse_config(doc: dict) -> RunConfig:
     """A :class:`RunConfig` from a parsed TOML document (missing keys keep their defaults)."""
     sections = {}
     for name, table in doc.items():
-        if name == "seed":
+        if name in ("seed", "workers"):
             continue
         if name not in SECTIONS:
-            raise InputError(f"unknown table [{name}]; tables are {', '.join(SECTIONS)} (and the key seed)")
+            raise InputError(f"unknown table [{name}]; tables are {', '.join(SECTIONS)} (and the keys seed, workers)")
         if not isinstance(table, dict):
             raise InputError(f"[{name}] must be a table")
         sections[name] = _section(name, table)
-    return RunConfig(seed=doc.get("seed", 0), **sections)
+    return RunConfig(seed=doc.get("seed", 0), workers=doc.get("workers", 0), **sections)
 
 
 def load_config(path: str | Path) -> RunConfig:
@@ -277,7 +281,12 @@ def default_config_text() -> str:
     """The full default ``mvdhpe.toml``, each key with its comment."""
     import inspect
 
-    lines = ["# mvdhpe run settings; every key shown with its default.", f"seed = {RunConfig().seed}", ""]
+    lines = [
+        "# mvdhpe run settings; every key shown with its default.",
+        f"seed = {RunConfig().seed}",
+        f"workers = {RunConfig().workers}  # worker processes for per-frame work; 0 = every core",
+        "",
+    ]
     for name, cls in (("detect", DetectSettings), ("associate", AssociateSettings), ("calibrate", CalibrateSettings),
                       ("reconstruct", ReconstructSettings), ("export", ExportSettings)):  # fmt: skip
         lines.append(f"[{name}]  # {inspect.getdoc(cls).split(': ', 1)[1].replace('``', '')}")

@@ -163,14 +163,15 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
             raise InputError("[detect] refine needs the movenet back-end")
         refine = TopDownRefiner(detector, RefineConfig()).refine if d.refine else None
         images = {(v, f): s().color_files[v][f] for v in s().color_files for f in s().frames}
-        save_coco_keypoints(out / DETECTIONS, detect_images(detector, images, refine)[0])
+        save_coco_keypoints(out / DETECTIONS, detect_images(detector, images, refine, workers=cfg.workers)[0])
 
     def do_associate():
         method = cfg.associate.method if cfg.associate.method != "auto" else auto_method(s())
         det, names = s().load_keypoints_cached(), [c.name for c in s().cameras]
         sample = s().subset(calibration_frames(det, names, s().frames, cfg.associate.sample_frames))
         log.info("appearance association (for calibration) on %d of %d frame-sets", len(sample.frames), len(s().frames))
-        save_labels(out / "associations_appearance.json", associate(sample, method, seed=cfg.seed).labels)
+        labels = associate(sample, method, seed=cfg.seed, workers=cfg.workers).labels
+        save_labels(out / "associations_appearance.json", labels)
 
     def do_calibrate():
         c = cfg.calibrate
@@ -303,13 +304,13 @@ def _remove_leftovers(out: Path) -> None:
 
 def run(
     session_path: str | Path, out_dir: str | Path, from_stage: str | None = None, seed: int | None = None,
-    config: RunConfig | str | Path | None = None, accept_doubtful: bool | None = None,
+    config: RunConfig | str | Path | None = None, accept_doubtful: bool | None = None, workers: int | None = None,
 ) -> RunResult:  # fmt: skip
     """Run (or resume) every stage on a session; see the module docstring.
 
     Args:
         config: settings (a :class:`~mvdhpe.config.RunConfig` or an ``mvdhpe.toml`` path);
-            default: every default. ``seed`` and ``accept_doubtful`` override its values.
+            default: every default. ``seed``, ``accept_doubtful`` and ``workers`` override its values.
 
     Raises:
         mvdhpe.errors.CalibrationRejected: the calibration failed its self-checks; later stages did not run.
@@ -320,6 +321,8 @@ def run(
         cfg = replace(cfg, seed=seed)
     if accept_doubtful is not None:
         cfg = replace(cfg, calibrate=replace(cfg.calibrate, accept_doubtful=accept_doubtful))
+    if workers is not None:
+        cfg = replace(cfg, workers=workers)
     if from_stage is not None and from_stage not in STAGES:
         raise InputError(f"unknown stage {from_stage!r}; stages are {', '.join(STAGES)}")
     session = load_session(session_path)

@@ -12,6 +12,7 @@ from ..camera import Camera
 from ..errors import DataError, InputError
 from ..io.session import Session
 from ..io.session_checks import check_color
+from ..parallel import ordered_map
 from ..progress import progress
 from .descriptors import describe_3d, describe_rgb
 from .embedding import EMBEDDING_IMPORTANCE, Embedder, MobileNetV2Embedder, append_blocks, describe_embedding
@@ -91,13 +92,15 @@ class AssociationResult:
 
 def associate(
     session: Session, method: str = "3d", config: TrackerConfig | None = None, seed: int = 0,
-    embedder: Embedder | None = None, cameras: Sequence[Camera] | None = None,
+    embedder: Embedder | None = None, cameras: Sequence[Camera] | None = None, workers: int = 1,
 ) -> AssociationResult:  # fmt: skip
     """Describe and track the detections of every frame of a session.
 
     ``method`` "embedding" / "3d+embedding" use ``embedder`` (default: :class:`MobileNetV2Embedder`).
     With calibrated ``cameras`` (any order; matched by name), where each person stands (from the
     depth of the RGBD cameras) joins appearance in the descriptor distance (:mod:`.position`).
+    ``workers`` processes describe the frames (0: every core; the embedding methods use one);
+    the labels are the same for any number.
     """
     if method not in METHODS + EMBEDDING_METHODS:
         choices = ", ".join(METHODS + EMBEDDING_METHODS)
@@ -112,16 +115,33 @@ def associate(
     tracker = Tracker(config, np.random.default_rng(seed))
     labels: dict[tuple[str, int], np.ndarray] = {}
     t_desc = t_assoc = 0.0
-    for frame in progress(session.frames, "associate"):
-        t0 = time.perf_counter()
-        fd = describe_frame(session, frame, method, embedder, cameras)
+    if embedder is not None:
+        described = (describe_frame(session, frame, method, embedder, cameras) for frame in session.frames)
+    else:
+        described = ordered_map(_describe, session.frames, workers, _Describer, (session, method, cameras))
+    t0 = time.perf_counter()
+    for frame, fd in zip(session.frames, progress(described, "associate", total=len(session.frames)), strict=True):
         t1 = time.perf_counter()
         ids = tracker.step(fd.features, fd.views, fd.boxes)
         t_assoc += time.perf_counter() - t1
         t_desc += t1 - t0
         for v, cam in enumerate(session.cameras):
             labels[(cam.name, frame)] = ids[fd.views == v]
+        t0 = time.perf_counter()
     return AssociationResult(labels, t_desc, t_assoc)
+
+
+@dataclass(frozen=True)
+class _Describer:
+    """What a worker describes frames with."""
+
+    session: Session
+    method: str
+    cameras: Sequence[Camera] | None
+
+
+def _describe(job: _Describer, frame: int) -> FrameDetections:
+    return describe_frame(job.session, frame, job.method, None, job.cameras)
 
 
 def _in_session_order(session: Session, cameras: Sequence[Camera]) -> list[Camera]:

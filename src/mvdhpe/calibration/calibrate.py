@@ -104,7 +104,7 @@ def _check(session: Session, cfg: CalibrationConfig) -> None:
         raise CalibrationError(f"reference camera {cfg.reference} does not exist ({len(session.cameras)} cameras)")
 
 
-REAL_DETECTOR_TOLERANCE_PER_PX = 4.0 / 1920  # tolerance_scale per pixel of image width (see the README)
+REAL_DETECTOR_TOLERANCE_PER_PX = 4.0 / 1920  # tolerance_scale per pixel of image width (docs/method.md)
 
 
 def real_detector_tolerance(cameras: Sequence[Camera]) -> float:

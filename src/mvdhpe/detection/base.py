@@ -14,6 +14,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..io.keypoints2d import Detections2D
+from ..parallel import ordered_map
 from ..progress import progress
 from .images import read_image
 
@@ -87,6 +88,7 @@ def detect_images(
     images: Mapping[tuple[str, int], str | Path | np.ndarray],
     refine: Callable[[np.ndarray, PersonDetections], PersonDetections] | None = None,
     on_image: Callable[[tuple[str, int], np.ndarray, PersonDetections], None] | None = None,
+    workers: int = 1,
 ) -> tuple[Detections2D, dict[str, float]]:
     """Run a detector over many views and frames.
 
@@ -94,26 +96,56 @@ def detect_images(
         images: ``{(view, frame): image file or (H, W, 3) RGB array}``.
         refine: optional second pass (e.g. :func:`~.refine.TopDownRefiner.refine`).
         on_image: called with (key, RGB image, people) after each image (overlays, sizes).
+        workers: processes that detect (0: every core), each with a one-thread network; the
+            detections are the same for any number.
 
     Returns:
-        COCO-17 detections keyed like ``images``, and timings (seconds: read, detect, refine).
+        COCO-17 detections keyed like ``images``, and timings (seconds: read, detect, refine;
+        summed over the workers).
     """
     kps, boxes = {}, {}
     timing = {"read": 0.0, "detect": 0.0, "refine": 0.0}
-    for key in progress(sorted(images), "detect images"):
-        t0 = time.perf_counter()
-        img = images[key]
-        img = read_image(img) if isinstance(img, str | Path) else img
-        t1 = time.perf_counter()
-        found = detector.detect(img)
-        t2 = time.perf_counter()
-        if refine is not None and len(found):
-            found = refine(img, found)
-        timing["read"] += t1 - t0
-        timing["detect"] += t2 - t1
-        timing["refine"] += time.perf_counter() - t2
+    keys = sorted(images)
+    jobs = [(key, images[key]) for key in keys]
+    context = (detector, refine, workers != 1, on_image is not None)
+    found_all = ordered_map(_detect_one, jobs, workers, _DetectJob, context)
+    for key, (img, found, seconds) in zip(keys, progress(found_all, "detect images", total=len(keys)), strict=True):
+        for name, value in seconds.items():
+            timing[name] += value
         kps[key], boxes[key] = found.keypoints, found.boxes
         if on_image is not None:
             on_image(key, img, found)
         log.debug("%s frame %d: %d people", key[0], key[1], len(found))
     return Detections2D("coco17", kps, boxes), timing
+
+
+@dataclass
+class _DetectJob:
+    """What a worker detects with: the detector (one network thread when ``single_thread``), the
+    refinement, and whether the image goes back with the people (for ``on_image``)."""
+
+    detector: Detector
+    refine: Callable[[np.ndarray, PersonDetections], PersonDetections] | None
+    single_thread: bool
+    return_image: bool
+
+    def __post_init__(self) -> None:
+        if self.single_thread and hasattr(self.detector, "single_threaded"):
+            self.detector = self.detector.single_threaded()
+            owner = getattr(self.refine, "__self__", None)  # a refiner's bound method: its model too
+            if owner is not None and hasattr(owner, "model"):
+                owner.model = self.detector
+
+
+def _detect_one(job: _DetectJob, item: tuple) -> tuple[np.ndarray | None, PersonDetections, dict[str, float]]:
+    """(image or None, people, seconds) of one (key, image or file) item."""
+    _, img = item
+    t0 = time.perf_counter()
+    img = read_image(img) if isinstance(img, str | Path) else img
+    t1 = time.perf_counter()
+    found = job.detector.detect(img)
+    t2 = time.perf_counter()
+    if job.refine is not None and len(found):
+        found = job.refine(img, found)
+    seconds = {"read": t1 - t0, "detect": t2 - t1, "refine": time.perf_counter() - t2}
+    return (img if job.return_image else None), found, seconds

@@ -9,10 +9,11 @@ sides are multiples of 32 and returns, per person, 17 (y, x, score) keypoints an
 
 from __future__ import annotations
 
+import copy
 import importlib.metadata
 import logging
 import zipfile
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
@@ -42,7 +43,7 @@ class MoveNetConfig:
         input_size: longer side (pixels) the image is resized to before inference; the other
             side keeps the aspect ratio and is padded up to a multiple of 32. Google's default
             is 256; 512 finds the smaller people of wide rooms and costs about 3x the time
-            (see the README's table). The network misses people who fill most of its input
+            (see the detector table in docs/benchmarks.md). The network misses people who fill most of its input
             (a close-up at 512): add a second size for such footage.
         extra_sizes: further input sizes run on the same image; their people are merged with
             the first size's by box overlap (``nms_iou``), keeping the higher-scoring one.
@@ -125,6 +126,15 @@ class MoveNet:
         self.config = config or MoveNetConfig()
         self._model = load_model_bytes(model_path)
         self._interpreters: dict[tuple[int, int], object] = {}
+
+    def __getstate__(self) -> dict:  # to a worker process: the model, not its interpreters
+        return {"config": self.config, "_model": self._model, "_interpreters": {}}
+
+    def single_threaded(self) -> MoveNet:
+        """The same detector with one interpreter thread (for one of several worker processes)."""
+        other = copy.copy(self)
+        other.config, other._interpreters = replace(self.config, threads=1), {}
+        return other
 
     def _run(self, net_input: np.ndarray) -> np.ndarray:
         """(6, 56) raw network output for one letterboxed input."""

@@ -14,7 +14,7 @@ import importlib.metadata
 import logging
 import os
 import shutil
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
@@ -102,7 +102,7 @@ class YoloPose:
     def __init__(self, config: YoloConfig | None = None, model_path: str | Path | None = None):
         self.config = config or YoloConfig()
         try:
-            import onnxruntime as ort
+            import onnxruntime  # noqa: F401  (used by _open)
         except ImportError:
             raise DataError(f"onnxruntime is not installed: {INSTALL_HINT}") from None
         path = Path(model_path) if model_path else _default_model(self.config.input_size)
@@ -110,10 +110,28 @@ class YoloPose:
             path = export_onnx(path, self.config.input_size)
         if not path.is_file():
             raise DataError(f"YOLO model file not found: {path}")
+        self._path = path
+        self._open()
+
+    def _open(self) -> None:
+        import onnxruntime as ort
+
+        path = self._path
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = self.config.threads
         self._session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
         self._input = self._session.get_inputs()[0].name
+
+    def __getstate__(self) -> dict:  # to a worker process: where the model is, not its session
+        return {"config": self.config, "_path": self._path}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._open()
+
+    def single_threaded(self) -> YoloPose:
+        """The same detector with one inference thread (for one of several worker processes)."""
+        return type(self)(replace(self.config, threads=1), self._path)
 
     def detect(self, image: np.ndarray) -> PersonDetections:
         """People in one (H, W, 3) uint8 RGB image, in its pixel coordinates."""

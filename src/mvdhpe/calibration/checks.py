@@ -228,8 +228,7 @@ def _pose_checks(obs: Observations, cameras, tolerance_scale: float, per_cam) ->
     if V < 3:
         return
     x, _, w, _ = obs.flat()
-    P = np.stack([np.hstack([c.pose.R, c.pose.t[:, None]]) for c in cameras])
-    pairs = {(a, b): triangulate_dlt(P[[a, b]], x[:, [a, b]], w[:, [a, b]]) for a in range(V) for b in range(a + 1, V)}
+    pairs = {(a, b): _pair_points(obs, cameras, a, b, tolerance_scale) for a in range(V) for b in range(a + 1, V)}
     for v, c in enumerate(cameras):
         found = [_pnp_gap(X, x[:, v], w[:, v], c, tolerance_scale) for (a, b), X in pairs.items() if v not in (a, b)]
         found = [f for f in found if f is not None]
@@ -237,6 +236,22 @@ def _pose_checks(obs: Observations, cameras, tolerance_scale: float, per_cam) ->
             deg, rel, _ = max(found, key=lambda f: f[2])
             per_cam[c.name]["pose_from_others_deg"] = deg
             per_cam[c.name]["pose_from_others_range"] = rel
+
+
+def _pair_points(obs: Observations, cameras, a: int, b: int, tolerance_scale: float) -> np.ndarray:
+    """(Q, 3) tracks triangulated by cameras a and b alone; NaN where they do not both see it or
+    where the two rays miss each other by more than the PnP tolerance (a wrong cross-view label)."""
+    x, _, w, _ = obs.flat()
+    P = np.stack([np.hstack([cameras[v].pose.R, cameras[v].pose.t[:, None]]) for v in (a, b)])
+    X = triangulate_dlt(P, x[:, [a, b]], w[:, [a, b]])
+    worst = np.zeros(len(X))
+    for v in (a, b):
+        Xc = X @ cameras[v].pose.R.T + cameras[v].pose.t
+        with np.errstate(invalid="ignore", divide="ignore"):
+            err = np.linalg.norm(Xc[:, :2] / Xc[:, 2:] - x[:, v], axis=1) * float(cameras[v].color.K[0, 0])
+        worst = np.maximum(worst, np.where(Xc[:, 2] > 0, err, np.inf))
+    X[~(worst <= PNP_INLIER_PX * tolerance_scale)] = np.nan
+    return X
 
 
 def _pnp_gap(X: np.ndarray, x: np.ndarray, w: np.ndarray, cam: Camera, tolerance_scale: float):

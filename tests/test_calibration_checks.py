@@ -132,6 +132,12 @@ def test_enforce_names_camera_check_and_figure():
     enforce(checks, accept_doubtful=True)
 
 
+def test_every_check_has_advice():
+    from mvdhpe.calibration.checks import ADVICE, CAMERA_BOUNDS, RIG_BOUNDS
+
+    assert set(CAMERA_BOUNDS) | set(RIG_BOUNDS) <= set(ADVICE)
+
+
 def test_bounds_and_expected_depth_noise():
     assert Bound(2.0, 5.0).verdict(1.0) == "ok" and Bound(2.0, 5.0).verdict(3.0) == "doubtful"
     assert Bound(2.0, 5.0).verdict(float("nan")) == "failed"

@@ -422,6 +422,14 @@ ADVICE = {
     "(uint16) and the camera's depth_matrix and depth-to-colour extrinsic in cameras.toml",
     "depth_scale_error": "this camera's depth reads at another scale than the others': check that its depth "
     "images hold millimetres (uint16) and its depth_matrix in cameras.toml",
+    "depth_agreement": "almost no depth reading of this camera agrees with the triangulated people (all read "
+    "short): check its depth units (millimetres, uint16) and depth_matrix in cameras.toml",
+    "depth_behind": "this camera's depth reads behind the people it sees: check that its depth images hold "
+    "millimetres (uint16), its depth_matrix and depth-to-colour extrinsic in cameras.toml",
+    "pose_from_others_deg": "this camera's pose disagrees with where the other cameras place the people: check "
+    "its cross-view labels and intrinsics, or record longer with people walking where the views overlap",
+    "pose_from_others_range": "this camera's position disagrees with where the other cameras place the people: "
+    "check its cross-view labels and intrinsics, or record longer with people walking where the views overlap",
     "rotation_gap": "the image geometry and the depth disagree on this camera's rotation: check its "
     "intrinsics and depth-to-colour extrinsic in cameras.toml",
     "in_front": "people triangulate behind this camera: check its intrinsics and its cross-view labels",

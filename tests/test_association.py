@@ -315,7 +315,7 @@ def test_geometric_association_edge_cases(rig, rng):
 
 def test_shelf_geometric_association_reaches_the_target():
     from conftest import shared
-    from mvdhpe.bench import bench_association_shelf
+    from mvdhpe.bench.association import bench_association_shelf
 
     out = bench_association_shelf(shared("shelf"))
     assert out["matching.f1"] >= 0.97  # measured 0.984

@@ -2,7 +2,7 @@
 
 import pytest
 
-from mvdhpe.bench_tables import Row, pcp_markdown, run_rows, table3_rows, with_cameras
+from mvdhpe.bench.tables import Row, pcp_markdown, run_rows, table3_rows, with_cameras
 from mvdhpe.io.session import load_session
 from mvdhpe.synth.generate import synthesize
 from mvdhpe.synth.presets import get_preset
@@ -40,7 +40,7 @@ def test_similarity_alignment_undoes_scale_rotation_and_shift(office):
     import numpy as np
     from scipy.spatial.transform import Rotation
 
-    from mvdhpe.bench_tables import _similarity_aligned
+    from mvdhpe.bench.common import similarity_aligned
     from mvdhpe.camera import Pose
     from mvdhpe.poses import Poses3D
 
@@ -50,5 +50,5 @@ def test_similarity_alignment_undoes_scale_rotation_and_shift(office):
     cams = [c.with_pose(Pose(c.pose.R @ warp.R.T, s * (c.pose.t - c.pose.R @ warp.R.T @ warp.t))) for c in gt_cams]
     assert np.allclose(cams[1].center, s * warp.apply(gt_cams[1].center))
     moved = Poses3D(truth.frames, truth.ids, s * warp.apply(truth.joints), truth.skeleton)
-    back = _similarity_aligned(moved, cams, gt_cams)
+    back = similarity_aligned(moved, cams, gt_cams)
     assert np.nanmax(np.abs(back.joints - truth.joints)) < 1e-6

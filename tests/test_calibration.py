@@ -193,7 +193,7 @@ def test_icp_repairs_a_perturbed_camera(rig, rng):
 
 def test_shelf_cameras_from_real_openpose_detections_without_depth():
     from conftest import shared
-    from mvdhpe.bench import bench_calibration_shelf
+    from mvdhpe.bench.calibration import bench_calibration_shelf
 
     out = bench_calibration_shelf(shared("shelf"))
     assert out["cameras"] == 5 and out["labelled_detections"] > 2000

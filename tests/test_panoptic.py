@@ -59,7 +59,7 @@ def test_whole_rgb_chain_on_the_demo_photographs(tmp_path):
     import pytest
 
     pytest.importorskip("ai_edge_litert", reason="ai-edge-litert (extra 'detect') is not installed")
-    from mvdhpe.bench_detection import bench_panoptic_demo
+    from mvdhpe.bench.detection import bench_panoptic_demo
     from mvdhpe.errors import DataError
 
     try:

@@ -60,7 +60,7 @@ def test_a_joint_seen_by_one_view_gets_its_depth_point(rig, joints):
 
 def test_shelf_pcp_with_true_cameras():
     from conftest import shared
-    from mvdhpe.bench import bench_reconstruction_shelf
+    from mvdhpe.bench.reconstruction import bench_reconstruction_shelf
 
     out = bench_reconstruction_shelf(shared("shelf"))
     assert out["pcp.protocol"] == "shelf10"

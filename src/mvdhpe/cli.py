@@ -10,7 +10,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from . import __version__
-from .cli_bench import ASSOCIATIONS_FILE, add_bench_parsers, parse_sizes, seed_arg
+from .bench.commands import add_bench_parsers
+from .cli_args import ASSOCIATIONS_FILE, parse_sizes, seed_arg
 from .errors import MvdhpeError
 from .io.atomic import dumps_json
 

@@ -1,45 +1,16 @@
-"""``mvdhpe bench ...``: the benchmark commands (figures, not unit tests)."""
+"""``mvdhpe bench ...``: the benchmark commands (figures, not unit tests); they parse and call."""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
-from .io.atomic import dumps_json
-
-ASSOCIATIONS_FILE = "associations.json"
-
-
-def parse_sizes(text: str) -> tuple[int, ...]:
-    """ "512" or "256,512" -> detector input sizes."""
-    from .config import check_setting
-    from .errors import InputError
-
-    try:
-        sizes = tuple(int(v) for v in text.split(","))
-    except ValueError:
-        raise InputError(
-            f"--input-size takes integers separated by commas (e.g. 512 or 256,512), got {text!r}"
-        ) from None
-    check_setting("--input-size", list(sizes), "detect", "input_size")
-    return sizes
-
-
-def seed_arg(text: str) -> int:
-    """argparse type of ``--seed``: a whole number from 0 to 2**32 - 1."""
-    from .config import check_setting
-    from .errors import InputError
-
-    try:
-        seed = int(text)
-        check_setting("seed", seed, "", "seed")
-    except (ValueError, InputError) as exc:
-        raise argparse.ArgumentTypeError(f"must be a whole number from 0 to 4294967295, got {text!r}") from exc
-    return seed
+from ..cli_args import ASSOCIATIONS_FILE, parse_sizes, seed_arg
+from ..io.atomic import dumps_json
 
 
 def _cmd_bench_reconstruction(args: argparse.Namespace) -> int:
-    from .bench import bench_reconstruction, bench_reconstruction_shelf
+    from .reconstruction import bench_reconstruction, bench_reconstruction_shelf
 
     if not args.dataset:
         out = bench_reconstruction(args.preset, args.frames, args.size, args.seed, args.mocap, args.session,
@@ -59,7 +30,7 @@ def _cmd_bench_reconstruction(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench_sweep(args: argparse.Namespace) -> int:
-    from .bench_sweep import run_sweep, sweep_markdown
+    from .sweep import run_sweep, sweep_markdown
 
     cells = run_sweep(args.out, args.grid, tuple(p for p in args.presets.split(",") if p), args.mocap)
     print(sweep_markdown(cells), end="")
@@ -67,7 +38,7 @@ def _cmd_bench_sweep(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from .bench import bench_association, bench_association_shelf
+    from .association import bench_association, bench_association_shelf
 
     if args.dataset:
         out = bench_association_shelf(args.dataset)
@@ -93,7 +64,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench_calibration(args: argparse.Namespace) -> int:
-    from .bench import bench_calibration, bench_calibration_shelf, table1_markdown
+    from .calibration import bench_calibration, bench_calibration_shelf, table1_markdown
 
     if args.dataset:
         out = bench_calibration_shelf(args.dataset, args.seed)
@@ -110,8 +81,8 @@ def _cmd_bench_calibration(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench_table1(args: argparse.Namespace) -> int:
-    from .bench import TABLE1_PRESETS, bench_calibration, table1_markdown
-    from .io.atomic import write_text
+    from ..io.atomic import write_text
+    from .calibration import TABLE1_PRESETS, bench_calibration, table1_markdown
 
     results = {}
     for preset in TABLE1_PRESETS:
@@ -130,7 +101,7 @@ def _cmd_bench_table1(args: argparse.Namespace) -> int:
 
 
 def _write_tables(out_dir: str, name: str, md: str, results: dict) -> None:
-    from .io.atomic import write_text
+    from ..io.atomic import write_text
 
     out = Path(out_dir)
     write_text(out / f"{name}.json", dumps_json(results))
@@ -148,7 +119,7 @@ def _reuse(folder: str | None, preset: str) -> tuple[str | None, str | None]:
 
 
 def _cmd_bench_table2(args: argparse.Namespace) -> int:
-    from .bench_tables import TABLE2_PRESETS, bench_table, pcp_markdown, table2_rows
+    from .tables import TABLE2_PRESETS, bench_table, pcp_markdown, table2_rows
 
     results, md = {}, []
     for preset in TABLE2_PRESETS:
@@ -162,7 +133,7 @@ def _cmd_bench_table2(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench_table3(args: argparse.Namespace) -> int:
-    from .bench_tables import bench_table, pcp_markdown, table3_rows
+    from .tables import bench_table, pcp_markdown, table3_rows
 
     session, labels = (args.session, args.labels) if args.session else _reuse(args.sessions, "classroom")
     res = bench_table("classroom", lambda s: table3_rows(len(s.cameras), args.seed), args.frames, args.size,
@@ -173,7 +144,7 @@ def _cmd_bench_table3(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench_detector(args: argparse.Namespace) -> int:
-    from .bench_detection import SPEED_RESOLUTIONS, SPEED_SIZES, bench_detector
+    from .detection import SPEED_RESOLUTIONS, SPEED_SIZES, bench_detector
 
     out = bench_detector(args.images, args.repeats, args.model, args.backend)
     if args.json:
@@ -190,7 +161,7 @@ def _cmd_bench_detector(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench_panoptic(args: argparse.Namespace) -> int:
-    from .bench_detection import bench_panoptic_demo
+    from .detection import bench_panoptic_demo
 
     sizes = parse_sizes(args.input_size) if args.input_size else ()
     out = bench_panoptic_demo(args.dataset, args.out, sizes, args.refine, args.seed, args.model, args.backend)

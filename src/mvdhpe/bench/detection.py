@@ -12,9 +12,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .detection import RefineConfig, TopDownRefiner, detect_images, read_image
-from .detection.images import find_images
-from .detection.run import OVERLAY_WIDTH, build_detector
+from ..detection import RefineConfig, TopDownRefiner, detect_images, read_image
+from ..detection.images import find_images
+from ..detection.run import OVERLAY_WIDTH, build_detector
 
 log = logging.getLogger(__name__)
 
@@ -77,16 +77,16 @@ def bench_panoptic_demo(
     the session, the run's results and an overlay per image (thin: detections, thick:
     reprojected 3D skeletons, one colour per person) are kept there.
     """
-    from .config import DetectSettings, RunConfig
-    from .io.calibration import load_calibration
-    from .io.keypoints2d import load_coco_keypoints
-    from .io.labels import load_labels
-    from .io.panoptic import panoptic_images_session
-    from .io.session import load_session
-    from .overlay import reprojection_picture, save_image
-    from .pipeline import DETECTIONS, run
-    from .poses import load_poses
-    from .reconstruction.session import with_calibration
+    from ..config import DetectSettings, RunConfig
+    from ..io.calibration import load_calibration
+    from ..io.keypoints2d import load_coco_keypoints
+    from ..io.labels import load_labels
+    from ..io.panoptic import panoptic_images_session
+    from ..io.session import load_session
+    from ..overlay import reprojection_picture, save_image
+    from ..pipeline import DETECTIONS, run
+    from ..poses import load_poses
+    from ..reconstruction.session import with_calibration
 
     detect = DetectSettings(backend=backend, input_size=list(input_sizes), refine=refine, model=model_path or "")
     with tempfile.TemporaryDirectory() as tmp:

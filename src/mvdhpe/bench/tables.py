@@ -17,18 +17,15 @@ import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-import numpy as np
-
-from .association.session import associate, associate_with_cameras
-from .calibration.calibrate import CalibrationConfig, calibrate
-from .calibration.observations import lift_detections
-from .evaluation import evaluate_poses, gauge_transform
-from .io.labels import Labels, load_labels
-from .io.session import Session
-from .poses import Poses3D
-from .reconstruction.depth_constrained import ReconstructionConfig
-from .reconstruction.session import ALL_JOINTS, mode_config, reconstruct
-from .rigid import similarity_transform
+from ..association.session import associate, associate_with_cameras
+from ..calibration.calibrate import CalibrationConfig, calibrate
+from ..calibration.observations import lift_detections
+from ..evaluation import evaluate_poses, gauge_transform
+from ..io.labels import Labels, load_labels
+from ..io.session import Session
+from ..reconstruction.depth_constrained import ReconstructionConfig
+from ..reconstruction.session import ALL_JOINTS, mode_config, reconstruct
+from .common import open_session, similarity_aligned
 
 log = logging.getLogger(__name__)
 
@@ -115,7 +112,7 @@ def run_rows(session: Session, labels: Labels, rows: tuple[Row, ...]) -> dict[st
         config = _row_config(row.mode)
         poses = reconstruct(s, geo, cams, config, lifted)
         if row.similarity:
-            poses = _similarity_aligned(poses, cams, gt_cams)
+            poses = similarity_aligned(poses, cams, gt_cams)
         else:
             poses = poses.transformed(gauge_transform(cams, gt_cams))  # camera-0 gauge
         scores = evaluate_poses(poses, truth).summary()
@@ -123,17 +120,6 @@ def run_rows(session: Session, labels: Labels, rows: tuple[Row, ...]) -> dict[st
         out[row.name].update(cameras=len(s.cameras), seconds=time.perf_counter() - t0)
         log.info("%s: PCP %.2f, MPJPE %.1f mm", row.name, scores["pcp.average"], scores["mpjpe_mm"])
     return out
-
-
-def _similarity_aligned(poses: Poses3D, cams: list, gt_cams: list) -> Poses3D:
-    """Poses mapped into the true world by the Umeyama similarity from the cameras' centres to the
-    true ones: the fair comparison for calibrations without metric scale."""
-    by_name = {c.name: c for c in gt_cams}
-    src = np.stack([c.center for c in cams])
-    dst = np.stack([by_name[c.name].center for c in cams])
-    s, pose = similarity_transform(src, dst)
-    return Poses3D(poses.frames, poses.ids, pose.apply(s * poses.joints), poses.skeleton, poses.confidence,
-                   poses.views)  # fmt: skip
 
 
 def session_labels(session: Session, labels: str | Path | None, seed: int) -> Labels:
@@ -155,10 +141,9 @@ def pcp_markdown(title: str, rows: dict[str, dict], actors: int = 4) -> str:
 def bench_table(preset: str, rows_for, frames: int, size: str, seed: int, mocap: str | None,
                 session: str | None, labels: str | None) -> dict:  # fmt: skip
     """``rows_for(session)`` of one preset (simulated now, or an existing session)."""
-    from .bench import _open
 
     with tempfile.TemporaryDirectory() as tmp:
-        s = _open(preset, frames, size, seed, mocap, session, tmp)
+        s = open_session(preset, frames, size, seed, mocap, session, tmp)
         lab = session_labels(s, labels, seed)
         rows = run_rows(s, lab, rows_for(s))
         return {"preset": preset, "session": str(s.root) if session else None, "frames": len(s.frames),

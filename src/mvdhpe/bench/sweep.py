@@ -21,17 +21,17 @@ import logging
 import time
 from pathlib import Path
 
-from .association.session import associate
-from .calibration.calibrate import CalibrationConfig, calibrate
-from .calibration.checks import failures
-from .calibration.sample import calibration_frames
-from .config import AssociateSettings
-from .errors import CalibrationError
-from .evaluation import evaluate_cameras
-from .io.atomic import write_json, write_text
-from .io.session import Session, is_session, load_session
-from .synth.generate import synthesize
-from .synth.presets import get_preset
+from ..association.session import associate
+from ..calibration.calibrate import CalibrationConfig, calibrate
+from ..calibration.checks import failures
+from ..calibration.sample import calibration_frames
+from ..config import AssociateSettings
+from ..errors import CalibrationError
+from ..evaluation import evaluate_cameras
+from ..io.atomic import write_json, write_text
+from ..io.session import Session, is_session, load_session
+from ..synth.generate import synthesize
+from ..synth.presets import get_preset
 
 log = logging.getLogger(__name__)
 

@@ -496,8 +496,9 @@ def build_parser() -> argparse.ArgumentParser:
                       "detect, associate, calibrate, reassociate, reconstruct, export or evaluate")  # fmt: skip
     runp.add_argument("--config", help="mvdhpe.toml with the settings to change (mvdhpe config --print-defaults)")
     runp.add_argument("--seed", type=seed_arg, help="seed of every random choice (overrides the config's; default 0)")
-    runp.add_argument("--workers", type=_workers_arg, metavar="N", help="worker processes for per-frame work "
-                      "(overrides the config's; default 0: every core); results do not depend on it")  # fmt: skip
+    runp.add_argument("--workers", type=_workers_arg, metavar="N", help="worker processes for detection and the "
+                      "appearance description (overrides the config's; default 1; 0: every core); results do not "
+                      "depend on it")  # fmt: skip
     _add_accept_doubtful(runp)
     runp.set_defaults(func=_cmd_run)
 

@@ -89,11 +89,13 @@ class ExportSettings:
 
 @dataclass(frozen=True)
 class RunConfig:
-    """Settings of every stage, the seed of every random choice, and the worker processes (0: every
-    core; results do not depend on them, so they are no part of any stage's digest)."""
+    """Settings of every stage, the seed of every random choice, and the worker processes for
+    detection and the appearance description (0: every core; the results do not depend on them,
+    so they are no part of any stage's digest; 1: this process, whose numerical libraries already
+    use several cores)."""
 
     seed: int = 0
-    workers: int = 0
+    workers: int = 1
     detect: DetectSettings = field(default_factory=DetectSettings)
     associate: AssociateSettings = field(default_factory=AssociateSettings)
     calibrate: CalibrateSettings = field(default_factory=CalibrateSettings)
@@ -102,7 +104,7 @@ class RunConfig:
 
     def __post_init__(self) -> None:
         check_setting("seed", _value("seed", 0, self.seed), "", "seed")
-        check_setting("workers", _value("workers", 0, self.workers), "", "workers")
+        check_setting("workers", _value("workers", 1, self.workers), "", "workers")
         for f in fields(self):
             if f.name not in ("seed", "workers") and not isinstance(getattr(self, f.name), f.default_factory):
                 raise InputError(f"{f.name} must be a {f.default_factory.__name__}, got {getattr(self, f.name)!r}")
@@ -251,7 +253,7 @@ def parse_config(doc: dict) -> RunConfig:
         if not isinstance(table, dict):
             raise InputError(f"[{name}] must be a table")
         sections[name] = _section(name, table)
-    return RunConfig(seed=doc.get("seed", 0), workers=doc.get("workers", 0), **sections)
+    return RunConfig(seed=doc.get("seed", 0), workers=doc.get("workers", 1), **sections)
 
 
 def load_config(path: str | Path) -> RunConfig:
@@ -284,7 +286,7 @@ def default_config_text() -> str:
     lines = [
         "# mvdhpe run settings; every key shown with its default.",
         f"seed = {RunConfig().seed}",
-        f"workers = {RunConfig().workers}  # worker processes for per-frame work; 0 = every core",
+        f"workers = {RunConfig().workers}  # worker processes for detection and description; 0 = every core",
         "",
     ]
     for name, cls in (("detect", DetectSettings), ("associate", AssociateSettings), ("calibrate", CalibrateSettings),

@@ -7,9 +7,12 @@ context once (``initializer``), then items in chunks.
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import multiprocessing
 import os
+import signal
+import sys
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
@@ -19,6 +22,7 @@ from .errors import InputError
 log = logging.getLogger(__name__)
 
 _context: Any = None  # a worker's shared context (set by _init)
+PR_SET_PDEATHSIG = 1  # prctl option (linux/prctl.h): signal this process when its parent ends
 
 
 def available_cores() -> int:
@@ -42,8 +46,20 @@ def worker_count(workers: int | None) -> int:
     return workers
 
 
-def _init(make_context: Callable[..., Any], args: tuple) -> None:
+def die_with(parent_pid: int) -> None:
+    """In a worker process: end when ``parent_pid`` ends (on Linux the kernel kills it,
+    PR_SET_PDEATHSIG), so a killed run leaves no worker behind."""
+    if sys.platform.startswith("linux"):
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    try:
+        os.kill(parent_pid, 0)  # it may have ended before prctl took effect
+    except ProcessLookupError:
+        os._exit(1)
+
+
+def _init(parent_pid: int, make_context: Callable[..., Any], args: tuple) -> None:
     global _context
+    die_with(parent_pid)
     _context = make_context(*args)
 
 
@@ -71,7 +87,9 @@ def ordered_map(
     chunk = max(1, len(items) // (8 * n))
     log.debug("%d items in %d worker processes, chunks of %d", len(items), n, chunk)
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(n, mp_context=ctx, initializer=_init, initargs=(make_context, context_args)) as pool:
+    with ProcessPoolExecutor(
+        n, mp_context=ctx, initializer=_init, initargs=(os.getpid(), make_context, context_args)
+    ) as pool:
         yield from pool.map(_call, _jobs(fn, items), chunksize=chunk)
 
 

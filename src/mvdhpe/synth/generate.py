@@ -2,11 +2,8 @@
 
 from __future__ import annotations
 
-import ctypes
 import logging
 import os
-import signal
-import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
@@ -18,6 +15,7 @@ from ..camera import Camera, Pose
 from ..errors import InputError
 from ..io.keypoints2d import Detections2D
 from ..io.session import SessionWriter
+from ..parallel import die_with
 from ..poses import Poses3D
 from .motion import Clip, load_clips, place_groups, place_people, procedural_clip
 from .presets import Preset, rig
@@ -29,7 +27,6 @@ log = logging.getLogger(__name__)
 
 COLOR_NOISE = 2.0  # colour sensor noise std in 8-bit levels
 CAMERA_CLEARANCE = 1.0  # metres people keep from a camera (Azure Kinect minimum range 0.5 m)
-PR_SET_PDEATHSIG = 1  # prctl option (linux/prctl.h): signal this process when its parent ends
 _parent: int | None = None  # in a render worker: the process it stops without (see _die_with)
 
 
@@ -121,13 +118,8 @@ def _die_with(synth_pid: int) -> None:
     ``mvdhpe synth`` leaves no renderer behind): on Linux the kernel kills it (PR_SET_PDEATHSIG),
     elsewhere it stops at its next frame (:func:`_stop_if_orphaned`)."""
     global _parent
-    if sys.platform.startswith("linux"):
-        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    die_with(synth_pid)
     _parent = os.getppid()
-    try:
-        os.kill(synth_pid, 0)  # it may have ended before prctl took effect
-    except ProcessLookupError:
-        os._exit(1)
 
 
 def _stop_if_orphaned() -> None:

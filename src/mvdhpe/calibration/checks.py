@@ -50,9 +50,9 @@ Per camera
   two in degrees, and the distance of their centres over the median range to the people. It
   finds one camera that bundle adjustment bent to fit wrong matches, which the image checks do
   not see because the adjustment spread the error. Right cameras agree within 0.9 degrees and
-  1.6 % on simulated recordings, within 2.1 degrees and 3.2 % on five real photographs (CMU
-  Panoptic, MoveNet keypoints); one bent by wrong matches was 6 degrees off. ok <= 2.5 degrees
-  and 5 %, failed > 6 degrees and 15 %.
+  1.6 % on simulated recordings, and 1.6 degrees and 2.5 % on the five CMU Panoptic photographs
+  (MoveNet keypoints; four of their cameras have too few points for the check); one bent by
+  wrong matches was 6 degrees off. ok <= 2.5 degrees and 5 %, failed > 6 degrees and 15 %.
 - ``in_front``: share of its triangulated keypoints in front of it (a few wrong cross-view
   labels triangulate anywhere). ok >= 0.97, failed < 0.8.
 

@@ -277,3 +277,14 @@ def test_bench_association_chain_calibrates_from_appearance(office_small, capsys
     assert out["chain.matching.f1"] > 0.98 and out["rgb.chain.matching.f1"] > 0.98
     assert out["chain.matching.f1"] > out["matching.f1"]
     assert out["chain.calibrate_seconds"] > 0
+
+
+def test_run_on_a_two_camera_session_scores_without_alignment(tmp_path, capsys):
+    """Two cameras give no similarity alignment (it needs three centres): the scores are printed without."""
+    session = tmp_path / "two"
+    assert main(["-q", "synth", "--preset", "office", "--cameras", "2", "--frames", "20", "--size", "small",
+                 "--out", str(session)]) == 0  # fmt: skip
+    assert main(["run", str(session), "--out", str(tmp_path / "r")]) == 0
+    out = capsys.readouterr().out
+    assert "no similarity alignment with fewer than 3 cameras" in out
+    assert "poses (metric): PCP" in out

@@ -100,3 +100,23 @@ def test_fast_triangulation_equals_the_dlt_for_consistent_views(rig, people):
     keep[::3] = False
     assert np.abs(got[keep] - X[keep]).max() < 1e-9
     assert np.abs(got[keep] - triangulate_dlt(P, x, w)[keep]).max() < 1e-9
+
+
+@pytest.mark.parametrize("view", [0, 1])
+def test_a_swap_the_images_cannot_tell_is_put_right_by_the_build(rig, people, view):
+    """Two cameras 1 m apart side by side, 3 px noise: a mirrored view reprojects nearly as well (its
+    left-right shift runs along the epipolar lines) but triangulates shoulders and hips a metre apart."""
+    from mvdhpe.camera import Camera
+    from mvdhpe.synth.procedural import look_at
+
+    c0, target = rig[0], np.array([0, 0, 1.0])
+    side = np.cross(c0.center - target, [0, 0, 1.0])
+    twin = Camera("twin", c0.color, look_at(c0.center + side / np.linalg.norm(side), target), c0.depth,
+                  c0.depth_to_color)  # fmt: skip
+    pair = [c0.with_pose(look_at(c0.center, target)), twin]
+    err = []
+    for swapped in (set(), {(t, 0, view) for t in range(12)}):
+        det, labels = detections(pair, people[:, :1], np.random.default_rng(1), swapped=swapped, noise=3.0)
+        est = reconstruct_detections(pair, np.arange(12), det, labels, ReconstructionConfig(mode="naive"))
+        err.append(np.nanmedian(np.linalg.norm(est.joints[:, 0] - people[:, 0], axis=-1)))
+    assert err[1] < 1.15 * err[0]  # measured 58 / 56 against 56 mm; by the images alone 82 / 76 mm

@@ -347,16 +347,19 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def _score_lines(m: dict, source: str | None) -> list[str]:
     """Camera and pose figures, metric and after similarity alignment; the aligned ones first (with the
-    reason) when the scale is not from depth."""
+    reason) when the scale is not from depth. With fewer than 3 cameras there is no alignment."""
     first = _scaled_without_depth(source)
     cams = [f"cameras{' (metric)' * first}: rotation {m['camera.rotation_deg_mean']:.3f} deg, position "
-            f"{m['camera.position_mm_mean']:.1f} mm", f"cameras after similarity alignment: rotation "
-            f"{m['camera.similarity.rotation_deg_mean']:.3f} deg, position "
-            f"{m['camera.similarity.position_mm_mean']:.1f} mm"]  # fmt: skip
+            f"{m['camera.position_mm_mean']:.1f} mm"]  # fmt: skip
+    if m.get("camera.similarity.rotation_deg_mean") is not None:
+        cams.append(f"cameras after similarity alignment: rotation {m['camera.similarity.rotation_deg_mean']:.3f} "
+                    f"deg, position {m['camera.similarity.position_mm_mean']:.1f} mm")  # fmt: skip
     poses = []
     for prefix, name in (("", "poses (metric)"), ("similarity.", "poses after similarity alignment")):
-        if f"{prefix}pcp.average" in m:
+        if m.get(f"{prefix}pcp.average") is not None:
             poses.append(f"{name}: PCP {m[prefix + 'pcp.average']:.1f} %, MPJPE {m[prefix + 'mpjpe_mm']:.1f} mm")
+    if len(cams) == 1:
+        return [cams[0] + " (no similarity alignment with fewer than 3 cameras)", *poses]
     if not first:
         return [cams[0] + f" ({cams[1].split(': ', 1)[1]} after similarity alignment)", *poses]
     why = f"scale from {source}, not from depth: scored up to scale first"

@@ -7,7 +7,10 @@ is the reference: every other view is compared with the pair's skeleton as it is
 mirrored, and mirrored when that fits within ``max_error_px`` (median over joints) and at
 least twice as well. A second pass judges every view against all the others' skeleton, with
 the first pass's corrections. Of a person seen by two views, the second is mirrored when the
-pair agrees that much better so. This finds which views disagree with which; a swap is rare,
+pair agrees that much better so, or, where the images cannot tell (a narrow baseline or a
+far person: both ways reproject within ``max_error_px``), when only the mirrored skeleton has
+a human build (:func:`build_error`: a swapped view of two triangulates shoulders and hips
+metres apart, or on top of each other). This finds which views disagree with which; a swap is rare,
 so the larger side is taken as right (the reference pair itself may have been swapped). On a
 tie (one of two views) the person's body decides: of the two ways, the one whose skeleton
 has its left shoulder and hip on its left (:func:`mvdhpe.skeleton.body_chirality`; that
@@ -22,11 +25,16 @@ import numpy as np
 
 from ..calibration.observations import Observations
 from ..errors import InputError
-from ..skeleton import COCO17_MIRROR, body_chirality
+from ..skeleton import COCO17, COCO17_MIRROR, body_chirality
 from ..stats import masked_median
 from ..triangulation import triangulate_linear
 
 MIN_JOINTS = 3  # joints a view must share with the others' skeleton to be judged
+#: Shoulder and hip widths over the torso length (shoulders' to hips' midpoint): medians of
+#: CMU Panoptic people 0.74 and 0.52, of the simulated bodies 0.90 and 0.35.
+TYPICAL_WIDTHS = (0.75, 0.45)
+BUILD_JOINTS = ("left_shoulder", "right_shoulder", "left_hip", "right_hip")
+HUMAN_BUILD, NOT_HUMAN = 1.5, 2.5  # build errors (factors) of a likely and of an impossible body
 
 
 def unswap_views(obs: Observations, max_error_px: float = 20.0, passes: int = 1) -> tuple[Observations, int]:
@@ -40,7 +48,8 @@ def unswap_views(obs: Observations, max_error_px: float = 20.0, passes: int = 1)
     mirror = np.array([joints.index(COCO17_MIRROR[j]) for j in joints])
     P = np.stack([np.hstack([c.pose.R, c.pose.t[:, None]]) for c in obs.cameras])
     seen = obs.weights.sum(axis=-1) > 0  # (T, P, V)
-    flip = _disagreeing(obs, P, seen, mirror, max_error_px, passes)
+    build = tuple(joints.index(COCO17.index(n)) if COCO17.index(n) in joints else -1 for n in BUILD_JOINTS)
+    flip = _disagreeing(obs, P, seen, mirror, max_error_px, passes, build)
     n_flip, n_seen = flip.sum(axis=-1), seen.sum(axis=-1)
     flip ^= (2 * n_flip > n_seen)[..., None] & seen  # most views are the right way round
     tie = (2 * n_flip == n_seen) & (n_flip > 0)
@@ -53,8 +62,23 @@ def unswap_views(obs: Observations, max_error_px: float = 20.0, passes: int = 1)
     return _mirrored(obs, flip, mirror), int(flip.sum())
 
 
+def build_error(X: np.ndarray, build: tuple[int, int, int, int]) -> np.ndarray:
+    """(...) How far skeletons X (..., J, 3) are from a human build: the larger factor (>= 1) by which
+    their shoulder or hip width over their torso length misses :data:`TYPICAL_WIDTHS`; ``build``: the
+    indices of the left and right shoulder and hip in J (NaN when one is -1 or missing)."""
+    if min(build) < 0:
+        return np.full(X.shape[:-2], np.nan)
+    ls, rs, lh, rh = (X[..., j, :] for j in build)
+    torso = np.linalg.norm((ls + rs - lh - rh) / 2, axis=-1)
+    worst = np.ones(X.shape[:-2])
+    for width, typical in zip((ls - rs, lh - rh), TYPICAL_WIDTHS, strict=True):
+        with np.errstate(invalid="ignore", divide="ignore"):
+            worst = np.fmax(worst, np.exp(np.abs(np.log(np.linalg.norm(width, axis=-1) / (typical * torso)))))
+    return np.where(np.isfinite(torso), worst, np.nan)
+
+
 def _disagreeing(obs: Observations, P, seen: np.ndarray, mirror: np.ndarray, max_error_px: float,
-                 passes: int) -> np.ndarray:  # fmt: skip
+                 passes: int, build: tuple[int, int, int, int]) -> np.ndarray:  # fmt: skip
     """(T, P, V) True at the views that agree with the person's others only when mirrored."""
     flip = np.zeros(seen.shape, bool)
     judged = seen.sum(axis=-1) >= 3  # a view is judged against two others at least
@@ -78,7 +102,7 @@ def _disagreeing(obs: Observations, P, seen: np.ndarray, mirror: np.ndarray, max
     pairs = seen.sum(axis=-1) == 2
     if pairs.any():
         sub = _Views(obs.cameras, P, obs.pixels[pairs], obs.normalized[pairs], obs.weights[pairs])
-        flip[pairs] = sub.pair_flips(seen[pairs], mirror, max_error_px)
+        flip[pairs] = sub.pair_flips(seen[pairs], mirror, max_error_px, build)
     return flip
 
 
@@ -148,20 +172,25 @@ class _Views:
                 e_as[take, a] = e_as[take, b] = e_mir[take, a] = e_mir[take, b] = np.inf
         return e_as, e_mir
 
-    def pair_flips(self, seen: np.ndarray, mirror: np.ndarray, max_error_px: float) -> np.ndarray:
+    def pair_flips(self, seen: np.ndarray, mirror: np.ndarray, max_error_px: float,
+                   build: tuple[int, int, int, int]) -> np.ndarray:  # fmt: skip
         """(R, V) True at the second view of person-frames seen by two views (``seen`` (R, V)) that
-        agree far better with it mirrored (which of the two is swapped, the body decides later)."""
+        agree far better with it mirrored, or as well and only so with a human build (which of the
+        two is swapped, the body decides later)."""
         out = np.zeros(seen.shape, bool)
         second = seen.shape[1] - 1 - np.argmax(seen[:, ::-1], axis=1)
         first = np.argmax(seen, axis=1)
         for a, b in {(int(x), int(y)) for x, y in zip(first, second, strict=True)}:
             rows = np.flatnonzero((first == a) & (second == b))
-            sub, fits = self.rows(rows), []
+            sub, fits, builds = self.rows(rows), [], []
             for m in (False, True):
                 one = sub.mirrored(np.isin(np.arange(seen.shape[1]), [b])[None] & m, mirror)
                 X = one.triangulate([a, b])
                 fits.append(np.maximum(one.error(a, X), one.error(b, X)))
-            out[rows, b] = (fits[1] <= max_error_px) & (fits[1] < 0.5 * fits[0])
+                builds.append(build_error(X, build))
+            by_images = fits[1] < 0.5 * fits[0]
+            by_build = (fits[0] <= max_error_px) & (builds[1] < HUMAN_BUILD) & (builds[0] > NOT_HUMAN)
+            out[rows, b] = (fits[1] <= max_error_px) & (by_images | by_build)
         return out
 
     def view_errors(self, mirror: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -227,6 +227,9 @@ def test_a_camera_turned_a_few_degrees_is_flagged_alone(office_small):
     assert entry["verdict"] == "failed" and entry["value"] == pytest.approx(8.0, abs=1.0)
     others = [n for n in checks["cameras"] if n != c.name]
     assert all(_verdict(checks, n, "pose_from_others_deg") == "ok" for n in others), checks
+    bones = {n: cam["checks"]["bone_length_gap"]["value"] for n, cam in checks["cameras"].items()}
+    assert bones[c.name] > 3 * max(bones[n] for n in others), bones  # its limbs disagree with the others'
+    assert all(_verdict(checks, n, "bone_length_gap") == "ok" for n in others), checks
 
 
 @pytest.mark.parametrize(("metres", "verdict"), [(-1.0, "ok"), (1.0, "failed")])  # 40 %: beyond the median

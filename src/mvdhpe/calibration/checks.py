@@ -53,6 +53,14 @@ Per camera
   1.6 % on simulated recordings, and 1.6 degrees and 2.5 % on the five CMU Panoptic photographs
   (MoveNet keypoints; four of their cameras have too few points for the check); one bent by
   wrong matches was 6 degrees off. ok <= 2.5 degrees and 5 %, failed > 6 degrees and 15 %.
+- ``bone_length_gap`` (4 cameras or more, so that most pairs hold no given camera): how much
+  longer or shorter the people's limbs come out from the camera's pairs than from all pairs:
+  each pair's limb length is its median over the frames (with rays that meet, as above), the
+  camera's the median over its pairs, and the figure the median over persons and limbs of
+  |log| of the camera's over all pairs'. Right cameras of the sweep's sessions stay within
+  0.015 (30 frames of 8 cameras) and 0.005 (24 or 150 frames of 4); one turned 8 degrees
+  reaches 0.03-0.11, and a limb 8 % off a person's other views is not measurement noise. ok <= 0.03,
+  failed > 0.08.
 - ``in_front``: share of its triangulated keypoints in front of it (a few wrong cross-view
   labels triangulate anywhere). ok >= 0.97, failed < 0.8.
 
@@ -76,6 +84,7 @@ Checks whose inputs are missing (no depth, no floor, too few points) are left ou
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -87,7 +96,7 @@ from ..camera import Camera, Pose
 from ..errors import CalibrationRejected
 from ..io.calibration import save_calibration
 from ..rigid import rigid_transform, rotation_angle_deg
-from ..skeleton import COCO17
+from ..skeleton import COCO17, LIMBS
 from ..triangulation import triangulate_dlt
 from .essential import sampson_distance
 from .observations import Observations
@@ -98,6 +107,8 @@ from .view_graph import PNP_INLIER_PX
 VERDICTS = ("ok", "doubtful", "failed")
 MIN_POINTS = 30  # a check needs this many measurements
 OCCLUDER_UNITS = 3.0  # a depth reading this many expected residuals in front of its joint sees an occluder
+MIN_BONE_CAMERAS = 4  # the bone check needs most pairs to hold no given camera
+MIN_BONE_FRAMES = 5  # a pair's limb length is a median over this many frames at least
 MIN_RESOLVABLE_DEG = 2.0  # the rotation gap is never judged finer than this (systematic surface error)
 
 
@@ -128,6 +139,7 @@ CAMERA_BOUNDS = {
     "in_front": Bound(0.97, 0.8, upper=False),
     "pose_from_others_deg": Bound(2.5, 6.0),
     "pose_from_others_range": Bound(0.05, 0.15),
+    "bone_length_gap": Bound(0.03, 0.08),
 }
 RIG_BOUNDS = {
     "scale_factor_error": Bound(0.05, 0.2),
@@ -236,6 +248,36 @@ def _pose_checks(obs: Observations, cameras, tolerance_scale: float, per_cam) ->
             deg, rel, _ = max(found, key=lambda f: f[2])
             per_cam[c.name]["pose_from_others_deg"] = deg
             per_cam[c.name]["pose_from_others_range"] = rel
+    if V >= MIN_BONE_CAMERAS:
+        _bone_checks(obs, cameras, pairs, per_cam)
+
+
+def _bone_checks(obs: Observations, cameras, pairs: dict, per_cam) -> None:
+    """Each camera's ``bone_length_gap``: median over persons and limbs of |log| of the ratio of the limb's
+    length as the camera's pairs triangulate it (median over those pairs of each pair's median over the
+    frames) to its length as all pairs do. ``pairs``: (a, b) -> (Q, 3) points of :func:`_pair_points`."""
+    names = [COCO17[j] for j in obs.joints]
+    limbs = [(names.index(a), names.index(b)) for _, a, b in LIMBS if a in names and b in names]
+    if not limbs:
+        return
+    T, P, _, J = obs.weights.shape
+    length = {}
+    for k, X in pairs.items():
+        S = X.reshape(T, P, J, 3)
+        L = np.stack([np.linalg.norm(S[:, :, a] - S[:, :, b], axis=-1) for a, b in limbs], axis=-1)  # (T, P, B)
+        enough = np.isfinite(L).sum(axis=0) >= MIN_BONE_FRAMES
+        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            length[k] = np.where(enough, np.nanmedian(L, axis=0), np.nan)  # (P, B)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        ref = np.nanmedian(np.stack(list(length.values())), axis=0)
+        for v, c in enumerate(cameras):
+            mine = np.nanmedian(np.stack([L for k, L in length.items() if v in k]), axis=0)
+            gap = np.abs(np.log(mine / ref))
+            gap = gap[np.isfinite(gap)]
+            if len(gap) >= MIN_POINTS // 3:
+                per_cam[c.name]["bone_length_gap"] = float(np.median(gap))
 
 
 def _pair_points(obs: Observations, cameras, a: int, b: int, tolerance_scale: float) -> np.ndarray:
@@ -430,6 +472,8 @@ ADVICE = {
     "its cross-view labels and intrinsics, or record longer with people walking where the views overlap",
     "pose_from_others_range": "this camera's position disagrees with where the other cameras place the people: "
     "check its cross-view labels and intrinsics, or record longer with people walking where the views overlap",
+    "bone_length_gap": "the people's limbs come out longer or shorter from this camera's views than from the "
+    "others': check its intrinsics (focal length, distortion) and its cross-view labels",
     "rotation_gap": "the image geometry and the depth disagree on this camera's rotation: check its "
     "intrinsics and depth-to-colour extrinsic in cameras.toml",
     "in_front": "people triangulate behind this camera: check its intrinsics and its cross-view labels",

@@ -109,6 +109,32 @@ def test_a_lone_joint_off_its_body_is_put_back_on_its_viewing_ray(rng):
     assert np.array_equal(fixed[~moved], joints[~moved], equal_nan=True)
 
 
+def test_a_side_only_one_view_ever_sees_is_placed_from_the_other_side():
+    """The left side's depth reads an occluder 1.5 m in front in every frame: the shoulders' width is
+    never measured, so it comes from the flank (typical build) and the left arm hangs from there."""
+    from mvdhpe.reconstruction.body_priors import place_on_rays, reference_lengths
+    from mvdhpe.skeleton import COCO17, COCO17_BONES
+    from mvdhpe.synth.procedural import walking_people
+
+    truth = walking_people(1, 30, rng=np.random.default_rng(4)).joints  # (T, 1, 17, 3)
+    centre = truth.reshape(-1, 3).mean(axis=0) + [0.0, -4.0, 0.0]
+    ray = truth - centre
+    direction = ray / np.linalg.norm(ray, axis=-1, keepdims=True)
+    origin = np.broadcast_to(centre, truth.shape).copy()
+    left = [COCO17.index(n) for n in ("left_shoulder", "left_elbow", "left_wrist")]
+    lone = np.zeros(truth.shape[:3], bool)
+    lone[:, :, left] = True
+    joints = truth.copy()
+    joints[:, :, left] -= 1.5 * direction[:, :, left]
+    ref = reference_lengths(joints, np.isfinite(joints).all(-1) & ~lone)
+    names = [n for n, _, _ in COCO17_BONES]
+    assert ref[0, names.index("shoulders")] == pytest.approx(0.75 * ref[0, names.index("left_flank")])
+    fixed, moved = place_on_rays(joints, lone, origin, direction)
+    assert moved[:, :, left].all()
+    err = np.linalg.norm(fixed[:, 0, left] - truth[:, 0, left], axis=-1)  # (T, 3)
+    assert np.median(err) < 0.15 and err.max() < 0.3  # measured 73 / 134 mm; as read, 1.5 m in front
+
+
 def test_pictorial_structure_picks_the_candidate_that_fits_the_views_and_the_bones(rig):
     from mvdhpe.reconstruction.pictorial import select_pictorial
     from mvdhpe.skeleton import COCO17

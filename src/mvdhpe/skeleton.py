@@ -204,6 +204,9 @@ COCO17_BONES = LIMBS + (
     ("shoulders", "left_shoulder", "right_shoulder"),
     ("hips", "left_hip", "right_hip"),
 )
+#: Shoulder and hip widths over the torso length (shoulders' to hips' midpoint): medians of
+#: CMU Panoptic people 0.74 and 0.52, of the simulated bodies 0.90 and 0.35.
+TYPICAL_WIDTHS = (0.75, 0.45)
 #: Left/right bone pairs that should have equal length.
 COCO17_SYMMETRIC_BONES = tuple((b[0], b[0].replace("left", "right")) for b in COCO17_BONES if b[0].startswith("left"))
 

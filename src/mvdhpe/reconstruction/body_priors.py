@@ -17,7 +17,7 @@ import warnings
 
 import numpy as np
 
-from ..skeleton import COCO17, COCO17_BONES, COCO17_SYMMETRIC_BONES, LIMBS
+from ..skeleton import COCO17, COCO17_BONES, COCO17_SYMMETRIC_BONES, LIMBS, TYPICAL_WIDTHS
 
 # limbs ordered from the trunk outward, so a repaired elbow is used to check the wrist
 _ORDER = ("upper_arm", "lower_arm", "upper_leg", "lower_leg")
@@ -63,7 +63,9 @@ def _bone_chain() -> list[tuple[int, int, int]]:
 def reference_lengths(joints: np.ndarray, good: np.ndarray) -> np.ndarray:
     """Median bone lengths (K, B) over frames of joints (T, K, 17, 3) where both ends are ``good`` (T, K, 17).
 
-    A bone never measured takes its mirror bone's length (left-right symmetry).
+    A bone never measured takes its mirror bone's length (left-right symmetry); shoulder and hip
+    widths never measured (one side always seen by one view) take the typical share of the flank
+    (:data:`mvdhpe.skeleton.TYPICAL_WIDTHS`; the flank runs about as long as the torso).
     """
     ends = np.array([(COCO17.index(a), COCO17.index(b)) for _, a, b in COCO17_BONES])
     length = np.linalg.norm(joints[..., ends[:, 1], :] - joints[..., ends[:, 0], :], axis=-1)  # (T, K, B)
@@ -76,6 +78,10 @@ def reference_lengths(joints: np.ndarray, good: np.ndarray) -> np.ndarray:
         i, j = names.index(left), names.index(right)
         ref[:, i] = np.where(np.isnan(ref[:, i]), ref[:, j], ref[:, i])
         ref[:, j] = np.where(np.isnan(ref[:, j]), ref[:, i], ref[:, j])
+    flank = ref[:, names.index("left_flank")]
+    for width, share in zip(("shoulders", "hips"), TYPICAL_WIDTHS, strict=True):
+        ref[:, names.index(width)] = np.where(np.isnan(ref[:, names.index(width)]), share * flank,
+                                              ref[:, names.index(width)])  # fmt: skip
     return ref
 
 

@@ -25,14 +25,11 @@ import numpy as np
 
 from ..calibration.observations import Observations
 from ..errors import InputError
-from ..skeleton import COCO17, COCO17_MIRROR, body_chirality
+from ..skeleton import COCO17, COCO17_MIRROR, TYPICAL_WIDTHS, body_chirality
 from ..stats import masked_median
 from ..triangulation import triangulate_linear
 
 MIN_JOINTS = 3  # joints a view must share with the others' skeleton to be judged
-#: Shoulder and hip widths over the torso length (shoulders' to hips' midpoint): medians of
-#: CMU Panoptic people 0.74 and 0.52, of the simulated bodies 0.90 and 0.35.
-TYPICAL_WIDTHS = (0.75, 0.45)
 BUILD_JOINTS = ("left_shoulder", "right_shoulder", "left_hip", "right_hip")
 HUMAN_BUILD, NOT_HUMAN = 1.5, 2.5  # build errors (factors) of a likely and of an impossible body
 

@@ -66,6 +66,16 @@ def test_a_changed_depth_or_colour_frame_reruns_the_stages(office_small, done, t
     assert run(session, out, capsys)[0] == RUN_STAGES
 
 
+def test_another_mvdhpe_version_reruns_every_stage(office_small, done, tmp_path, capsys, monkeypatch):
+    import mvdhpe.pipeline
+
+    out = copy(done, tmp_path / "r")
+    assert run(office_small, out, capsys)[0] == set()
+    monkeypatch.setattr(mvdhpe.pipeline, "__version__", "99.0")
+    assert run(office_small, out, capsys)[0] == RUN_STAGES  # results of another version are not trusted
+    assert run(office_small, out, capsys)[0] == set()
+
+
 def test_the_ground_truth_is_an_input_of_evaluate_only(office_small, done, tmp_path, capsys):
     session, out = copy(office_small, tmp_path / "s"), copy(done, tmp_path / "r")
     with open(session / "gt" / "calibration.toml", "a") as f:

@@ -28,7 +28,8 @@ never blocks the next one.
 ``stages.json`` records, per stage, a digest of everything it read, taken before it read it:
 the session (``cameras.toml``, frame numbers and keypoint files by content; every colour and
 depth frame by relative path, size and modification time; for ``evaluate`` also ``gt/`` by
-content), the upstream results and its own settings; and a content digest of every output it
+content), the upstream results, its own settings and the mvdhpe version (another version's
+results are not trusted); and a content digest of every output it
 wrote (every file of ``trc/`` for ``export``). A rerun skips a stage only when both still
 match, so a changed input, or a lost, truncated or edited output, reruns it; ``from_stage``
 forces that stage and all after it. A stage that no longer applies (``evaluate`` once ``gt/``
@@ -48,6 +49,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from . import __version__
 from .config import RunConfig, load_config
 from .errors import InputError
 from .io.atomic import remove, write_dir, write_json, write_text
@@ -125,7 +127,7 @@ def _session_digests(session: Session) -> dict[str, str]:
 
 
 def _stage_digest(stage: str, session_digests: dict[str, str], out: Path, settings: dict) -> str:
-    parts = [stage, json.dumps(settings, sort_keys=True)]
+    parts = [stage, __version__, json.dumps(settings, sort_keys=True)]
     parts += [session_digests[part] for part in SESSION_INPUTS.get(stage, ("recording",))]
     parts += [_file_digest(out / name) for name in INPUTS[stage]]
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()

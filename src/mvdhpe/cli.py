@@ -321,6 +321,27 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from .io.calibration import load_calibration
+    from .io.session import load_session
+    from .live import replay, to_poses
+    from .poses import save_poses
+
+    session = load_session(args.session)
+    stats = replay(session, load_calibration(args.calibration), args.realtime, args.fps)
+    s = stats.summary()
+    rate = f" at {args.fps or session.fps:g} frame-sets/s" if args.realtime else " as fast as it goes"
+    print(f"mvdhpe replay: {session.root}{rate}: {s['processed']} frame-sets processed, {s['dropped']} dropped, "
+          f"{s['frames_per_s']:.1f} frame-sets/s; latency p50 {s['latency_ms_p50']:.1f} ms, p95 "
+          f"{s['latency_ms_p95']:.1f} ms, p99 {s['latency_ms_p99']:.1f} ms")  # fmt: skip
+    if args.out:
+        poses = to_poses(stats.people)
+        save_poses(Path(args.out) / "poses3d.npz", poses)
+        save_poses(Path(args.out) / "poses3d.jsonl", poses)
+        print(f"  -> {Path(args.out).resolve() / 'poses3d.npz'}")
+    return 0
+
+
 def _workers_arg(text: str) -> int:
     """argparse type of ``--workers``: 0 (every core) or a positive whole number."""
     if not text.isdigit() or int(text) > 1024:
@@ -531,6 +552,16 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--smooth", default="none", choices=["none", "savgol", "one_euro"],
                      help="temporal smoothing: savgol (offline, no lag) or one_euro (causal)")  # fmt: skip
     rec.set_defaults(func=_cmd_reconstruct)
+
+    rep = sub.add_parser("replay", help="feed a session's frame-sets one at a time through live reconstruction")
+    rep.add_argument("session", help="a session with 2D detections (keypoints2d.json per camera)")
+    rep.add_argument("--calibration", required=True, help="calibration.toml (from mvdhpe calibrate or run)")
+    rep.add_argument("--realtime", action="store_true",
+                     help="frame-sets arrive at the recording's frame rate; those overtaken while waiting are "
+                     "dropped (default: as fast as it goes)")  # fmt: skip
+    rep.add_argument("--fps", type=float, help="frame rate for --realtime (default: the session's)")
+    rep.add_argument("--out", help="also write the live poses here (poses3d.npz, poses3d.jsonl)")
+    rep.set_defaults(func=_cmd_replay)
 
     demo = sub.add_parser("demo", help="the whole pipeline on a built-in simulated office")
     demo.add_argument("--out", default="mvdhpe-demo", help="output folder (default: ./mvdhpe-demo)")

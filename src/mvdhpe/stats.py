@@ -15,3 +15,10 @@ def masked_median(values: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.nd
     srt = np.sort(np.where(ok, values, np.inf), axis=-1)  # usable values first
     lo, hi = (np.take_along_axis(srt, np.maximum(k, 0), axis=-1)[..., 0] for k in ((n - 1) // 2, n // 2))
     return (lo + hi) / 2, n[..., 0]
+
+
+def nanmedian(values: np.ndarray, axis: int) -> np.ndarray:
+    """``np.nanmedian(values, axis)`` (NaN where a row has no number) by :func:`masked_median`."""
+    v = np.moveaxis(np.asarray(values, float), axis, -1)
+    med, n = masked_median(v, np.isfinite(v))
+    return np.where(n > 0, med, np.nan)

@@ -18,7 +18,6 @@ detections without video).
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -28,7 +27,7 @@ from ..camera import Camera
 from ..io.keypoints2d import Detections2D
 from ..progress import progress
 from ..skeleton import COCO13_INDICES, COCO17_MIRROR, body_chirality
-from ..stats import masked_median
+from ..stats import masked_median, nanmedian
 from ..triangulation import triangulate_linear
 
 
@@ -168,9 +167,7 @@ def _joint_errors(cameras, P, fr: _Frame, members: list[int], free: np.ndarray, 
 
 def _parallax(cameras, X: np.ndarray, views: np.ndarray) -> float:
     """Largest angle in degrees between two of these views' cameras, seen from skeleton X (J, 3)."""
-    with warnings.catch_warnings():  # a skeleton with no joint
-        warnings.simplefilter("ignore", RuntimeWarning)
-        centre = np.nanmedian(X, axis=0)
+    centre = nanmedian(X, axis=0)
     rays = np.stack([cameras[v].center for v in views]) - centre
     rays /= np.linalg.norm(rays, axis=1, keepdims=True)
     cos = np.nan_to_num(rays @ rays.T, nan=1.0)
@@ -193,9 +190,7 @@ def _pair_errors(cameras, P, fr: _Frame, ia: np.ndarray, ib: np.ndarray, cfg) ->
     ca, cb = fr.conf[0, ia], fr.conf[0, ib]
     ea = _errors(cameras, X, fr.pixels[0, ia], ca * (cb > 0), va, cfg)
     err = np.maximum(ea, _errors(cameras, X, fr.pixels[0, ib], cb * (ca > 0), vb, cfg))
-    with warnings.catch_warnings():  # pairs sharing no joint
-        warnings.simplefilter("ignore", RuntimeWarning)
-        centre = np.nanmedian(X, axis=1)  # (D, 3)
+    centre = nanmedian(X, axis=1)  # (D, 3); NaN for pairs sharing no joint
     C = np.stack([c.center for c in cameras])
     ra, rb = C[va] - centre, C[vb] - centre
     cos = np.einsum("di,di->d", ra, rb) / (np.linalg.norm(ra, axis=1) * np.linalg.norm(rb, axis=1))
@@ -350,14 +345,26 @@ def _skeletons(cameras, P, fr: _Frame, label: np.ndarray) -> dict[int, np.ndarra
 
 
 def _centre(X: np.ndarray) -> np.ndarray:
-    return np.nanmedian(X, axis=0)
+    return nanmedian(X, axis=0)
 
 
 def track_frames(
     det: Detections2D, cameras: Sequence[Camera], frames: Sequence[int], config: GeometricConfig | None = None,
     track: TrackConfig | None = None,
 ) -> dict[tuple[str, int], np.ndarray]:  # fmt: skip
-    """Geometric association of every frame, linked over time into stable track ids.
+    """Geometric association of every frame, linked over time into stable track ids
+    (:class:`GeometricTracker` stepped through ``frames``): ``{(camera, frame): (N,)}`` labels."""
+    coco = det.to_skeleton("coco17")
+    tracker = GeometricTracker(cameras, config, track)
+    out = {}
+    for frame in progress(frames, "reassociate", total=len(frames)):
+        labels = tracker.step([coco.get(c.name, int(frame)) for c in cameras])
+        out.update({(c.name, int(frame)): lab for c, lab in zip(cameras, labels, strict=True)})
+    return out
+
+
+class GeometricTracker:
+    """Geometric association of one frame-set at a time, linked over time into stable track ids.
 
     Each frame's persons seen by two or more views are matched to the live tracks by the
     distance of their triangulated centres (Hungarian, gated at ``max_step_m``); unmatched
@@ -365,28 +372,31 @@ def track_frames(
     frame) whose last skeleton projects within ``single_view_px`` of it, so that its depth can
     still place the person; otherwise it gets -1 (no 3D position to follow).
     """
-    cfg, tcfg = config or GeometricConfig(), track or TrackConfig()
-    coco = det.to_skeleton("coco17")
-    P = _projections(cameras)
-    live: dict[int, tuple[np.ndarray, int]] = {}  # track -> (last skeleton (J, 3), last frame index)
-    out, next_id = {}, 0
-    for t, frame in progress(enumerate(frames), "reassociate", total=len(frames)):
-        kps = [coco.get(c.name, int(frame)) for c in cameras]
-        labels, flips = associate_geometric(cameras, kps, cfg, return_flips=True)
-        fr = _prepare(cameras, kps, cfg)
+
+    def __init__(self, cameras: Sequence[Camera], config: GeometricConfig | None = None,
+                 track: TrackConfig | None = None):  # fmt: skip
+        self.cameras, self.cfg, self.tcfg = list(cameras), config or GeometricConfig(), track or TrackConfig()
+        self._P = _projections(self.cameras)
+        self._live: dict[int, tuple[np.ndarray, int]] = {}  # track -> (last skeleton (J, 3), last step)
+        self._next_id = self._t = 0
+
+    def step(self, keypoints: Sequence[np.ndarray]) -> list[np.ndarray]:
+        """Track ids (N_v,) of each camera's COCO-17 detections (N_v, 17, 3) of one frame-set (-1: none)."""
+        cameras, cfg, tcfg, t = self.cameras, self.cfg, self.tcfg, self._t
+        labels, flips = associate_geometric(cameras, keypoints, cfg, return_flips=True)
+        fr = _prepare(cameras, keypoints, cfg)
         fr.flip = np.concatenate(flips).astype(int) if flips else fr.flip
         label = np.concatenate(labels) if labels else np.zeros(0, int)
-        skeletons = _skeletons(cameras, P, fr, label)
-        live = {k: v for k, v in live.items() if t - v[1] <= tcfg.max_gap}
+        skeletons = _skeletons(cameras, self._P, fr, label)
+        live = {k: v for k, v in self._live.items() if t - v[1] <= tcfg.max_gap}
         assign = _match_tracks(skeletons, live, tcfg)
         for k, X in skeletons.items():
             if k not in assign:
-                assign[k], next_id = next_id, next_id + 1
+                assign[k], self._next_id = self._next_id, self._next_id + 1
             live[assign[k]] = (X, t)
         assign.update(_match_lone(cameras, fr, label, skeletons, live, set(assign.values()), tcfg, cfg))
-        for c, lab in zip(cameras, labels, strict=True):
-            out[(c.name, int(frame))] = np.array([assign.get(int(g), -1) for g in lab], dtype=np.int64)
-    return out
+        self._live, self._t = live, t + 1
+        return [np.array([assign.get(int(g), -1) for g in lab], dtype=np.int64) for lab in labels]
 
 
 def _match_tracks(skeletons: dict[int, np.ndarray], live: dict, tcfg: TrackConfig) -> dict[int, int]:

@@ -113,11 +113,16 @@ LIFT_RADIUS = 2
 LIFT_QUANTILE = 0.5
 
 
-def _lift(session: Session, cam: Camera, frame: int, px: np.ndarray) -> np.ndarray:
-    """Colour-frame depth points (..., 3) at pixels (..., 2) of one camera and frame."""
-    z = depth_at_color_pixels(session.depth_image(cam.name, frame), cam.depth, cam.depth_to_color, cam.color, px,
-                              LIFT_RADIUS, LIFT_QUANTILE)  # fmt: skip
-    return cam.color.backproject(px, z)
+def lift_keypoints(
+    cam: Camera, depth: np.ndarray, keypoints: np.ndarray, joints: tuple[int, ...], surface_correction: bool = True
+) -> np.ndarray:
+    """Colour-frame depth points (N, J, 3) of the ``joints`` of COCO-17 detections (N, 17, 3) of an RGBD
+    camera, from its depth image (millimetres); moved from the skin to the joint centres with
+    ``surface_correction``."""
+    px = keypoints[:, list(joints), :2]
+    z = depth_at_color_pixels(depth, cam.depth, cam.depth_to_color, cam.color, px, LIFT_RADIUS, LIFT_QUANTILE)
+    pts = cam.color.backproject(px, z)
+    return surface_to_centre(pts, np.asarray(joints)) if surface_correction else pts
 
 
 def surface_to_centre(points: np.ndarray, joints: np.ndarray) -> np.ndarray:
@@ -185,8 +190,8 @@ def lift_detections(
 
     def lift(job):
         cam, frame = job
-        pts = _lift(session, cam, frame, det.get(cam.name, frame)[:, list(joints), :2])
-        return surface_to_centre(pts, np.asarray(joints)) if surface_correction else pts
+        return lift_keypoints(cam, session.depth_image(cam.name, frame), det.get(cam.name, frame), joints,
+                              surface_correction)  # fmt: skip
 
     with ThreadPoolExecutor(max(1, workers)) as pool:
         lifted = progress(pool.map(lift, jobs), "depth lifting", total=len(jobs))

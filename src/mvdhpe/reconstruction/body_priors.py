@@ -28,15 +28,24 @@ def _limbs() -> list[tuple[int, int]]:
     return [(COCO17.index(a), COCO17.index(b)) for _, a, b in order]
 
 
-def repair_limbs(joints: np.ndarray, candidates: np.ndarray, tolerance: float = 0.2) -> tuple[np.ndarray, int]:
-    """Joints (T, K, 17, 3) repaired from candidates (C, T, K, 17, 3); returns them and the repair count."""
+def repair_limbs(
+    joints: np.ndarray, candidates: np.ndarray, tolerance: float = 0.2, reference: np.ndarray | None = None
+) -> tuple[np.ndarray, int]:
+    """Joints (T, K, 17, 3) repaired from candidates (C, T, K, 17, 3); returns them and the repair count.
+
+    ``reference``: known bone lengths (K, len(COCO17_BONES)), NaN where unknown, used instead of
+    the median over these frames (a live stream knows the person's earlier frames).
+    """
     out = joints.copy()
     repaired = 0
+    bone = {(COCO17.index(a), COCO17.index(b)): k for k, (_, a, b) in enumerate(COCO17_BONES)}
     for a, b in _limbs():
         length = np.linalg.norm(out[..., b, :] - out[..., a, :], axis=-1)  # (T, K)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # persons never seen whole
             ref = np.nanmedian(length, axis=0)  # (K,)
+        if reference is not None:
+            ref = np.where(np.isfinite(reference[:, bone[(a, b)]]), reference[:, bone[(a, b)]], ref)
         bad = np.abs(length / ref - 1.0) > tolerance
         if not bad.any():
             continue
@@ -60,8 +69,9 @@ def _bone_chain() -> list[tuple[int, int, int]]:
     return [(COCO17.index(a), COCO17.index(b), k) for a, b, k in torso + limbs]
 
 
-def reference_lengths(joints: np.ndarray, good: np.ndarray) -> np.ndarray:
-    """Median bone lengths (K, B) over frames of joints (T, K, 17, 3) where both ends are ``good`` (T, K, 17).
+def reference_lengths(joints: np.ndarray, good: np.ndarray, known: np.ndarray | None = None) -> np.ndarray:
+    """Median bone lengths (K, B) over frames of joints (T, K, 17, 3) where both ends are ``good`` (T, K, 17),
+    or the ``known`` lengths (K, B) where those are finite.
 
     A bone never measured takes its mirror bone's length (left-right symmetry); shoulder and hip
     widths never measured (one side always seen by one view) take the typical share of the flank
@@ -73,6 +83,8 @@ def reference_lengths(joints: np.ndarray, good: np.ndarray) -> np.ndarray:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         ref = np.nanmedian(length, axis=0)
+    if known is not None:
+        ref = np.where(np.isfinite(known), known, ref)
     names = [n for n, _, _ in COCO17_BONES]
     for left, right in COCO17_SYMMETRIC_BONES:
         i, j = names.index(left), names.index(right)
@@ -105,7 +117,7 @@ def _predicted(joints: np.ndarray, good: np.ndarray, t: int, k: int, a: int, b: 
 
 def place_on_rays(
     joints: np.ndarray, lone: np.ndarray, origin: np.ndarray, direction: np.ndarray, tolerance: float = 0.2,
-    window: int = 5,
+    window: int = 5, reference: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """Joints seen by one view placed on that view's ray at the person's bone length from a neighbour joint.
 
@@ -115,11 +127,12 @@ def place_on_rays(
     person), is moved to where its ray meets the sphere of that length around an anchor joint
     (trunk first, then outward). Of the two crossings, the one nearer the bone's direction in
     the nearest frame (within ``window``) that sees both joints is taken; without one, the
-    point of the ray nearest the anchor. Returns the joints and a (T, K, 17) mask of those moved.
+    point of the ray nearest the anchor. ``reference``: known bone lengths (K, B) as in
+    :func:`repair_limbs`. Returns the joints and a (T, K, 17) mask of those moved.
     """
     out = joints.copy()
     good = np.isfinite(out).all(axis=-1) & ~lone
-    ref = reference_lengths(out, good)
+    ref = reference_lengths(out, good, reference)
     moved = np.zeros(lone.shape, bool)
     checked = ~lone
     for a, b, bone in _bone_chain():

@@ -15,6 +15,7 @@ from ..io.keypoints2d import Detections2D
 from ..io.labels import Labels
 from ..io.session import Session
 from ..poses import Poses3D
+from ..skeleton import COCO17_BONES
 from .body_priors import place_on_rays, repair_limbs
 from .depth_constrained import ReconstructionConfig, triangulate_with_depth
 from .pictorial import select_pictorial
@@ -59,8 +60,12 @@ GROUP_CELLS = 5_000  # frames x persons reconstructed at once (tens of MB with 4
 def reconstruct_detections(
     cameras: Sequence[Camera], frames: np.ndarray, det: Detections2D, labels: Labels,
     config: ReconstructionConfig | None = None, lifted: Lifted | None = None,
+    reference: dict[int, np.ndarray] | None = None,
 ) -> Poses3D:  # fmt: skip
     """:func:`reconstruct` from calibrated cameras, 2D detections and their labels (depth optional).
+
+    ``reference``: known bone lengths of some persons (id -> (len(COCO17_BONES),) metres, NaN
+    where unknown) that the body priors use instead of the medians over ``frames``.
 
     Every step works per person (its own bone lengths over its own frames), so persons are
     reconstructed in groups over the frames their members span (:func:`person_groups`): memory
@@ -70,7 +75,7 @@ def reconstruct_detections(
     parts = []
     for ids, span in person_groups(labels, frames, GROUP_CELLS):
         group = {k: np.where(np.isin(v, ids), v, -1) for k, v in labels.items() if k[1] in set(frames[span].tolist())}
-        parts.append(_reconstruct_group(list(cameras), frames[span], det, group, config, lifted))
+        parts.append(_reconstruct_group(list(cameras), frames[span], det, group, config, lifted, reference))
     return merge_poses(parts, frames)
 
 
@@ -119,7 +124,7 @@ def merge_poses(parts: list[Poses3D], frames: np.ndarray) -> Poses3D:
 
 def _reconstruct_group(
     cams: list[Camera], frames: np.ndarray, det: Detections2D, labels: Labels, config: ReconstructionConfig | None,
-    lifted: Lifted | None,
+    lifted: Lifted | None, reference: dict[int, np.ndarray] | None = None,
 ) -> Poses3D:  # fmt: skip
     """Every labelled person of ``labels`` over ``frames``, as (T, persons) arrays."""
     cfg = config or ReconstructionConfig()
@@ -141,14 +146,19 @@ def _reconstruct_group(
         joints, n = select_pictorial(joints, cand.reshape(len(cand), T, K, J, 3), cams, x.reshape(T, K, J, V, 2),
                                      w.reshape(T, K, J, V))  # fmt: skip
         log.info("pictorial structure: %d joints changed", n)
+    known = None
+    if reference:
+        nan = np.full(len(COCO17_BONES), np.nan)
+        known = np.stack([np.asarray(reference.get(int(p), nan), float) for p in obs.persons])
     if cfg.limb_tolerance is not None:
-        joints, n = repair_limbs(joints, cand.reshape(len(cand), T, K, J, 3), cfg.limb_tolerance)
+        joints, n = repair_limbs(joints, cand.reshape(len(cand), T, K, J, 3), cfg.limb_tolerance, known)
         log.info("body prior: %d limbs repaired", n)
         if J == 17:
             lone, origin, direction = _lone_rays(cams, x, w, d, single, np.isfinite(joints).all(-1).reshape(-1))
             sh = (T, K, J)
             joints, moved = place_on_rays(
-                joints, lone.reshape(sh), origin.reshape(sh + (3,)), direction.reshape(sh + (3,)), cfg.limb_tolerance
+                joints, lone.reshape(sh), origin.reshape(sh + (3,)), direction.reshape(sh + (3,)), cfg.limb_tolerance,
+                reference=known,
             )
             views = np.where(moved.reshape(-1), 1, views)
             log.info("body prior: %d joints seen by one view placed on their rays", int(moved.sum()))

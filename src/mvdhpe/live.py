@@ -1,0 +1,213 @@
+"""Live mode: 3D people from calibrated cameras, one frame-set at a time, with stable ids.
+
+:class:`LiveReconstructor` takes each frame-set's 2D detections (and the RGBD cameras' depth
+images) as they arrive and returns the people at once: the geometric association of that
+frame-set linked to the live tracks (:class:`~mvdhpe.association.geometric.GeometricTracker`,
+the same as ``mvdhpe run``'s ``reassociate``), then the depth-constrained triangulation with
+the body priors. The priors cannot wait for the whole recording, so each person's bone lengths
+are the medians over its last ``history`` frame-sets (bones measured by two views or more).
+Offline, the medians run over the whole recording; that is the only difference.
+
+:func:`replay` feeds a recorded session through it, as fast as it goes or at the recording's
+frame rate (``realtime``: a frame-set that arrives while the previous one is still being
+processed waits; one that a newer one overtakes in the wait is dropped, as a live system
+would), and measures sustained frame-sets/s and the latency of each.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+import warnings
+from collections import deque
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .association.geometric import GeometricConfig, GeometricTracker, TrackConfig
+from .calibration.observations import lift_keypoints
+from .camera import Camera
+from .errors import InputError
+from .io.keypoints2d import Detections2D
+from .io.session import Session
+from .poses import Poses3D
+from .reconstruction.depth_constrained import ReconstructionConfig
+from .reconstruction.session import ALL_JOINTS, reconstruct_detections, with_calibration
+from .skeleton import COCO17, COCO17_BONES, bone_lengths
+
+log = logging.getLogger(__name__)
+
+HISTORY = 90  # frame-sets of bone lengths a person's priors remember (3 s at 30 fps)
+BONE_ENDS = np.array([(COCO17.index(a), COCO17.index(b)) for _, a, b in COCO17_BONES])  # (B, 2)
+
+
+@dataclass(frozen=True)
+class LivePeople:
+    """The people of one frame-set: ``ids`` (K,), ``joints`` (K, 17, 3) COCO-17 metres (NaN where
+    missing), ``views`` (K, 17) views behind each joint."""
+
+    frame: int
+    ids: np.ndarray
+    joints: np.ndarray
+    views: np.ndarray
+
+
+class LiveReconstructor:
+    """Online association, tracking and reconstruction for calibrated ``cameras`` (world frame of the
+    calibration; RGBD cameras need ``depth`` and ``depth_to_color`` for their depth to count)."""
+
+    def __init__(self, cameras: Sequence[Camera], config: ReconstructionConfig | None = None,
+                 geometric: GeometricConfig | None = None, track: TrackConfig | None = None,
+                 history: int = HISTORY):  # fmt: skip
+        if len(cameras) < 2:
+            raise InputError(f"live reconstruction needs two or more calibrated cameras, got {len(cameras)}")
+        self.cameras = list(cameras)
+        self.config = config or ReconstructionConfig()
+        self._tracker = GeometricTracker(self.cameras, geometric, track)
+        self._bones: dict[int, deque] = {}
+        self._history = history
+        self._frame = 0
+
+    def step(
+        self, keypoints: Mapping[str, np.ndarray], depth: Mapping[str, np.ndarray] | None = None,
+        frame: int | None = None,
+    ) -> LivePeople:  # fmt: skip
+        """The people of one frame-set.
+
+        Args:
+            keypoints: camera name -> COCO-17 detections (N, 17, 3) (x, y, score); a camera left
+                out saw nobody.
+            depth: camera name -> depth image (H, W) in millimetres, for RGBD cameras.
+            frame: the frame number (default: one more than the last).
+        """
+        frame = self._frame if frame is None else int(frame)
+        self._frame = frame + 1
+        unknown = set(keypoints) - {c.name for c in self.cameras}
+        if unknown:
+            raise InputError(f"keypoints of unknown camera(s) {', '.join(sorted(unknown))}; the calibration has "
+                             f"{', '.join(c.name for c in self.cameras)}")  # fmt: skip
+        kps = [np.asarray(keypoints.get(c.name, np.zeros((0, 17, 3))), float).reshape(-1, 17, 3)
+               for c in self.cameras]  # fmt: skip
+        labels = self._tracker.step(kps)
+        det = Detections2D("coco17", {(c.name, frame): k for c, k in zip(self.cameras, kps, strict=True)})
+        lab = {(c.name, frame): g for c, g in zip(self.cameras, labels, strict=True)}
+        if not any((g >= 0).any() for g in labels):
+            return LivePeople(frame, np.zeros(0, np.int64), np.zeros((0, 17, 3)), np.zeros((0, 17), np.int64))
+        lifted = self._lift(kps, depth or {}, frame)
+        poses = reconstruct_detections(self.cameras, np.array([frame]), det, lab, self.config, lifted,
+                                       self._reference())  # fmt: skip
+        people = self._people(poses, frame)
+        self._remember(people)
+        return people
+
+    def _lift(self, kps: list[np.ndarray], depth: Mapping[str, np.ndarray], frame: int) -> dict | None:
+        if self.config.mode == "naive" and not self.config.single_view_depth:
+            return None
+        out = {}
+        for c, k in zip(self.cameras, kps, strict=True):
+            if c.is_rgbd and c.name in depth and len(k):
+                out[(c.name, frame)] = lift_keypoints(c, np.asarray(depth[c.name]), k, ALL_JOINTS)
+        return out or None
+
+    def _reference(self) -> dict[int, np.ndarray]:
+        """Median bone lengths (B,) of each tracked person over its remembered frame-sets (NaN: never measured)."""
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # bones never measured
+            return {pid: np.nanmedian(np.array(rows), axis=0) for pid, rows in self._bones.items()}
+
+    def _remember(self, people: LivePeople) -> None:
+        """Bone lengths of this frame-set whose two ends two views or more placed."""
+        ends = BONE_ENDS
+        for pid, X, v in zip(people.ids, people.joints, people.views, strict=True):
+            lengths = bone_lengths(X)
+            lengths[~((v[ends[:, 0]] >= 2) & (v[ends[:, 1]] >= 2))] = np.nan
+            self._bones.setdefault(int(pid), deque(maxlen=self._history)).append(lengths)
+
+    @staticmethod
+    def _people(poses: Poses3D, frame: int) -> LivePeople:
+        keep = poses.ids[0] >= 0
+        return LivePeople(frame, poses.ids[0][keep], poses.joints[0][keep], poses.views[0][keep])
+
+
+@dataclass(frozen=True)
+class ReplayStats:
+    """What a replay measured: ``latency_ms`` (processed frame-sets,) from arrival to result."""
+
+    processed: int
+    dropped: int
+    seconds: float
+    latency_ms: np.ndarray
+    people: list[LivePeople]
+
+    @property
+    def frames_per_s(self) -> float:
+        return self.processed / self.seconds if self.seconds > 0 else float("nan")
+
+    def summary(self) -> dict:
+        p = np.percentile(self.latency_ms, [50, 95, 99]) if len(self.latency_ms) else [np.nan] * 3
+        out = {"processed": self.processed, "dropped": self.dropped, "frames_per_s": self.frames_per_s}
+        return out | {f"latency_ms_p{q}": float(v) for q, v in zip((50, 95, 99), p, strict=True)}
+
+
+def _frame_inputs(session: Session, cameras: Sequence[Camera], det: Detections2D, frame: int, use_depth: bool):
+    kps = {c.name: det.get(c.name, frame) for c in cameras}
+    depth = {c.name: session.depth_image(c.name, frame) for c in cameras if use_depth and c.is_rgbd}
+    return kps, depth
+
+
+def replay(
+    session: Session, calibrated: Sequence[Camera], realtime: bool = False, fps: float | None = None,
+    config: ReconstructionConfig | None = None,
+) -> ReplayStats:  # fmt: skip
+    """Feed a session's frame-sets (its 2D detections and depth) through a :class:`LiveReconstructor`.
+
+    With ``realtime``, frame-set i arrives at i / fps seconds (``fps``: the session's by default);
+    while the replay keeps up, its inputs are read from disk before it arrives, as a camera driver
+    would deliver them in memory.
+    """
+    det = session.load_keypoints_cached()
+    if det is None:
+        raise InputError(f"{session.root} has no 2D detections (keypoints2d.json per camera): run mvdhpe detect "
+                         "first")  # fmt: skip
+    det = det.to_skeleton("coco17")
+    cams = with_calibration(session, calibrated)
+    live = LiveReconstructor(cams, config)
+    use_depth = live.config.mode != "naive" or live.config.single_view_depth
+    rate = float(fps or session.fps)
+    frames = [int(f) for f in session.frames]
+    latency, people, dropped = [], [], 0
+    start = time.perf_counter()
+    i = 0
+    while i < len(frames):
+        if realtime:
+            now = time.perf_counter() - start
+            newest = min(len(frames) - 1, int(now * rate))  # the newest frame-set that has arrived
+            if newest > i:
+                dropped += newest - i
+                i = newest
+        inputs = _frame_inputs(session, cams, det, frames[i], use_depth)
+        arrival = start + i / rate if realtime else time.perf_counter()
+        if realtime:
+            time.sleep(max(0.0, arrival - time.perf_counter()))
+        people.append(live.step(*inputs, frame=frames[i]))
+        latency.append(1000.0 * (time.perf_counter() - max(arrival, start)))
+        i += 1
+    seconds = time.perf_counter() - start
+    log.info("replayed %d frame-sets (%d dropped) in %.1f s", len(people), dropped, seconds)
+    return ReplayStats(len(people), dropped, seconds, np.array(latency), people)
+
+
+def to_poses(people: Sequence[LivePeople]) -> Poses3D:
+    """The frame-sets of a live stream as one :class:`~mvdhpe.poses.Poses3D`."""
+    K = max((len(p.ids) for p in people), default=0)
+    T = len(people)
+    ids = np.full((T, K), -1, np.int64)
+    joints = np.full((T, K, 17, 3), np.nan)
+    views = np.zeros((T, K, 17), np.int64)
+    for t, p in enumerate(people):
+        order = np.argsort(p.ids)
+        n = len(order)
+        ids[t, :n], joints[t, :n], views[t, :n] = p.ids[order], p.joints[order], p.views[order]
+    frames = np.array([p.frame for p in people], np.int64)
+    return Poses3D(frames, ids, joints, "coco17", views=views)

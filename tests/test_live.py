@@ -1,0 +1,65 @@
+"""Live mode: one frame-set at a time, stable ids, as accurate as the offline chain; ``mvdhpe replay``."""
+
+import numpy as np
+import pytest
+
+from mvdhpe.cli import main
+from mvdhpe.errors import InputError
+from mvdhpe.evaluation.pose_metrics import evaluate_poses
+from mvdhpe.io.session import load_session
+from mvdhpe.live import LiveReconstructor, replay, to_poses
+from mvdhpe.poses import load_poses
+
+
+@pytest.fixture(scope="module")
+def live_run(office_small):
+    session = load_session(office_small)
+    return session, replay(session, session.load_gt_cameras())
+
+
+def test_live_people_keep_their_ids_and_score_like_the_offline_chain(office_small, live_run, tmp_path):
+    session, stats = live_run
+    assert stats.processed == len(session.frames) and stats.dropped == 0
+    gt = session.load_gt_poses()
+    live = evaluate_poses(to_poses(stats.people), gt).summary()
+    out = tmp_path / "offline"
+    assert main(["-q", "reconstruct", str(office_small), "--calibration", str(office_small / "gt" / "calibration.toml"),
+                 "--labels", str(office_small / "gt" / "detection_ids.json"), "--out", str(out)]) == 0  # fmt: skip
+    offline = evaluate_poses(load_poses(out / "poses3d.npz"), gt).summary()
+    assert live["pcp.average"] >= offline["pcp.average"] - 1.0, (live, offline)  # measured 99.3 / 99.4 %
+    assert live["mpjpe_mm"] <= offline["mpjpe_mm"] + 4.0, (live, offline)  # 31.0 / 29.5 mm
+    ids = set(np.concatenate([p.ids for p in stats.people]).tolist())
+    assert len(ids) <= len(gt.person_ids()) + 1  # one track per person (at most one broken)
+
+
+def test_a_person_remembers_its_bones(office_small, live_run):
+    """After a few frame-sets the priors use the person's remembered bone lengths."""
+    session, _ = live_run
+    det = session.load_keypoints_cached().to_skeleton("coco17")
+    live = LiveReconstructor(session.load_gt_cameras())
+    for f in session.frames[:5]:
+        live.step({c.name: det.get(c.name, int(f)) for c in session.cameras})
+    reference = live._reference()
+    assert reference and all(np.isfinite(r).sum() >= 8 for r in reference.values())
+    lengths = np.concatenate(list(reference.values()))
+    assert 0.1 < np.nanmedian(lengths) < 0.6  # metres: limbs, flanks, widths
+
+
+def test_live_input_errors_say_what_to_fix(office_small):
+    cams = load_session(office_small).load_gt_cameras()
+    with pytest.raises(InputError, match="two or more"):
+        LiveReconstructor(cams[:1])
+    with pytest.raises(InputError, match="unknown camera"):
+        LiveReconstructor(cams).step({"nobody": np.zeros((0, 17, 3))})
+    empty = LiveReconstructor(cams).step({})
+    assert len(empty.ids) == 0 and empty.joints.shape == (0, 17, 3)
+
+
+def test_replay_command_prints_figures_and_writes_poses(office_small, tmp_path, capsys):
+    cal = str(office_small / "gt" / "calibration.toml")
+    assert main(["replay", str(office_small), "--calibration", cal, "--out", str(tmp_path / "r")]) == 0
+    out = capsys.readouterr().out
+    assert "24 frame-sets processed, 0 dropped" in out and "latency p50" in out
+    assert load_poses(tmp_path / "r" / "poses3d.npz").num_frames == 24
+    assert main(["replay", str(office_small), "--calibration", cal, "--realtime", "--fps", "2000"]) == 0
+    assert "0 dropped" not in capsys.readouterr().out  # frame-sets come faster than any machine keeps up

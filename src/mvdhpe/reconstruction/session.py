@@ -157,7 +157,11 @@ def _reconstruct_group(
             lone, origin, direction = _lone_rays(cams, x, w, d, single, np.isfinite(joints).all(-1).reshape(-1))
             sh = (T, K, J)
             joints, moved = place_on_rays(
-                joints, lone.reshape(sh), origin.reshape(sh + (3,)), direction.reshape(sh + (3,)), cfg.limb_tolerance,
+                joints,
+                lone.reshape(sh),
+                origin.reshape(sh + (3,)),
+                direction.reshape(sh + (3,)),
+                cfg.limb_tolerance,
                 reference=known,
             )
             views = np.where(moved.reshape(-1), 1, views)

@@ -135,6 +135,29 @@ def test_a_side_only_one_view_ever_sees_is_placed_from_the_other_side():
     assert np.median(err) < 0.15 and err.max() < 0.3  # measured 73 / 134 mm; as read, 1.5 m in front
 
 
+def test_a_person_one_view_sees_gets_limbs_without_depth_from_its_trunk():
+    """Only one camera sees the person: its trunk has depth, its arms and legs none in every other
+    frame (out of the depth image). Bone lengths come from the frames with depth; the limbs
+    without it hang from the trunk on their rays."""
+    from mvdhpe.reconstruction.body_priors import place_on_rays
+    from mvdhpe.skeleton import COCO17
+    from mvdhpe.synth.procedural import walking_people
+
+    truth = walking_people(1, 30, rng=np.random.default_rng(5)).joints  # (T, 1, 17, 3)
+    centre = truth.reshape(-1, 3).mean(axis=0) + [0.0, -4.0, 0.0]
+    ray = truth - centre
+    direction = ray / np.linalg.norm(ray, axis=-1, keepdims=True)
+    origin = np.broadcast_to(centre, truth.shape).copy()
+    limbs = [COCO17.index(n) for n in ("left_elbow", "right_wrist", "left_knee", "right_ankle")]
+    lone = np.ones(truth.shape[:3], bool)
+    joints = truth.copy()
+    joints[1::2, :, limbs] = np.nan
+    fixed, moved = place_on_rays(joints, lone, origin, direction)
+    assert moved[1::2, :, limbs].all() and not moved[::2].any()
+    err = np.linalg.norm(fixed[1::2, 0][:, limbs] - truth[1::2, 0][:, limbs], axis=-1)
+    assert np.isfinite(err).all() and np.median(err) < 0.1, err  # measured 65 mm (the crossing's midpoint)
+
+
 def test_pictorial_structure_picks_the_candidate_that_fits_the_views_and_the_bones(rig):
     from mvdhpe.reconstruction.pictorial import select_pictorial
     from mvdhpe.skeleton import COCO17

@@ -19,6 +19,7 @@ import numpy as np
 
 from ..skeleton import COCO17, COCO17_BONES, COCO17_SYMMETRIC_BONES, LIMBS, TYPICAL_WIDTHS
 
+_TRUNK = np.isin(np.arange(17), [COCO17.index(n) for n in ("left_shoulder", "right_shoulder", "left_hip", "right_hip")])
 # limbs ordered from the trunk outward, so a repaired elbow is used to check the wrist
 _ORDER = ("upper_arm", "lower_arm", "upper_leg", "lower_leg")
 
@@ -69,32 +70,47 @@ def _bone_chain() -> list[tuple[int, int, int]]:
     return [(COCO17.index(a), COCO17.index(b), k) for a, b, k in torso + limbs]
 
 
-def reference_lengths(joints: np.ndarray, good: np.ndarray, known: np.ndarray | None = None) -> np.ndarray:
+def reference_lengths(
+    joints: np.ndarray, good: np.ndarray, known: np.ndarray | None = None, fallback: np.ndarray | None = None
+) -> np.ndarray:
     """Median bone lengths (K, B) over frames of joints (T, K, 17, 3) where both ends are ``good`` (T, K, 17),
     or the ``known`` lengths (K, B) where those are finite.
 
-    A bone never measured takes its mirror bone's length (left-right symmetry); shoulder and hip
-    widths never measured (one side always seen by one view) take the typical share of the flank
-    (:data:`mvdhpe.skeleton.TYPICAL_WIDTHS`; the flank runs about as long as the torso).
+    A bone never measured takes its mirror bone's length (left-right symmetry), else its median
+    where both ends are ``fallback`` (T, K, 17; e.g. one view's depth: noisier, but a median over
+    the frames); shoulder and hip widths still unknown (one side always seen by one view) take
+    the typical share of the flank (:data:`mvdhpe.skeleton.TYPICAL_WIDTHS`; the flank runs about
+    as long as the torso).
     """
     ends = np.array([(COCO17.index(a), COCO17.index(b)) for _, a, b in COCO17_BONES])
     length = np.linalg.norm(joints[..., ends[:, 1], :] - joints[..., ends[:, 0], :], axis=-1)  # (T, K, B)
-    length = np.where(good[..., ends[:, 0]] & good[..., ends[:, 1]], length, np.nan)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        ref = np.nanmedian(length, axis=0)
+
+    def median(mask: np.ndarray) -> np.ndarray:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            return np.nanmedian(np.where(mask[..., ends[:, 0]] & mask[..., ends[:, 1]], length, np.nan), axis=0)
+
+    ref = median(good)
     if known is not None:
         ref = np.where(np.isfinite(known), known, ref)
     names = [n for n, _, _ in COCO17_BONES]
-    for left, right in COCO17_SYMMETRIC_BONES:
-        i, j = names.index(left), names.index(right)
-        ref[:, i] = np.where(np.isnan(ref[:, i]), ref[:, j], ref[:, i])
-        ref[:, j] = np.where(np.isnan(ref[:, j]), ref[:, i], ref[:, j])
+    _mirror_fill(ref, names)
+    if fallback is not None:
+        ref = np.where(np.isnan(ref), median(fallback), ref)
+        _mirror_fill(ref, names)
     flank = ref[:, names.index("left_flank")]
     for width, share in zip(("shoulders", "hips"), TYPICAL_WIDTHS, strict=True):
         ref[:, names.index(width)] = np.where(np.isnan(ref[:, names.index(width)]), share * flank,
                                               ref[:, names.index(width)])  # fmt: skip
     return ref
+
+
+def _mirror_fill(ref: np.ndarray, names: list[str]) -> None:
+    """Bones (K, B) without a length take their mirror bone's (in place)."""
+    for left, right in COCO17_SYMMETRIC_BONES:
+        i, j = names.index(left), names.index(right)
+        ref[:, i] = np.where(np.isnan(ref[:, i]), ref[:, j], ref[:, i])
+        ref[:, j] = np.where(np.isnan(ref[:, j]), ref[:, i], ref[:, j])
 
 
 def _ray_sphere(origin: np.ndarray, direction: np.ndarray, centre: np.ndarray, radius: np.ndarray) -> np.ndarray:
@@ -127,12 +143,18 @@ def place_on_rays(
     person), is moved to where its ray meets the sphere of that length around an anchor joint
     (trunk first, then outward). Of the two crossings, the one nearer the bone's direction in
     the nearest frame (within ``window``) that sees both joints is taken; without one, the
-    point of the ray nearest the anchor. ``reference``: known bone lengths (K, B) as in
+    point of the ray nearest the anchor. A lone joint that fits its bone anchors the next ones; a
+    person-frame that no two views placed starts from its trunk joints as its depth placed them,
+    with bone lengths from the frames where one view's depth measured both ends (a person only
+    one camera sees). ``reference``: known bone lengths (K, B) as in
     :func:`repair_limbs`. Returns the joints and a (T, K, 17) mask of those moved.
     """
     out = joints.copy()
-    good = np.isfinite(out).all(axis=-1) & ~lone
-    ref = reference_lengths(out, good, reference)
+    finite = np.isfinite(out).all(axis=-1)
+    good = finite & ~lone
+    ref = reference_lengths(out, good, reference, fallback=finite)
+    # a person-frame no two views placed starts from its trunk as one view's depth placed it
+    anchor = good | (finite & lone & _TRUNK & ~good.any(axis=-1, keepdims=True))
     moved = np.zeros(lone.shape, bool)
     checked = ~lone
     for a, b, bone in _bone_chain():
@@ -140,8 +162,9 @@ def place_on_rays(
         length = np.linalg.norm(out[..., b, :] - out[..., a, :], axis=-1)
         with np.errstate(invalid="ignore"):
             off = ~(np.abs(length / L - 1.0) <= tolerance)
-        now = ~checked[..., b] & (good[..., a] | moved[..., a]) & np.isfinite(L)
+        now = ~checked[..., b] & anchor[..., a] & np.isfinite(L)
         checked[..., b] |= now
+        anchor[..., b] |= now & ~off  # a lone joint that fits its bone anchors the next ones
         t, k = np.nonzero(now & off)
         if len(t) == 0:
             continue
@@ -154,5 +177,5 @@ def place_on_rays(
                 pick[m] = float(np.argmin(np.linalg.norm(ends - pred, axis=1)))
         s_best = s[:, 0] + pick * (s[:, 1] - s[:, 0])
         out[t, k, b] = origin[t, k, b] + s_best[:, None] * direction[t, k, b]
-        moved[t, k, b] = True
+        moved[t, k, b] = anchor[t, k, b] = True
     return out, moved

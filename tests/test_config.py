@@ -40,6 +40,7 @@ def test_a_file_changes_only_its_keys(tmp_path):
         "smoothing": "none",
         "fix_swaps": True,
         "pictorial": False,
+        "fill_gaps": 0,
     }
 
 

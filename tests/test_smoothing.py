@@ -1,4 +1,5 @@
-"""Temporal smoothing: less noise, no lag (savgol) or under a frame of lag (One Euro), gaps respected."""
+"""Temporal smoothing: less noise, no lag (savgol) or under a frame of lag (One Euro), gaps respected;
+short gaps filled."""
 
 from __future__ import annotations
 
@@ -52,3 +53,30 @@ def test_gaps_are_kept_and_not_smeared(walk):
         assert np.abs(out.joints[45, 0] - poses.joints[45, 0]).max() < 0.02
     with pytest.raises(InputError, match="unknown smoothing"):
         smooth_poses(poses, FPS, "kalman")
+
+
+def test_short_gaps_are_filled_from_the_frames_around_them():
+    from mvdhpe.poses import Poses3D
+    from mvdhpe.reconstruction.gaps import fill_gaps
+    from mvdhpe.skeleton import COCO17
+    from mvdhpe.synth.procedural import walking_people
+
+    truth = walking_people(2, 40, rng=np.random.default_rng(2))  # walking: the wrist moves with the body
+    wrist, hip = COCO17.index("left_wrist"), COCO17.index("left_hip")
+    joints = truth.joints.copy()
+    joints[10:13, 0, wrist] = np.nan  # 3 frames: filled
+    joints[20:26, 0, wrist] = np.nan  # 6 frames: longer than the gap allowed
+    joints[37:, 1, wrist] = np.nan  # the track's end: nothing after it
+    joints[5:7, 1, hip] = np.nan  # a trunk joint: filled by position
+    views = np.full(joints.shape[:3], 2)
+    poses = Poses3D(truth.frames, truth.ids, joints, views=views)
+    filled, n = fill_gaps(poses, max_gap=5)
+    assert n == 3 + 2
+    err = np.linalg.norm(filled.joints[10:13, 0, wrist] - truth.joints[10:13, 0, wrist], axis=-1)
+    assert err.max() < 0.05  # a walking wrist interpolated as an offset from the trunk
+    assert np.linalg.norm(filled.joints[5:7, 1, hip] - truth.joints[5:7, 1, hip], axis=-1).max() < 0.05
+    assert np.isnan(filled.joints[20:26, 0, wrist]).all() and np.isnan(filled.joints[37:, 1, wrist]).all()
+    assert (filled.views[10:13, 0, wrist] == 0).all() and (filled.views[14:20, 0, wrist] == 2).all()
+    assert fill_gaps(poses, 0)[0] == poses
+    with pytest.raises(InputError, match="0 or more"):
+        fill_gaps(poses, -1)

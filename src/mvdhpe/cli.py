@@ -294,6 +294,7 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
     from .io.calibration import load_calibration
     from .io.session import load_session
     from .poses import save_poses
+    from .reconstruction.gaps import fill_gaps
     from .reconstruction.session import mode_config, reconstruct
     from .reconstruction.smoothing import smooth_poses
 
@@ -301,6 +302,7 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
     cameras = load_calibration(args.calibration)
     config = mode_config(args.mode, fix_swaps=not args.keep_swaps, pictorial=args.pictorial)
     poses = reconstruct(session, _labels_for(session, args, cameras), cameras, config)
+    poses, _ = fill_gaps(poses, args.fill_gaps)
     poses = smooth_poses(poses, session.fps, args.smooth)
     out = Path(args.out)
     save_poses(out / "poses3d.npz", poses)
@@ -551,6 +553,9 @@ def build_parser() -> argparse.ArgumentParser:
                      "(reprojection in every view + the person's bone lengths; about 20 %% slower)")  # fmt: skip
     rec.add_argument("--smooth", default="none", choices=["none", "savgol", "one_euro"],
                      help="temporal smoothing: savgol (offline, no lag) or one_euro (causal)")  # fmt: skip
+    rec.add_argument("--fill-gaps", type=int, default=0, metavar="FRAMES",
+                     help="interpolate joints missing at most this many frames between two frames that place "
+                     "them (offline; default 0: off)")  # fmt: skip
     rec.set_defaults(func=_cmd_reconstruct)
 
     rep = sub.add_parser("replay", help="feed a session's frame-sets one at a time through live reconstruction")

@@ -71,6 +71,7 @@ class ReconstructSettings:
     smoothing: str = "none"  # none | savgol (offline, no lag) | one_euro (causal, under a frame of lag)
     fix_swaps: bool = True  # mirror back 2D detections whose left and right are swapped
     pictorial: bool = False  # choose body joints among the candidates by a pictorial-structure score
+    fill_gaps: int = 0  # frames: joints missing this long between two frames that place them are interpolated
 
     def __post_init__(self) -> None:
         _validate("reconstruct", self)
@@ -183,6 +184,7 @@ RULES = {
     ("detect", "person_threshold"): _between(0, 1, -1),
     ("detect", "keypoint_threshold"): _between(0, 1),
     ("associate", "sample_frames"): _between(0, 10**9),
+    ("reconstruct", "fill_gaps"): _between(0, 1000),
     ("calibrate", "tolerance_scale"): _between(0.1, 100, 0),
     ("calibrate", "stature_m"): _between(0.5, 2.5, 0),
     ("calibrate", "baseline"): parse_baseline,

@@ -150,6 +150,7 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
     from .io.labels import load_labels, save_labels
     from .io.trc import save_trc
     from .poses import load_poses, save_poses
+    from .reconstruction.gaps import fill_gaps
     from .reconstruction.session import mode_config, reconstruct, with_calibration
     from .reconstruction.smoothing import smooth_poses
     from .report import write_report
@@ -195,7 +196,7 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
     def do_reconstruct():
         labels, cams = load_labels(out / "associations.json"), load_calibration(out / "calibration.toml")
         rc = mode_config(cfg.reconstruct.mode, cfg.reconstruct.fix_swaps, cfg.reconstruct.pictorial)
-        poses = reconstruct(s(), labels, cams, rc)
+        poses, _ = fill_gaps(reconstruct(s(), labels, cams, rc), cfg.reconstruct.fill_gaps)
         poses = smooth_poses(poses, s().fps, cfg.reconstruct.smoothing)
         save_poses(out / "poses3d.npz", poses)
         save_poses(out / "poses3d.jsonl", poses)

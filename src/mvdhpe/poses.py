@@ -90,6 +90,28 @@ class Poses3D:
         """Sorted unique person ids."""
         return np.unique(self.ids[self.ids >= 0])
 
+    def tracks(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Each person's joints along the frames: ids (P,), tracks (T, P, J, 3) (NaN where the person is
+        absent) and the (T, K) slot of each track (-1 for empty slots), for :meth:`with_tracks`."""
+        persons = self.person_ids()
+        tracks = np.full((len(self.frames), len(persons)) + self.joints.shape[2:], np.nan)
+        slot = np.full(self.ids.shape, -1)
+        for i, pid in enumerate(persons):
+            t, k = np.nonzero(self.ids == pid)
+            tracks[t, i] = self.joints[t, k]
+            slot[t, k] = i
+        return persons, tracks, slot
+
+    def with_tracks(self, tracks: np.ndarray, slot: np.ndarray, views: np.ndarray | None = None) -> Poses3D:
+        """The same persons with joints from ``tracks`` (T, P, J, 3) (and ``views`` (T, P, J)) by ``slot``."""
+        joints = self.joints.copy()
+        out_views = None if self.views is None else self.views.copy()
+        t, k = np.nonzero(slot >= 0)
+        joints[t, k] = tracks[t, slot[t, k]]
+        if views is not None and out_views is not None:
+            out_views[t, k] = views[t, slot[t, k]]
+        return Poses3D(self.frames, self.ids, joints, self.skeleton, self.confidence, out_views)
+
     def frame(self, frame: int) -> tuple[np.ndarray, np.ndarray]:
         """Persons of one frame: ids (K',) and joints (K', J, 3); empty if the frame is absent."""
         hit = np.nonzero(self.frames == frame)[0]

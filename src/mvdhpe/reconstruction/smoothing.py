@@ -97,16 +97,6 @@ def smooth_poses(poses: Poses3D, fps: float, method: str = "savgol", config: One
         raise InputError(f"unknown smoothing {method!r}; choose one of {', '.join(SMOOTHING)}")
     if method == "none":
         return poses
-    persons = poses.person_ids()
-    T, J = len(poses.frames), poses.joints.shape[2]
-    tracks = np.full((T, len(persons), J, 3), np.nan)
-    slot = np.full(poses.ids.shape, -1)
-    for i, pid in enumerate(persons):
-        t, k = np.nonzero(poses.ids == pid)
-        tracks[t, i] = poses.joints[t, k]
-        slot[t, k] = i
+    _, tracks, slot = poses.tracks()
     smoothed = savgol(tracks, fps) if method == "savgol" else one_euro(tracks, fps, config)
-    joints = poses.joints.copy()
-    t, k = np.nonzero(slot >= 0)
-    joints[t, k] = smoothed[t, slot[t, k]]
-    return Poses3D(poses.frames, poses.ids, joints, poses.skeleton, confidence=poses.confidence, views=poses.views)
+    return poses.with_tracks(smoothed, slot)

@@ -1,0 +1,69 @@
+"""Short gaps in a person's joint tracks, filled from the frames around them (offline).
+
+A joint that no view saw for a few frames (hidden behind the body or someone else, or below
+the detector's confidence) is missing there although the person is reconstructed. When the
+gap is at most ``max_gap`` frames and the joint was placed in the frames just before and just
+after it, it is interpolated linearly in time: as an offset from the person's trunk centre (the
+mean of shoulders and hips) when the trunk is placed in every frame from one end to the other
+(the person walks on while an arm is hidden), else as a position. Filled joints get ``views``
+0. It uses the frame after the gap, so it is for recordings, not for live use.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import InputError
+from ..poses import Poses3D
+from ..skeleton import COCO17
+
+TRUNK = [COCO17.index(n) for n in ("left_shoulder", "right_shoulder", "left_hip", "right_hip")]
+
+
+def fill_gaps(poses: Poses3D, max_gap: int = 5) -> tuple[Poses3D, int]:
+    """COCO-17 ``poses`` with gaps of at most ``max_gap`` frames filled; returns them and how many joints were."""
+    if max_gap < 0:
+        raise InputError(f"max_gap must be 0 or more frames, got {max_gap}")
+    if poses.skeleton != "coco17":
+        raise InputError(f"gap filling works on COCO-17 poses, got {poses.skeleton}")
+    if max_gap == 0 or poses.num_frames < 3:
+        return poses, 0
+    _, tracks, slot = poses.tracks()
+    T, P = tracks.shape[:2]
+    present = np.zeros((T, P), bool)
+    t, k = np.nonzero(slot >= 0)
+    present[t, slot[t, k]] = True
+    finite = np.isfinite(tracks).all(axis=-1)  # (T, P, 17)
+    centre = tracks[:, :, TRUNK].mean(axis=2)  # (T, P, 3), NaN unless the whole trunk is placed
+    filled = tracks.copy()
+    n = 0
+    for p in range(P):
+        for j in range(17):
+            for start, stop in _gaps(finite[:, p, j], present[:, p], max_gap):
+                filled[start:stop, p, j] = _interpolate(tracks[:, p, j], centre[:, p], start, stop)
+                n += stop - start
+    marked = np.isfinite(filled).all(axis=-1) & ~finite
+    base = poses.views if poses.views is not None else np.zeros(poses.ids.shape + (17,), np.int64)
+    views_now = np.zeros((T, P, 17), np.int64)
+    views_now[t, slot[t, k]] = base[t, k]
+    views = np.where(marked, 0, views_now)
+    return poses.with_tracks(filled, slot, views), n
+
+
+def _gaps(finite: np.ndarray, present: np.ndarray, max_gap: int) -> list[tuple[int, int]]:
+    """[start, stop) runs of frames (T,) where the person is present but the joint is not placed, at most
+    ``max_gap`` long, with the joint placed in the frames just before and after."""
+    missing = present & ~finite
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], missing.astype(int), [0]])))
+    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)
+            if b - a <= max_gap and a > 0 and b < len(finite) and finite[a - 1] and finite[b]]  # fmt: skip
+
+
+def _interpolate(joint: np.ndarray, centre: np.ndarray, start: int, stop: int) -> np.ndarray:
+    """Joint positions (stop - start, 3) between frames start - 1 and stop of a track (T, 3)."""
+    w = (np.arange(start, stop) - (start - 1))[:, None] / (stop - start + 1)
+    span = centre[start - 1 : stop + 1]
+    if np.isfinite(span).all():
+        before, after = joint[start - 1] - centre[start - 1], joint[stop] - centre[stop]
+        return centre[start:stop] + (1 - w) * before + w * after
+    return (1 - w) * joint[start - 1] + w * joint[stop]

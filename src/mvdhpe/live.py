@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import logging
 import time
-import warnings
 from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -35,6 +34,7 @@ from .poses import Poses3D
 from .reconstruction.depth_constrained import ReconstructionConfig
 from .reconstruction.session import ALL_JOINTS, reconstruct_detections, with_calibration
 from .skeleton import COCO17, COCO17_BONES, bone_lengths
+from .stats import nanmedian
 
 log = logging.getLogger(__name__)
 
@@ -112,9 +112,7 @@ class LiveReconstructor:
 
     def _reference(self) -> dict[int, np.ndarray]:
         """Median bone lengths (B,) of each tracked person over its remembered frame-sets (NaN: never measured)."""
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # bones never measured
-            return {pid: np.nanmedian(np.array(rows), axis=0) for pid, rows in self._bones.items()}
+        return {pid: nanmedian(np.array(rows), axis=0) for pid, rows in self._bones.items()}
 
     def _remember(self, people: LivePeople) -> None:
         """Bone lengths of this frame-set whose two ends two views or more placed."""

@@ -13,11 +13,10 @@ from a neighbouring joint (lengths of a side never measured are taken from the o
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 
 from ..skeleton import COCO17, COCO17_BONES, COCO17_SYMMETRIC_BONES, LIMBS, TYPICAL_WIDTHS
+from ..stats import nanmedian
 
 _TRUNK = np.isin(np.arange(17), [COCO17.index(n) for n in ("left_shoulder", "right_shoulder", "left_hip", "right_hip")])
 # limbs ordered from the trunk outward, so a repaired elbow is used to check the wrist
@@ -42,9 +41,7 @@ def repair_limbs(
     bone = {(COCO17.index(a), COCO17.index(b)): k for k, (_, a, b) in enumerate(COCO17_BONES)}
     for a, b in _limbs():
         length = np.linalg.norm(out[..., b, :] - out[..., a, :], axis=-1)  # (T, K)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # persons never seen whole
-            ref = np.nanmedian(length, axis=0)  # (K,)
+        ref = nanmedian(length, axis=0)  # (K,); NaN for persons never seen whole
         if reference is not None:
             ref = np.where(np.isfinite(reference[:, bone[(a, b)]]), reference[:, bone[(a, b)]], ref)
         bad = np.abs(length / ref - 1.0) > tolerance
@@ -86,9 +83,7 @@ def reference_lengths(
     length = np.linalg.norm(joints[..., ends[:, 1], :] - joints[..., ends[:, 0], :], axis=-1)  # (T, K, B)
 
     def median(mask: np.ndarray) -> np.ndarray:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            return np.nanmedian(np.where(mask[..., ends[:, 0]] & mask[..., ends[:, 1]], length, np.nan), axis=0)
+        return nanmedian(np.where(mask[..., ends[:, 0]] & mask[..., ends[:, 1]], length, np.nan), axis=0)
 
     ref = median(good)
     if known is not None:

@@ -22,6 +22,7 @@ import numpy as np
 
 from ..camera import Camera
 from ..errors import InputError
+from ..stats import nanmedian
 
 MODES = ("selected", "all_depth", "naive")
 
@@ -122,7 +123,7 @@ def _combine(cand: np.ndarray, spread: float) -> tuple[np.ndarray, np.ndarray]:
     if not any_.any():
         return out, finite
     med = np.full(cand.shape[1:], np.nan)
-    med[any_] = np.nanmedian(cand[:, any_], axis=0)
+    med[any_] = nanmedian(cand[:, any_], axis=0)
     agree = finite & (np.linalg.norm(cand - med[None], axis=-1) < spread)
     n = agree.sum(axis=0)
     out[n > 0] = np.where(agree[..., None], cand, 0).sum(axis=0)[n > 0] / n[n > 0, None]

@@ -2,7 +2,7 @@
 
 import pytest
 
-from mvdhpe.bench.tables import Row, pcp_markdown, run_rows, table3_rows, with_cameras
+from mvdhpe.bench.tables import Row, pcp_markdown, run_rows, subset_rows, subset_summary, table3_rows, with_cameras
 from mvdhpe.io.session import load_session
 from mvdhpe.synth.generate import synthesize
 from mvdhpe.synth.presets import get_preset
@@ -34,6 +34,20 @@ def test_camera_subsets_and_ablation_rows(office):
     assert names[-6:-2] == [f"mvdhpe, {n} cameras" for n in (5, 4, 3, 2)] and len(set(names)) == len(names)
     assert names[-2:] == ["mvdhpe + pictorial structure", "mvdhpe + pictorial structure, 3 cameras"]
     assert "mvdhpe + pictorial structure, 3 cameras" not in [r.name for r in table3_rows(3)]
+
+
+def test_every_camera_pair_is_a_row_calibrated_from_its_own_views(office):
+    rows = subset_rows(4, 2)
+    assert [r.name for r in rows] == ["cameras 0+1", "cameras 0+2", "cameras 0+3", "cameras 1+2", "cameras 1+3",
+                                      "cameras 2+3"]  # fmt: skip
+    assert [c.name for c in with_cameras(office, None, (1, 3)).cameras] == [office.cameras[i].name for i in (1, 3)]
+    out = run_rows(office, {}, (rows[2],))  # associated by appearance between its two cameras, then calibrated
+    r = out["cameras 0+3"]
+    assert r["cameras"] == 2 and r["calibration"] in ("ok", "doubtful", "failed") and r["pcp.average"] >= 0
+    rows_out = {"a": {**r, "calibration": "failed"}, "b": {**r, "calibration": "ok", "pcp.average": 90.0}}
+    summary = subset_summary(rows_out)
+    assert summary["calibration_failed"] == 1 and summary["pcp.max"] == 90.0 and summary["rows"] == 2
+    assert "| a (self-checks: failed) | 2 |" in pcp_markdown("pairs", rows_out)
 
 
 def test_similarity_alignment_undoes_scale_rotation_and_shift(office):

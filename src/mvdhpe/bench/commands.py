@@ -143,6 +143,22 @@ def _cmd_bench_table3(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_subsets(args: argparse.Namespace) -> int:
+    from .tables import bench_table, pcp_markdown, subset_rows, subset_summary
+
+    res = bench_table(args.preset, lambda s: subset_rows(len(s.cameras), args.cameras, args.seed), args.frames,
+                      args.size, args.seed, args.mocap, args.session, None)  # fmt: skip
+    res["summary"] = sm = subset_summary(res["rows"])
+    md = pcp_markdown(f"{args.preset}, every set of {args.cameras} of its {res['cameras']} cameras "
+                      f"({res['frames']} frames, estimated cameras)", res["rows"])  # fmt: skip
+    md += (f"\nOver the {sm['rows']} sets: PCP mean {sm['pcp.mean']:.1f} % (min {sm['pcp.min']:.1f}, max "
+           f"{sm['pcp.max']:.1f}), MPJPE mean {sm['mpjpe_mm.mean']:.0f} mm (min {sm['mpjpe_mm.min']:.0f}, max "
+           f"{sm['mpjpe_mm.max']:.0f}); {sm['calibration_failed']} calibrations failed their self-checks "
+           "(mvdhpe run would stop there)\n")  # fmt: skip
+    _write_tables(args.out, f"{args.preset}-{args.cameras}-cameras", md, {args.preset: res})
+    return 0
+
+
 def _cmd_bench_detector(args: argparse.Namespace) -> int:
     from .detection import SPEED_RESOLUTIONS, SPEED_SIZES, bench_detector
 
@@ -243,6 +259,17 @@ def add_bench_parsers(sub) -> None:
             tp.add_argument("--session", help="the classroom session to use (instead of --sessions)")
             tp.add_argument("--labels", help="appearance labels of --session (default: associate now)")
         tp.set_defaults(func=func)
+
+    cs = bench_sub.add_parser("camera-subsets", help="PCP of the chain on every pair (or triple) of a preset's "
+                              "cameras, each calibrated from its own views")  # fmt: skip
+    cs.add_argument("--preset", default="classroom")
+    cs.add_argument("--cameras", type=int, default=2, choices=[2, 3, 4, 5], help="cameras per set (default 2)")
+    cs.add_argument("--session", help="a session to use instead of simulating the preset")
+    cs.add_argument("--out", default="camera-subsets", help="folder for the .md and .json tables")
+    for flag, kw in (("--frames", {"type": int, "default": 200}), ("--size", {"default": "default"}),
+                     ("--seed", {"type": int, "default": 0}), ("--mocap", {})):  # fmt: skip
+        cs.add_argument(flag, **kw)
+    cs.set_defaults(func=_cmd_bench_subsets)
 
     rb = bench_sub.add_parser("reconstruction", help="PCP / MPJPE of the chain on a preset, or Shelf's PCP")
     _bench_session_args(rb)

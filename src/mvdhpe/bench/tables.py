@@ -11,11 +11,14 @@ scored (a person nobody reconstructed scores 0); estimates are compared in the c
 
 from __future__ import annotations
 
+import itertools
 import logging
 import tempfile
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
+
+import numpy as np
 
 from ..association.session import associate, associate_with_cameras
 from ..calibration.calibrate import CalibrationConfig, calibrate
@@ -41,6 +44,7 @@ class Row:
     mode: str = "selected"  # a reconstruction mode, "plain" (the baselines, see plain_config) or "pictorial"
     n_cameras: int | None = None  # the first n cameras of the session only
     similarity: bool = False  # scored after the similarity that best maps the cameras onto the true ones
+    subset: tuple[int, ...] | None = None  # these cameras only, associated by appearance among themselves
 
 
 def table2_rows(seed: int = 0) -> tuple[Row, ...]:
@@ -76,6 +80,23 @@ def table3_rows(n_cameras: int, seed: int = 0) -> tuple[Row, ...]:
     return tuple(rows)
 
 
+def subset_rows(n_cameras: int, size: int, seed: int = 0) -> tuple[Row, ...]:
+    """mvdhpe with estimated cameras on every set of ``size`` of the ``n_cameras`` cameras."""
+    ours = CalibrationConfig(seed=seed)
+    return tuple(Row("cameras " + "+".join(str(i) for i in c), ours, subset=c)
+                 for c in itertools.combinations(range(n_cameras), size))  # fmt: skip
+
+
+def subset_summary(rows: dict[str, dict]) -> dict[str, float]:
+    """Mean, smallest and largest PCP and MPJPE over the rows, and how many calibrations failed their checks."""
+    pcp = np.array([r["pcp.average"] for r in rows.values()])
+    mpjpe = np.array([r["mpjpe_mm"] for r in rows.values()])
+    failed = sum(r.get("calibration") == "failed" for r in rows.values())
+    return {"rows": len(rows), "calibration_failed": failed, "pcp.mean": float(pcp.mean()), "pcp.min": float(pcp.min()),
+            "pcp.max": float(pcp.max()), "mpjpe_mm.mean": float(mpjpe.mean()), "mpjpe_mm.min": float(mpjpe.min()),
+            "mpjpe_mm.max": float(mpjpe.max())}  # fmt: skip
+
+
 def plain_config() -> ReconstructionConfig:
     """The baselines' reconstruction: multi-view triangulation only (no depth, body priors or swap fixing)."""
     return ReconstructionConfig(mode="naive", single_view_depth=False, limb_tolerance=None, fix_swaps=False)
@@ -87,27 +108,32 @@ def _row_config(mode: str) -> ReconstructionConfig:
     return mode_config("selected", pictorial=True) if mode == "pictorial" else mode_config(mode)
 
 
-def with_cameras(session: Session, n: int | None) -> Session:
-    """The session seen by its first ``n`` cameras only (all when None)."""
+def with_cameras(session: Session, n: int | None, subset: tuple[int, ...] | None = None) -> Session:
+    """The session seen by its first ``n`` cameras only, or by the ``subset`` (all when both are None)."""
+    if subset is not None:
+        return replace(session, cameras=tuple(session.cameras[i] for i in subset))
     return session if n is None else replace(session, cameras=session.cameras[:n])
 
 
-def run_rows(session: Session, labels: Labels, rows: tuple[Row, ...]) -> dict[str, dict]:
-    """PCP per actor, average PCP and MPJPE of every row on one session."""
+def run_rows(session: Session, labels: Labels, rows: tuple[Row, ...], seed: int = 0) -> dict[str, dict]:
+    """PCP per actor, average PCP and MPJPE of every row on one session (a row on a camera subset
+    associates the people by appearance among its own cameras, with ``seed``)."""
     gt_cams, truth = session.load_gt_cameras(), session.load_gt_poses()
     lifted = lift_detections(session, joints=ALL_JOINTS)
     calibrations: dict[tuple, list] = {}
     out = {}
     for row in rows:
         t0 = time.perf_counter()
-        s = with_cameras(session, row.n_cameras)
+        s = with_cameras(session, row.n_cameras, row.subset)
         if row.cameras == "true":
-            cams = [c for c in gt_cams if c.name in {k.name for k in s.cameras}]
+            cams, verdict = [c for c in gt_cams if c.name in {k.name for k in s.cameras}], "true cameras"
         else:
-            key = (repr(row.cameras), row.n_cameras)
+            key = (repr(row.cameras), row.n_cameras, row.subset)
             if key not in calibrations:
-                calibrations[key] = calibrate(s, labels, row.cameras).cameras
-            cams = calibrations[key]
+                own = associate(s, "3d", seed=seed).labels if row.subset is not None else labels
+                res = calibrate(s, own, row.cameras)
+                calibrations[key] = res.cameras, res.report["checks"]["verdict"]
+            cams, verdict = calibrations[key]
         geo = associate_with_cameras(s, cams).labels
         config = _row_config(row.mode)
         poses = reconstruct(s, geo, cams, config, lifted)
@@ -117,7 +143,7 @@ def run_rows(session: Session, labels: Labels, rows: tuple[Row, ...]) -> dict[st
             poses = poses.transformed(gauge_transform(cams, gt_cams))  # camera-0 gauge
         scores = evaluate_poses(poses, truth).summary()
         out[row.name] = {k: scores[k] for k in ("pcp.average", "pcp.per_actor", "mpjpe_mm")}
-        out[row.name].update(cameras=len(s.cameras), seconds=time.perf_counter() - t0)
+        out[row.name].update(cameras=len(s.cameras), seconds=time.perf_counter() - t0, calibration=verdict)
         log.info("%s: PCP %.2f, MPJPE %.1f mm", row.name, scores["pcp.average"], scores["mpjpe_mm"])
     return out
 
@@ -132,6 +158,8 @@ def pcp_markdown(title: str, rows: dict[str, dict], actors: int = 4) -> str:
     head = " | ".join(f"actor {i + 1}" for i in range(actors))
     lines = [f"**{title}**", "", f"| method | cameras | {head} | average PCP | MPJPE |", "|---" * (actors + 4) + "|"]
     for name, r in rows.items():
+        if r.get("calibration") in ("doubtful", "failed"):  # mvdhpe run would stop (failed) or warn
+            name = f"{name} (self-checks: {r['calibration']})"
         per = [r["pcp.per_actor"].get(str(i)) for i in range(actors)]
         cells = " | ".join(f"{v:.1f}" if v is not None else "-" for v in per)
         lines.append(f"| {name} | {r['cameras']} | {cells} | {r['pcp.average']:.1f} | {r['mpjpe_mm']:.0f} mm |")
@@ -144,7 +172,8 @@ def bench_table(preset: str, rows_for, frames: int, size: str, seed: int, mocap:
 
     with tempfile.TemporaryDirectory() as tmp:
         s = open_session(preset, frames, size, seed, mocap, session, tmp)
-        lab = session_labels(s, labels, seed)
-        rows = run_rows(s, lab, rows_for(s))
+        todo = rows_for(s)
+        lab = session_labels(s, labels, seed) if any(r.subset is None for r in todo) else {}
+        rows = run_rows(s, lab, todo, seed)
         return {"preset": preset, "session": str(s.root) if session else None, "frames": len(s.frames),
                 "cameras": len(s.cameras), "rows": rows}  # fmt: skip

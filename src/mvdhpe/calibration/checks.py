@@ -12,8 +12,9 @@ Per camera
 - ``epipolar_px``: median Sampson distance of the camera's keypoint matches with every other
   camera under the calibrated epipolar geometry, in units of ``tolerance_scale`` pixels. The
   pairwise estimator's inliers lie within 4 units, so the median stays near that while most
-  matches fit (one wrong cross-view label spoils only its own match; correct colour-only
-  calibrations of the sweep reach 4.7, a camera with shuffled labels 17): ok <= 5, failed > 10.
+  matches fit (one wrong cross-view label spoils only its own match; correct calibrations of
+  the sweeps reach 4.7 colour-only and 5.3 at 1280x720, where the simulated detector's pixel
+  errors are largest; a camera with shuffled labels 17): ok <= 6, failed > 10.
 - ``depth_coverage`` (RGBD cameras): share of its keypoints with a depth reading; the depth
   image covers less than the colour image (Azure Kinect NFOV: about half; 0.3-0.85 seen), but a
   person inside it has depth on most joints. ok >= 0.1, failed < 0.02 (depth in other units, or
@@ -129,7 +130,7 @@ class Bound:
 
 CAMERA_BOUNDS = {
     "keypoints_in_image": Bound(0.98, 0.8, upper=False),
-    "epipolar_px": Bound(5.0, 10.0),
+    "epipolar_px": Bound(6.0, 10.0),
     "depth_coverage": Bound(0.1, 0.02, upper=False),
     "depth_agreement": Bound(0.1, 0.03, upper=False),
     "depth_behind": Bound(0.15, 0.3),

@@ -44,9 +44,12 @@ def test_every_camera_pair_is_a_row_calibrated_from_its_own_views(office):
     out = run_rows(office, {}, (rows[2],))  # associated by appearance between its two cameras, then calibrated
     r = out["cameras 0+3"]
     assert r["cameras"] == 2 and r["calibration"] in ("ok", "doubtful", "failed") and r["pcp.average"] >= 0
-    rows_out = {"a": {**r, "calibration": "failed"}, "b": {**r, "calibration": "ok", "pcp.average": 90.0}}
+    assert "camera.rotation_deg_mean" in r
+    rows_out = {"a": {**r, "calibration": "failed"}, "b": {**r, "calibration": "ok", "pcp.average": 90.0,
+                                                          "camera.rotation_deg_mean": 3.0}}  # fmt: skip
     summary = subset_summary(rows_out)
     assert summary["calibration_failed"] == 1 and summary["pcp.max"] == 90.0 and summary["rows"] == 2
+    assert summary["calibration_silently_wrong"] == 1  # 3 degrees off, every check ok
     assert "| a (self-checks: failed) | 2 |" in pcp_markdown("pairs", rows_out)
 
 

@@ -153,8 +153,9 @@ def _cmd_bench_subsets(args: argparse.Namespace) -> int:
                       f"({res['frames']} frames, estimated cameras)", res["rows"])  # fmt: skip
     md += (f"\nOver the {sm['rows']} sets: PCP mean {sm['pcp.mean']:.1f} % (min {sm['pcp.min']:.1f}, max "
            f"{sm['pcp.max']:.1f}), MPJPE mean {sm['mpjpe_mm.mean']:.0f} mm (min {sm['mpjpe_mm.min']:.0f}, max "
-           f"{sm['mpjpe_mm.max']:.0f}); {sm['calibration_failed']} calibrations failed their self-checks "
-           "(mvdhpe run would stop there)\n")  # fmt: skip
+           f"{sm['mpjpe_mm.max']:.0f}); cameras off by 1 degree or 100 mm or more: {sm['calibration_wrong']}, "
+           f"{sm['calibration_silently_wrong']} of them with every self-check ok; {sm['calibration_failed']} "
+           "calibrations failed their self-checks (mvdhpe run would stop there)\n")  # fmt: skip
     _write_tables(args.out, f"{args.preset}-{args.cameras}-cameras", md, {args.preset: res})
     return 0
 

@@ -23,7 +23,7 @@ import numpy as np
 from ..association.session import associate, associate_with_cameras
 from ..calibration.calibrate import CalibrationConfig, calibrate
 from ..calibration.observations import lift_detections
-from ..evaluation import evaluate_poses, gauge_transform
+from ..evaluation import evaluate_cameras, evaluate_poses, gauge_transform
 from ..io.labels import Labels, load_labels
 from ..io.session import Session
 from ..reconstruction.depth_constrained import ReconstructionConfig
@@ -92,7 +92,11 @@ def subset_summary(rows: dict[str, dict]) -> dict[str, float]:
     pcp = np.array([r["pcp.average"] for r in rows.values()])
     mpjpe = np.array([r["mpjpe_mm"] for r in rows.values()])
     failed = sum(r.get("calibration") == "failed" for r in rows.values())
-    return {"rows": len(rows), "calibration_failed": failed, "pcp.mean": float(pcp.mean()), "pcp.min": float(pcp.min()),
+    wrong = [r.get("camera.rotation_deg_mean", 0.0) >= 1.0 or r.get("camera.position_mm_mean", 0.0) >= 100.0
+             for r in rows.values()]  # fmt: skip
+    silent = sum(w and r.get("calibration") == "ok" for w, r in zip(wrong, rows.values(), strict=True))
+    return {"rows": len(rows), "calibration_failed": failed, "calibration_wrong": sum(wrong),
+            "calibration_silently_wrong": silent, "pcp.mean": float(pcp.mean()), "pcp.min": float(pcp.min()),
             "pcp.max": float(pcp.max()), "mpjpe_mm.mean": float(mpjpe.mean()), "mpjpe_mm.min": float(mpjpe.min()),
             "mpjpe_mm.max": float(mpjpe.max())}  # fmt: skip
 
@@ -144,6 +148,9 @@ def run_rows(session: Session, labels: Labels, rows: tuple[Row, ...], seed: int 
         scores = evaluate_poses(poses, truth).summary()
         out[row.name] = {k: scores[k] for k in ("pcp.average", "pcp.per_actor", "mpjpe_mm")}
         out[row.name].update(cameras=len(s.cameras), seconds=time.perf_counter() - t0, calibration=verdict)
+        if row.cameras != "true":
+            err = evaluate_cameras(cams, [c for c in gt_cams if c.name in {k.name for k in s.cameras}]).summary()
+            out[row.name].update({k: err[k] for k in ("camera.rotation_deg_mean", "camera.position_mm_mean")})
         log.info("%s: PCP %.2f, MPJPE %.1f mm", row.name, scores["pcp.average"], scores["mpjpe_mm"])
     return out
 
@@ -156,13 +163,16 @@ def session_labels(session: Session, labels: str | Path | None, seed: int) -> La
 def pcp_markdown(title: str, rows: dict[str, dict], actors: int = 4) -> str:
     """One markdown table: a row per method, PCP of the first ``actors`` actors, average, MPJPE."""
     head = " | ".join(f"actor {i + 1}" for i in range(actors))
-    lines = [f"**{title}**", "", f"| method | cameras | {head} | average PCP | MPJPE |", "|---" * (actors + 4) + "|"]
+    lines = [f"**{title}**", "", f"| method | cameras | {head} | average PCP | MPJPE | cameras off |",
+             "|---" * (actors + 5) + "|"]  # fmt: skip
     for name, r in rows.items():
         if r.get("calibration") in ("doubtful", "failed"):  # mvdhpe run would stop (failed) or warn
             name = f"{name} (self-checks: {r['calibration']})"
         per = [r["pcp.per_actor"].get(str(i)) for i in range(actors)]
         cells = " | ".join(f"{v:.1f}" if v is not None else "-" for v in per)
-        lines.append(f"| {name} | {r['cameras']} | {cells} | {r['pcp.average']:.1f} | {r['mpjpe_mm']:.0f} mm |")
+        off = (f"{r['camera.rotation_deg_mean']:.2f} deg, {r['camera.position_mm_mean']:.0f} mm"
+               if "camera.rotation_deg_mean" in r else "-")  # fmt: skip
+        lines.append(f"| {name} | {r['cameras']} | {cells} | {r['pcp.average']:.1f} | {r['mpjpe_mm']:.0f} mm | {off} |")
     return "\n".join(lines) + "\n"
 
 

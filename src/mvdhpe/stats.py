@@ -13,8 +13,8 @@ def masked_median(values: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.nd
     """
     n = ok.sum(axis=-1, keepdims=True)
     srt = np.sort(np.where(ok, values, np.inf), axis=-1)  # usable values first
-    lo, hi = (np.take_along_axis(srt, np.maximum(k, 0), axis=-1)[..., 0] for k in ((n - 1) // 2, n // 2))
-    return (lo + hi) / 2, n[..., 0]
+    both = np.take_along_axis(srt, np.maximum(np.concatenate([(n - 1) // 2, n // 2], axis=-1), 0), axis=-1)
+    return (both[..., 0] + both[..., 1]) / 2, n[..., 0]
 
 
 def nanmedian(values: np.ndarray, axis: int) -> np.ndarray:

@@ -7,12 +7,12 @@ from mvdhpe.calibration.calibrate import CalibrationConfig, calibrate_observatio
 from mvdhpe.calibration.essential import eight_point, recover_pose, sampson_distance
 from mvdhpe.calibration.floor import cameras_up, fit_floor, floor_frame, to_frame
 from mvdhpe.calibration.icp import refine_with_icp
-from mvdhpe.calibration.observations import Observations
 from mvdhpe.calibration.pairwise import PairConfig, relative_pose
 from mvdhpe.calibration.scale import scale_from_depth
 from mvdhpe.camera import Pose
 from mvdhpe.errors import CalibrationError
 from mvdhpe.evaluation import evaluate_cameras
+from mvdhpe.observations import Observations
 from mvdhpe.rigid import rotation_angle_deg
 from mvdhpe.skeleton import COCO13_INDICES
 from mvdhpe.synth.procedural import walking_people

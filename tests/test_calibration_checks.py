@@ -201,7 +201,7 @@ def test_recovery_registers_a_camera_whose_pair_pose_is_wrong(office_small, monk
 
 
 def _calibrated(root):
-    from mvdhpe.calibration.observations import gather_observations
+    from mvdhpe.observations import gather_observations
 
     session = load_session(root)
     labels = load_labels(root / "gt" / "detection_ids.json")

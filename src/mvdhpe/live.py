@@ -25,11 +25,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from .association.geometric import GeometricConfig, GeometricTracker, TrackConfig
-from .calibration.observations import lift_keypoints
 from .camera import Camera
 from .errors import InputError
 from .io.keypoints2d import Detections2D
 from .io.session import Session
+from .observations import lift_keypoints
 from .poses import Poses3D
 from .reconstruction.depth_constrained import ReconstructionConfig
 from .reconstruction.session import ALL_JOINTS, reconstruct_detections, with_calibration

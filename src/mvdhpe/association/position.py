@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..calibration.observations import surface_to_centre
 from ..camera import Camera
+from ..observations import surface_to_centre
 from ..skeleton import COCO17
 from .descriptors import lift, plausible_body, shape_lengths
 from .features import Block, Features, Layout

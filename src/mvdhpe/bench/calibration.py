@@ -17,13 +17,13 @@ from ..calibration.calibrate import (
     scene_clouds,
     second_round,
 )
-from ..calibration.observations import gather_observations, lift_detections
 from ..calibration.sift_baseline import calibrate_sift
 from ..camera import Pose
 from ..errors import CalibrationError
 from ..evaluation import evaluate_cameras
 from ..io.labels import load_labels
 from ..io.session import Session
+from ..observations import gather_observations, lift_detections
 from .common import open_session, shelf_calibration_config, shelf_labels
 
 log = logging.getLogger(__name__)
@@ -132,8 +132,8 @@ def bench_calibration_shelf(root: str | Path, seed: int = 0) -> dict:
     """RGB-only calibration of the five Shelf cameras from its grouped OpenPose detections,
     matched to true identities, with real-detector pixel tolerances; errors after similarity
     alignment (Shelf has no depth)."""
-    from ..calibration.observations import observations_from_detections
     from ..io.shelf import load_shelf_cameras, load_shelf_detections, load_shelf_gt
+    from ..observations import observations_from_detections
 
     gt_cams, truth = load_shelf_cameras(root), load_shelf_gt(root)
     t0 = time.perf_counter()

@@ -12,9 +12,9 @@ from ..calibration.calibrate import (
     CalibrationConfig,
     calibrate_observations,
 )
-from ..calibration.observations import lift_detections
 from ..camera import Pose
 from ..io.labels import load_labels
+from ..observations import lift_detections
 from .common import open_session, shelf_calibration_config, shelf_labels, similarity_aligned
 
 log = logging.getLogger(__name__)
@@ -31,9 +31,9 @@ def bench_reconstruction_shelf(
     people by appearance; scored after the similarity that maps the cameras onto the true ones).
     """
     from ..association.geometric import label_frames
-    from ..calibration.observations import observations_from_detections
     from ..evaluation import evaluate_poses
     from ..io.shelf import load_shelf_cameras, load_shelf_detections, load_shelf_gt
+    from ..observations import observations_from_detections
     from ..reconstruction.session import mode_config, reconstruct_detections
 
     cams, truth = load_shelf_cameras(root), load_shelf_gt(root)

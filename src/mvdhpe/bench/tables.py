@@ -22,10 +22,10 @@ import numpy as np
 
 from ..association.session import associate, associate_with_cameras
 from ..calibration.calibrate import CalibrationConfig, calibrate
-from ..calibration.observations import lift_detections
 from ..evaluation import evaluate_cameras, evaluate_poses, gauge_transform
 from ..io.labels import Labels, load_labels
 from ..io.session import Session
+from ..observations import lift_detections
 from ..reconstruction.depth_constrained import ReconstructionConfig
 from ..reconstruction.session import ALL_JOINTS, mode_config, reconstruct
 from .common import open_session, similarity_aligned

@@ -23,8 +23,8 @@ from scipy.spatial.transform import Rotation
 
 from ..camera import Pose
 from ..errors import CalibrationError
+from ..observations import Observations
 from ..triangulation import triangulate_consensus
-from .observations import Observations
 
 log = logging.getLogger(__name__)
 

@@ -20,12 +20,12 @@ from ..camera import Camera, Pose
 from ..errors import CalibrationError
 from ..io.labels import Labels
 from ..io.session import Session
+from ..observations import Observations, gather_observations, lift_detections
 from ..skeleton import COCO17
 from .bundle import BundleConfig, BundleResult, bundle_adjust
 from .checks import VERDICTS, check_calibration, failures
 from .floor import cameras_up, fit_floor, floor_frame, to_frame
 from .icp import ICPConfig, refine_with_icp
-from .observations import Observations, gather_observations, lift_detections
 from .pairwise import METHODS, PairConfig
 from .scale import (
     ASSUMED_STATURE_M,

@@ -96,11 +96,11 @@ import numpy as np
 from ..camera import Camera, Pose
 from ..errors import CalibrationRejected
 from ..io.calibration import save_calibration
+from ..observations import Observations
 from ..rigid import rigid_transform, rotation_angle_deg
 from ..skeleton import COCO17, LIMBS
 from ..triangulation import triangulate_dlt
 from .essential import sampson_distance
-from .observations import Observations
 from .pairwise import skew
 from .scale import CONSISTENT_PX, implied_stature, joint_ranges, track_reprojection_px, triangulate_tracks
 from .view_graph import PNP_INLIER_PX

@@ -28,9 +28,9 @@ import numpy as np
 
 from ..camera import Pose
 from ..errors import CalibrationError, InputError
+from ..observations import PairCorrespondences
 from ..rigid import rigid_transform, rotation_angle_deg
 from .essential import algebraic_residual, eight_point, ransac_essential, recover_pose, sampson_distance
-from .observations import PairCorrespondences
 
 log = logging.getLogger(__name__)
 

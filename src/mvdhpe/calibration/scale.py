@@ -17,9 +17,9 @@ from scipy.optimize import least_squares
 
 from ..camera import Camera
 from ..errors import CalibrationError
+from ..observations import Observations
 from ..skeleton import COCO17
 from ..triangulation import triangulate_dlt
-from .observations import Observations
 
 ASSUMED_STATURE_M = 1.70  # adult average used when no depth exists
 NOSE_TO_ANKLE_PER_STATURE = 0.89  # nose height minus ankle height, as a fraction of stature

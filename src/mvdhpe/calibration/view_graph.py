@@ -20,8 +20,8 @@ from scipy.sparse.csgraph import breadth_first_order, minimum_spanning_tree
 
 from ..camera import Camera, Pose
 from ..errors import CalibrationError
+from ..observations import Observations
 from ..triangulation import triangulate_dlt
-from .observations import Observations
 from .pairwise import PairConfig, RelativePose, relative_pose
 
 log = logging.getLogger(__name__)

@@ -8,12 +8,12 @@ from dataclasses import replace
 
 import numpy as np
 
-from ..calibration.observations import Lifted, lift_detections, observations_from_detections
 from ..camera import Camera
 from ..errors import DataError
 from ..io.keypoints2d import Detections2D
 from ..io.labels import Labels
 from ..io.session import Session
+from ..observations import Lifted, lift_detections, observations_from_detections
 from ..poses import Poses3D
 from ..skeleton import COCO17_BONES
 from .body_priors import place_on_rays, repair_limbs

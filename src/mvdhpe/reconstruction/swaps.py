@@ -23,8 +23,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..calibration.observations import Observations
 from ..errors import InputError
+from ..observations import Observations
 from ..skeleton import COCO17, COCO17_MIRROR, TYPICAL_WIDTHS, body_chirality
 from ..stats import masked_median
 from ..triangulation import triangulate_linear

@@ -14,14 +14,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..camera import Camera
-from ..depth import depth_at_color_pixels
-from ..errors import DataError
-from ..io.keypoints2d import Detections2D
-from ..io.labels import Labels
-from ..io.session import Session
-from ..progress import progress
-from ..skeleton import COCO13_INDICES, SURFACE_TO_JOINT_M
+from .camera import Camera
+from .depth import depth_at_color_pixels
+from .errors import DataError
+from .io.keypoints2d import Detections2D
+from .io.labels import Labels
+from .io.session import Session
+from .progress import progress
+from .skeleton import COCO13_INDICES, SURFACE_TO_JOINT_M
 
 log = logging.getLogger(__name__)
 

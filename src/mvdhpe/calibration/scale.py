@@ -29,6 +29,11 @@ LIMB_PER_STATURE = {("shoulder", "elbow"): 0.186, ("elbow", "wrist"): 0.146, ("h
 MIN_HEIGHTS = 5  # nose-to-ankle distances needed to scale from them
 MIN_LIMBS = 10  # lengths of one limb needed for it to count in implied_stature
 CONSISTENT_PX = 10.0
+#: Readings farther than this from the densest depth/range ratio's line are left out of the scale fit.
+#: Occluders (an arm, a desk, another person) read short by any amount, so a wide window leaves a
+#: one-sided tail that pulls the scale low (0.3 m: a 6-camera classroom 0.58 % low, camera pairs
+#: facing each other up to 2.5 %; 0.1 m: 0.11 % and 0.8 %, with the true cameras).
+DEPTH_WINDOW_M = 0.1
 
 
 def triangulate_tracks(obs: Observations, cameras: Sequence[Camera]) -> np.ndarray:
@@ -110,7 +115,7 @@ def scale_from_depth(
     if len(r_tri) < 50:
         raise CalibrationError(f"only {len(r_tri)} keypoints have depth readings; too few to fix the metric scale")
     s0 = densest(r_dep / r_tri)  # not the median: occluders (desks, other people) all read short
-    keep = np.abs(r_dep - s0 * r_tri) < 0.3  # background hits and flying pixels out
+    keep = np.abs(r_dep - s0 * r_tri) < DEPTH_WINDOW_M
     r_tri, r_dep, jid = r_tri[keep], r_dep[keep], jid[keep]
 
     def residual(params):

@@ -12,9 +12,10 @@ far person: both ways reproject within ``max_error_px``), when only the mirrored
 a human build (:func:`build_error` within ``HUMAN_BUILD``, as detected beyond ``NOT_HUMAN``: a
 swapped view of two triangulates shoulders and hips metres apart, or on top of each other).
 This finds which views disagree with which; a swap is rare, so the larger side is taken as
-right (the reference pair itself may have been swapped). On a tie (one of two views) the person's body decides: of the two ways, the one whose skeleton
-has its left shoulder and hip on its left (:func:`mvdhpe.skeleton.body_chirality`; that
-needs a good nose, so it only breaks ties).
+right (the reference pair itself may have been swapped). On a tie (one of two views) the
+person's body decides: of the two ways, the one whose skeleton has its left shoulder and hip
+on its left (:func:`mvdhpe.skeleton.body_chirality`; that needs a good nose, so it only
+breaks ties).
 """
 
 from __future__ import annotations

@@ -104,7 +104,7 @@ def test_cli_imports_bags(rig, tmp_path, capsys):
     assert "mvdhpe import: 2 cameras" in out and "21 of 22 frames have every camera; left out: 9" in out
 
 
-def test_hardware_clocks_are_aligned_at_the_first_frame_with_a_warning(office_small, tmp_path, caplog):
+def test_hardware_clocks_are_paired_at_the_first_frame_and_left_to_synchronise(office_small, tmp_path, caplog):
     src = load_session(office_small)
     paths = []
     for i, cam in enumerate(src.cameras[:2]):
@@ -114,6 +114,7 @@ def test_hardware_clocks_are_aligned_at_the_first_frame_with_a_warning(office_sm
     with caplog.at_level(logging.WARNING):
         report = import_recordings(tmp_path / "s", paths)
     assert report.frames == 4 and "timestamp domain Hardware Clock" in caplog.text
+    assert not load_session(tmp_path / "s").synchronised  # mvdhpe run finds the offsets
 
 
 def test_inverse_brown_conrady_is_fitted_and_other_models_named():

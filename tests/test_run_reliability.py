@@ -19,7 +19,7 @@ from mvdhpe.io.session import load_session, save_session_keypoints
 from mvdhpe.pipeline import STAGES
 from mvdhpe.poses import load_poses
 
-RUN_STAGES = set(STAGES) - {"detect"}  # the session brings its own detections
+RUN_STAGES = set(STAGES) - {"detect", "synchronise"}  # own detections, synchronised cameras
 
 
 def run(session, out, capsys) -> tuple[set[str], str]:

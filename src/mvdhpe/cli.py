@@ -115,6 +115,13 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _offsets_arg(text: str) -> list[float]:
+    try:
+        return [float(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected frame counts like 0,-7,3,12.5, got {text!r}") from None
+
+
 def _cmd_synth(args: argparse.Namespace) -> int:
     from .io.session import load_session
     from .synth.generate import synthesize
@@ -123,7 +130,7 @@ def _cmd_synth(args: argparse.Namespace) -> int:
 
     preset = get_preset(args.preset, args.cameras, args.people)
     res = synthesize(preset, args.out, args.frames, args.seed, args.size, args.detector, args.mocap,
-                     distortion=args.distortion, overwrite=args.overwrite)  # fmt: skip
+                     distortion=args.distortion, overwrite=args.overwrite, time_offsets=args.time_offsets)  # fmt: skip
     print(f"mvdhpe synth: {preset.name}, {preset.n_cameras} cameras, {preset.n_people} people, "
           f"{args.frames} frames in {res.seconds:.1f} s -> {Path(res.root).resolve()}")  # fmt: skip
     if args.preview:
@@ -447,6 +454,9 @@ def build_parser() -> argparse.ArgumentParser:
     syn.add_argument("--cameras", type=int, help="override the preset's camera count (2-8)")
     syn.add_argument("--people", type=int, help="override the preset's person count")
     syn.add_argument("--distortion", action="store_true", help="give the colour lenses radial distortion")
+    syn.add_argument("--time-offsets", type=_offsets_arg, metavar="F0,F1,...",
+                     help="cameras not synchronised: when each camera started after the first, in frames "
+                          "(one per camera, the first 0; fractions allowed)")  # fmt: skip
     syn.add_argument("--preview", action="store_true", help="save pictures of the result under OUT/preview")
     syn.add_argument("--overwrite", action="store_true", help="replace an existing session at OUT")
     syn.set_defaults(func=_cmd_synth)

@@ -36,6 +36,17 @@ class DetectSettings:
 
 
 @dataclass(frozen=True)
+class SynchroniseSettings:
+    """``[synchronise]``: time offsets of cameras without a sync cable (``synchronised = false`` sessions)."""
+
+    max_offset_s: float = 2.0  # the largest offset searched for, seconds either way
+    window_frames: int = 240  # consecutive frames the offsets are measured on (the busiest stretch)
+
+    def __post_init__(self) -> None:
+        _validate("synchronise", self)
+
+
+@dataclass(frozen=True)
 class AssociateSettings:
     """``[associate]``: cross-view matching by appearance before the cameras are known."""
 
@@ -98,6 +109,7 @@ class RunConfig:
     seed: int = 0
     workers: int = 1
     detect: DetectSettings = field(default_factory=DetectSettings)
+    synchronise: SynchroniseSettings = field(default_factory=SynchroniseSettings)
     associate: AssociateSettings = field(default_factory=AssociateSettings)
     calibrate: CalibrateSettings = field(default_factory=CalibrateSettings)
     reconstruct: ReconstructSettings = field(default_factory=ReconstructSettings)
@@ -125,6 +137,7 @@ CHOICES = {
     ("reconstruct", "smoothing"): ("none", "savgol", "one_euro"),
 }
 SECTIONS = {f.name: f.type for f in fields(RunConfig) if f.name not in ("seed", "workers")}
+_SECTION_CLASSES = {f.name: f.default_factory for f in fields(RunConfig) if f.name in SECTIONS}
 
 
 def _between(lo: float, hi: float, *special: float):
@@ -184,6 +197,8 @@ RULES = {
     ("detect", "person_threshold"): _between(0, 1, -1),
     ("detect", "keypoint_threshold"): _between(0, 1),
     ("associate", "sample_frames"): _between(0, 10**9),
+    ("synchronise", "max_offset_s"): _between(0.1, 60),
+    ("synchronise", "window_frames"): _between(30, 10**6),
     ("reconstruct", "fill_gaps"): _between(0, 1000),
     ("calibrate", "tolerance_scale"): _between(0.1, 100, 0),
     ("calibrate", "stature_m"): _between(0.5, 2.5, 0),
@@ -233,8 +248,7 @@ def _value(where: str, default, value):
 
 
 def _section(name: str, table: dict):
-    cls = {"detect": DetectSettings, "associate": AssociateSettings, "calibrate": CalibrateSettings,
-           "reconstruct": ReconstructSettings, "export": ExportSettings}[name]  # fmt: skip
+    cls = _SECTION_CLASSES[name]
     known = {f.name for f in fields(cls)}
     out = {}
     for key, value in table.items():
@@ -291,8 +305,7 @@ def default_config_text() -> str:
         f"workers = {RunConfig().workers}  # worker processes for detection and description; 0 = every core",
         "",
     ]
-    for name, cls in (("detect", DetectSettings), ("associate", AssociateSettings), ("calibrate", CalibrateSettings),
-                      ("reconstruct", ReconstructSettings), ("export", ExportSettings)):  # fmt: skip
+    for name, cls in _SECTION_CLASSES.items():
         lines.append(f"[{name}]  # {inspect.getdoc(cls).split(': ', 1)[1].replace('``', '')}")
         comments = _field_comments(cls)
         for f in fields(cls):

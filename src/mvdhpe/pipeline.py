@@ -4,6 +4,10 @@ Stages and what they write in the output folder:
 
 - ``detect`` (only when the session holds no 2D detections): MoveNet on every colour frame
   -> ``detections2d.json``, which the later stages then read
+- ``synchronise`` (only for cameras without a sync cable: ``synchronised = false`` in
+  ``cameras.toml``): each camera's time offset from the people's motion
+  (:mod:`.time_offsets`) -> ``time_offsets.json``; the later stages read the session on the
+  first camera's clock, each offset applied to the nearest frame
 - ``associate``: appearance association and tracking, on at most ``[associate] sample_frames``
   frame-sets spread over the recording (it feeds calibration only; :mod:`.calibration.sample`)
   -> ``associations_appearance.json``
@@ -55,17 +59,21 @@ from .errors import InputError
 from .io.atomic import remove, write_dir, write_json, write_text
 from .io.keypoints2d import load_coco_keypoints
 from .io.lock import folder_lock
-from .io.session import CAMERAS_FILE, GT_CALIBRATION, GT_POSES, KEYPOINTS_FILE, Session, load_session
+from .io.session import CAMERAS_FILE, GT_CALIBRATION, GT_POSES, GT_TIME_OFFSETS, KEYPOINTS_FILE, Session, load_session
 from .io.session_checks import check_color
 
 log = logging.getLogger(__name__)
 
-STAGES = ("detect", "associate", "calibrate", "reassociate", "reconstruct", "export", "evaluate", "report")
+STAGES = (
+    "detect", "synchronise", "associate", "calibrate", "reassociate", "reconstruct", "export", "evaluate", "report",
+)  # fmt: skip
 DETECTIONS = "detections2d.json"
 RECORD = "stages.json"
+OFFSETS = "time_offsets.json"
 TRC_DIR = "trc"
 OUTPUTS = {
     "detect": (DETECTIONS,),
+    "synchronise": (OFFSETS,),
     "associate": ("associations_appearance.json",),
     "calibrate": ("calibration.toml", "calibration_report.json"),
     "reassociate": ("associations.json",),
@@ -76,13 +84,21 @@ OUTPUTS = {
 }
 INPUTS = {
     "detect": (),
-    "associate": (DETECTIONS,),
-    "calibrate": (DETECTIONS, "associations_appearance.json"),
-    "reassociate": (DETECTIONS, "calibration.toml"),
-    "reconstruct": (DETECTIONS, "calibration.toml", "associations.json"),
-    "export": (DETECTIONS, "poses3d.npz"),
-    "evaluate": ("calibration.toml", "poses3d.npz"),
-    "report": ("calibration.toml", "calibration_report.json", "associations.json", "poses3d.npz", "metrics.json"),
+    "synchronise": (DETECTIONS,),
+    "associate": (DETECTIONS, OFFSETS),
+    "calibrate": (DETECTIONS, OFFSETS, "associations_appearance.json"),
+    "reassociate": (DETECTIONS, OFFSETS, "calibration.toml"),
+    "reconstruct": (DETECTIONS, OFFSETS, "calibration.toml", "associations.json"),
+    "export": (DETECTIONS, OFFSETS, "poses3d.npz"),
+    "evaluate": (OFFSETS, "calibration.toml", "poses3d.npz"),
+    "report": (
+        OFFSETS,
+        "calibration.toml",
+        "calibration_report.json",
+        "associations.json",
+        "poses3d.npz",
+        "metrics.json",
+    ),
 }
 SESSION_INPUTS = {"evaluate": ("recording", "gt")}  # parts of the session a stage reads; default: the recording
 
@@ -122,7 +138,7 @@ def _session_digests(session: Session) -> dict[str, str]:
         rec.update(_file_digest(session.root / cam.name / KEYPOINTS_FILE).encode())
     for path in _frame_files(session):
         rec.update(_fingerprint(path, session.root).encode())
-    gt = [_file_digest(session.root / p) for p in (GT_CALIBRATION, *GT_POSES)]
+    gt = [_file_digest(session.root / p) for p in (GT_CALIBRATION, *GT_POSES, GT_TIME_OFFSETS)]
     return {"recording": rec.hexdigest(), "gt": hashlib.sha256(" ".join(gt).encode()).hexdigest()}
 
 
@@ -144,7 +160,7 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
     from .config import scale_settings
     from .detection import RefineConfig, TopDownRefiner, detect_images
     from .detection.run import build_detector
-    from .evaluation import evaluate
+    from .evaluation import evaluate, time_offset_errors
     from .io.calibration import load_calibration
     from .io.keypoints2d import save_coco_keypoints
     from .io.labels import load_labels, save_labels
@@ -154,6 +170,7 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
     from .reconstruction.session import mode_config, reconstruct, with_calibration
     from .reconstruction.smoothing import smooth_poses
     from .report import write_report
+    from .time_offsets import best_window, estimate_time_offsets
 
     def s() -> Session:
         return ctx["session"]
@@ -167,6 +184,14 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
         refine = TopDownRefiner(detector, RefineConfig()).refine if d.refine else None
         images = {(v, f): s().color_files[v][f] for v in s().color_files for f in s().frames}
         save_coco_keypoints(out / DETECTIONS, detect_images(detector, images, refine, workers=cfg.workers)[0])
+
+    def do_synchronise():
+        c, det, names = cfg.synchronise, s().load_keypoints_cached(), [cam.name for cam in s().cameras]
+        window = best_window(det, names, s().frames, c.window_frames)
+        log.info("time offsets from frames %d-%d", window[0], window[-1])
+        labels = associate(s().subset(window), auto_method(s()), seed=cfg.seed, workers=cfg.workers).labels
+        res = estimate_time_offsets(det, labels, s().cameras, window, s().fps, round(c.max_offset_s * s().fps))
+        write_json(out / OFFSETS, res.to_json())
 
     def do_associate():
         method = cfg.associate.method if cfg.associate.method != "auto" else auto_method(s())
@@ -186,7 +211,8 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
                                    tolerance_scale=tolerance, seed=cfg.seed, **scale_settings(c))  # fmt: skip
         labels = load_labels(out / "associations_appearance.json")
         res = calibrate(s().subset(sorted({f for _, f in labels} & set(s().frames))), labels, config)
-        write_json(out / "calibration_report.json", {**res.report, "timings_s": res.timings})
+        offsets = json.loads((out / OFFSETS).read_text()) if (out / OFFSETS).is_file() else None
+        write_json(out / "calibration_report.json", {**res.report, "timings_s": res.timings, "time_offsets": offsets})
         save_if_accepted(out, res.cameras, res.report["checks"], c.accept_doubtful, {"source": "mvdhpe run"})
 
     def do_reassociate():
@@ -211,7 +237,12 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
 
     def do_evaluate():
         cams, poses = load_calibration(out / "calibration.toml"), load_poses(out / "poses3d.npz")
-        metrics = evaluate(cams, s().load_gt_cameras(), poses, s().load_gt_poses())  # also similarity.* for poses
+        gt_poses = s().load_gt_poses()  # scored on the frames the session reads (every camera has them)
+        gt_poses = gt_poses.at_frames(s().frames) if gt_poses is not None else None
+        metrics = evaluate(cams, s().load_gt_cameras(), poses, gt_poses)  # also similarity.* for poses
+        if (out / OFFSETS).is_file() and s().load_gt_time_offsets() is not None:
+            metrics["time_offsets"] = time_offset_errors(json.loads((out / OFFSETS).read_text()),
+                                                         s().load_gt_time_offsets())  # fmt: skip
         write_json(out / "metrics.json", metrics)
 
     def do_report():
@@ -222,7 +253,7 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
         write_report(out / "report.html", s(), cams, load_poses(out / "poses3d.npz"), calib, metrics,
                      load_labels(out / "associations.json"), timings)  # fmt: skip
 
-    return {"detect": do_detect, "associate": do_associate, "calibrate": do_calibrate,
+    return {"detect": do_detect, "synchronise": do_synchronise, "associate": do_associate, "calibrate": do_calibrate,
             "reassociate": do_reassociate, "reconstruct": do_reconstruct, "export": do_export,
             "evaluate": do_evaluate, "report": do_report}  # fmt: skip
 
@@ -350,7 +381,8 @@ def _run_stages(session: Session, out: Path, cfg: RunConfig, from_stage: str | N
     forced = False
     for stage in STAGES:
         forced = forced or stage == from_stage  # a stage that does not apply still forces the later ones
-        if (stage == "evaluate" and not has_gt) or (stage == "detect" and not needs_detection):
+        if ((stage == "evaluate" and not has_gt) or (stage == "detect" and not needs_detection)
+                or (stage == "synchronise" and session.synchronised)):  # fmt: skip
             _drop_stage(stage, out, record)
             continue
         inputs = _stage_digest(stage, digests, out, cfg.stage_settings(stage))
@@ -361,6 +393,9 @@ def _run_stages(session: Session, out: Path, cfg: RunConfig, from_stage: str | N
             result.stages[stage] = _run_stage(stage, runners[stage], record, inputs, out)
         if stage == "detect":
             ctx["session"] = session.with_detections(load_coco_keypoints(out / DETECTIONS))
+        if stage == "synchronise":
+            ctx["session"] = ctx["session"].shifted(json.loads((out / OFFSETS).read_text())["offsets_frames"])
+            log.info("on the first camera's clock: %d of %d frames", len(ctx["session"].frames), len(session.frames))
     if "evaluate" in record.entries:  # fresh or written by this run
         result.metrics = json.loads((out / "metrics.json").read_text())
     report = out / "calibration_report.json"

@@ -121,6 +121,13 @@ class Poses3D:
         used = self.ids[t] >= 0
         return self.ids[t, used], self.joints[t, used]
 
+    def at_frames(self, frames) -> Poses3D:
+        """These poses on the frames that are also in ``frames`` (in order)."""
+        keep = np.isin(self.frames, np.asarray(list(frames), dtype=self.frames.dtype))
+        conf = None if self.confidence is None else self.confidence[keep]
+        views = None if self.views is None else self.views[keep]
+        return Poses3D(self.frames[keep], self.ids[keep], self.joints[keep], self.skeleton, conf, views)
+
     def to_skeleton(self, skeleton: str) -> Poses3D:
         """The same persons in another joint set (see :func:`mvdhpe.skeleton.convert`)."""
         if skeleton == self.skeleton:

@@ -2,7 +2,7 @@
 
 from .camera_metrics import CameraErrors, evaluate_cameras, gauge_transform
 from .pose_metrics import PoseScores, evaluate_poses, match_persons, pcp_correct
-from .scores import ALIGNED, aligned_poses, evaluate
+from .scores import ALIGNED, aligned_poses, evaluate, time_offset_errors
 
 __all__ = [
     "ALIGNED",
@@ -15,4 +15,5 @@ __all__ = [
     "gauge_transform",
     "match_persons",
     "pcp_correct",
+    "time_offset_errors",
 ]

@@ -58,3 +58,15 @@ def evaluate(
         scores = evaluate_poses(aligned, gt_poses, actors, alpha).summary()
         out.update({ALIGNED + k: v for k, v in scores.items() if k.startswith("pcp.") or k == "mpjpe_mm"})
     return out
+
+
+def time_offset_errors(estimated: dict, true: dict[str, float]) -> dict:
+    """Errors (frames) of estimated time offsets (a ``time_offsets.json`` document) against the true ones,
+    both relative to the first camera: ``per_camera`` and ``max`` (before rounding), ``applied_max``
+    (after rounding to whole frames, as the session is read)."""
+    est, applied = estimated["offsets_frames"], estimated["applied_frames"]
+    names = list(est)
+    ref_true, ref_est = true.get(names[0], 0.0), est[names[0]]
+    per = {n: abs((est[n] - ref_est) - (true[n] - ref_true)) for n in names if n in true}
+    rounded = {n: abs((applied[n] - applied[names[0]]) - (true[n] - ref_true)) for n in names if n in true}
+    return {"per_camera": per, "max": max(per.values(), default=0.0), "applied_max": max(rounded.values(), default=0.0)}

@@ -7,6 +7,10 @@ sync: the subordinate delay taken off) on a grid of one frame period that starts
 camera started; session frame *k* is grid slot *k*. A slot where some camera has no whole
 capture (a dropped frame, a colour image without depth) is left out of the session for every
 camera, so frame numbers keep their time: nothing is shifted. Every gap is logged and summed up.
+
+Recordings on clocks of their own (cameras without a sync cable) are paired from each one's first
+capture and the session is marked ``synchronised = false``: ``mvdhpe run`` then finds each
+camera's time offset from the people's motion (:mod:`mvdhpe.time_offsets`).
 """
 
 from __future__ import annotations
@@ -128,8 +132,8 @@ def _names(recs: Sequence[Recording]) -> list[str]:
     return names
 
 
-def _shared_times(recs: Sequence[Recording]) -> list[list[tuple[int, bool]]]:
-    """Capture times of every recording on one clock (pass 1)."""
+def _shared_times(recs: Sequence[Recording]) -> tuple[list[list[tuple[int, bool]]], bool]:
+    """Capture times of every recording on one clock (pass 1), and whether that clock is really shared."""
     times = [[(c.time_ns, c.complete) for c in r.captures(report=True)] for r in recs]
     for r, ts in zip(recs, times, strict=True):
         if not ts:
@@ -137,12 +141,13 @@ def _shared_times(recs: Sequence[Recording]) -> list[list[tuple[int, bool]]]:
     if len(recs) > 1 and not all(r.shares_clock for r in recs):
         alone = [f"{r.path} ({r.clock})" for r in recs if not r.shares_clock]
         log.warning(
-            "%s recorded on a clock of its own: device clocks are not shared, so each recording's first capture "
-            "is taken as the same moment (estimating the offset is not implemented)",
+            "%s recorded on a clock of its own: frames are paired from each recording's first capture, and "
+            "mvdhpe run finds the cameras' time offsets from the people's motion (the session is marked "
+            "synchronised = false)",
             ", ".join(alone),
         )
-        times = [[(t - ts[0][0], ok) for t, ok in ts] for ts in times]
-    return times
+        return [[(t - ts[0][0], ok) for t, ok in ts] for ts in times], False
+    return times, True
 
 
 def _summary(names: list[str], recs, times, pairing: Pairing) -> list[str]:
@@ -182,14 +187,15 @@ def import_recordings(
     if len(fps) > 1:
         raise DataError(f"the recordings have different frame rates ({sorted(fps)} frames/s); record at one rate")
     cameras = [replace(r.camera, name=n) for n, r in zip(names, recs, strict=True)]
-    times = _shared_times(recs)
+    times, synchronised = _shared_times(recs)
     pairing = pair_captures(times, recs[0].fps)
     lines = _summary(names, recs, times, pairing)
     for line in lines[:-1]:
         (log.warning if "dropped" in line or "without" in line or "truncated" in line else log.info)(line)
     if not pairing.kept:
         raise DataError(f"no moment has a whole capture of every camera: {lines[-1]}")
-    with SessionWriter(out, cameras, fps=recs[0].fps, color_format=color_format, overwrite=overwrite) as writer:
+    meta = {} if synchronised else {"synchronised": False}
+    with SessionWriter(out, cameras, recs[0].fps, color_format, overwrite, meta) as writer:
         for rec, name, plan in zip(recs, names, pairing.frames, strict=True):
             for idx, cap in enumerate(rec.captures()):
                 if idx in plan:

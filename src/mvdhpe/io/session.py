@@ -10,15 +10,20 @@ Layout (all names fixed, frame numbers zero-padded to six digits)::
       gt/calibration.toml          optional true extrinsics (read only by evaluation)
       gt/poses3d.npz               optional true 3D poses (or poses3d.jsonl)
       gt/detection_ids.json        optional true person id of every 2D detection (simulations)
+      gt/time_offsets.json         optional true time offsets of unsynchronised cameras (simulations)
 
 ``cameras.toml`` uses the tables of :mod:`mvdhpe.io.calibration` without ``rotation`` and
 ``translation``; a ``[metadata]`` table may give ``fps``. A camera with ``depth_*`` keys
-must have a ``depth/`` folder; frame *i* of every camera was taken at the same time.
+must have a ``depth/`` folder. Frame *i* of every camera was taken at the same time unless
+``[metadata]`` says ``synchronised = false`` (cameras started by hand, without a sync cable):
+then each camera's frame numbers are its own, and :mod:`mvdhpe.time_offsets` finds how they
+line up (:meth:`Session.shifted` applies that).
 ``cameras.toml`` is written last, so an interrupted write never looks like a session.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -46,6 +51,7 @@ GT_CALIBRATION = Path("gt") / "calibration.toml"
 GT_POSES = (Path("gt") / "poses3d.npz", Path("gt") / "poses3d.jsonl")
 KEYPOINTS_FILE = "keypoints2d.json"
 GT_DETECTION_IDS = Path("gt") / "detection_ids.json"
+GT_TIME_OFFSETS = Path("gt") / "time_offsets.json"
 PARTIAL_FILE = ".mvdhpe-partial"  # a SessionWriter is (or was, when interrupted) writing this folder
 
 
@@ -70,6 +76,9 @@ class Session:
         cameras: cameras with intrinsics (identity extrinsics: unknown).
         frames: synchronised frame numbers present for every camera.
         fps: frame rate (30 when the folder does not say).
+        synchronised: whether frame *i* of every camera is one moment (``[metadata] synchronised``).
+        frame_shifts: per camera, its own frame number minus the session's (empty: none; see
+            :meth:`shifted`).
     """
 
     root: Path
@@ -78,6 +87,8 @@ class Session:
     fps: float
     color_files: dict[str, dict[int, Path]] = field(repr=False)
     depth_files: dict[str, dict[int, Path]] = field(repr=False)
+    synchronised: bool = True
+    frame_shifts: dict[str, int] = field(default_factory=dict)
 
     def camera(self, name: str) -> Camera:
         for cam in self.cameras:
@@ -177,6 +188,46 @@ class Session:
             raise InputError(f"frames {missing[:5]} are not in the session {self.root}")
         return replace(self, frames=tuple(int(f) for f in frames)).with_detections(self.load_keypoints_cached())
 
+    def shifted(self, offsets: dict[str, float]) -> Session:
+        """This session on one clock: camera c's own frame ``t - round(offsets[c])`` becomes frame t.
+
+        ``offsets`` (frames, see :mod:`mvdhpe.time_offsets`) say when each camera started after the
+        first one; each is applied to the nearest whole frame. Frames are those every camera then
+        has; detections (as loaded) move with their frames. Raises InputError for an unknown
+        camera, or when no frame is left."""
+        unknown = sorted(set(offsets) - {c.name for c in self.cameras})
+        if unknown:
+            raise InputError(f"time offsets name cameras {unknown} that {self.root} does not have")
+        shifts = {c.name: -round(float(offsets.get(c.name, 0.0))) + self.frame_shifts.get(c.name, 0)
+                  for c in self.cameras}  # fmt: skip
+        move = {name: shifts[name] - self.frame_shifts.get(name, 0) for name in shifts}
+
+        def rekey(files: dict[str, dict[int, Path]]) -> dict[str, dict[int, Path]]:
+            return {v: {f - move[v]: p for f, p in per.items()} for v, per in files.items()}
+
+        color, depth = rekey(self.color_files), rekey(self.depth_files)
+        own = {c.name: {f - move[c.name] for f in self.frames} for c in self.cameras}
+        frames = tuple(sorted(set.intersection(*own.values())))
+        if not frames:
+            raise InputError(f"{self.root}: with time offsets {offsets} no moment is seen by every camera")
+        out = replace(self, frames=frames, color_files=color, depth_files=depth, frame_shifts=shifts)
+        det = self.load_keypoints_cached()
+        if det is not None:
+            kps = {(v, f - move[v]): kp for (v, f), kp in det.keypoints.items()}
+            boxes = {(v, f - move[v]): b for (v, f), b in det.boxes.items()}
+            object.__setattr__(out, "_keypoints", Detections2D(det.skeleton, kps, boxes))
+        return out
+
+    def load_gt_time_offsets(self) -> dict[str, float] | None:
+        """True time offsets (frames) of an unsynchronised simulated session, if it has them."""
+        path = self.root / GT_TIME_OFFSETS
+        if not path.is_file():
+            return None
+        try:
+            return {str(k): float(v) for k, v in json.loads(path.read_text(encoding="utf-8")).items()}
+        except (ValueError, TypeError, AttributeError) as exc:
+            raise DataError(f"{path} is not a time offset file ({{camera: frames}}): {exc}") from None
+
     def with_detections(self, det: Detections2D) -> Session:
         """This session with ``det`` as its 2D detections (instead of its keypoint files)."""
         out = replace(self)
@@ -240,7 +291,11 @@ def load_session(root: str | Path, sync: str = "strict") -> Session:
     if not (root / CAMERAS_FILE).is_file():
         raise DataError(f"{root} is not a session folder: {CAMERAS_FILE} is missing")
     cameras = load_calibration(root / CAMERAS_FILE, with_pose=False)
-    fps = check_fps(load_metadata(root / CAMERAS_FILE).get("fps", 30.0), f"{root / CAMERAS_FILE} [metadata] fps")
+    meta = load_metadata(root / CAMERAS_FILE)
+    fps = check_fps(meta.get("fps", 30.0), f"{root / CAMERAS_FILE} [metadata] fps")
+    synchronised = meta.get("synchronised", True)
+    if not isinstance(synchronised, bool):
+        raise DataError(f"{root / CAMERAS_FILE} [metadata] synchronised must be true or false, got {synchronised!r}")
     names = [c.name for c in cameras]
     strays = sorted(p.name for p in root.iterdir() if (p / "color").is_dir() and p.name not in names)
     if strays:
@@ -252,7 +307,7 @@ def load_session(root: str | Path, sync: str = "strict") -> Session:
     if empty:
         raise DataError(f"{root}: no frames in {', '.join(k + '/' for k in empty)} (expected files like 000000.png)")
     frames = _synchronise(root, list(files), files, sync)
-    session = Session(root, tuple(cameras), frames, fps, color, depth)
+    session = Session(root, tuple(cameras), frames, fps, color, depth, synchronised)
     _check_gt_cameras(session)
     check_depth(session)
     return session
@@ -284,7 +339,9 @@ class SessionWriter:
         fps: float = 30.0,
         color_format: str = ".jpg",
         overwrite: bool = False,
+        metadata: dict | None = None,
     ):
+        """``metadata``: more ``[metadata]`` keys of ``cameras.toml`` (e.g. ``{"synchronised": False}``)."""
         self.root = Path(root)
         if (self.root / CAMERAS_FILE).exists() and not overwrite:
             raise DataError(
@@ -297,6 +354,7 @@ class SessionWriter:
         self.cameras = {c.name: c for c in cameras}
         self.fps = check_fps(fps, "fps", InputError)
         self.color_format = color_format
+        self.metadata = dict(metadata or {})
         finished = (self.root / CAMERAS_FILE).exists()
         if (overwrite and finished) or (not finished and (self.root / PARTIAL_FILE).exists()):
             self._clear_previous()
@@ -312,7 +370,7 @@ class SessionWriter:
                 for f in _frame_files(self.root / name / sub, suffixes).values():
                     f.unlink()
             (self.root / name / KEYPOINTS_FILE).unlink(missing_ok=True)
-        for f in (GT_CALIBRATION, *GT_POSES, GT_DETECTION_IDS):
+        for f in (GT_CALIBRATION, *GT_POSES, GT_DETECTION_IDS, GT_TIME_OFFSETS):
             (self.root / f).unlink(missing_ok=True)
 
     def __enter__(self) -> SessionWriter:
@@ -377,14 +435,18 @@ class SessionWriter:
         cameras: Sequence[Camera] | None = None,
         poses: Poses3D | None = None,
         detection_ids: dict[tuple[str, int], np.ndarray] | None = None,
+        time_offsets: dict[str, float] | None = None,
     ) -> None:
-        """Store true extrinsics, 3D poses and/or the true person of each 2D detection under ``gt/``."""
+        """Store true extrinsics, 3D poses, the true person of each 2D detection and/or the true time
+        offsets (frames per camera) under ``gt/``."""
         if cameras is not None:
             save_calibration(self.root / GT_CALIBRATION, cameras)
         if poses is not None:
             save_poses(self.root / GT_POSES[0], poses)
         if detection_ids is not None:
             save_labels(self.root / GT_DETECTION_IDS, detection_ids)
+        if time_offsets is not None:
+            write_text(self.root / GT_TIME_OFFSETS, json.dumps(time_offsets))
 
     def copy_frame(self, view: str, frame: int, color_file: str | Path) -> None:
         """Store an existing colour image file (JPEG or PNG) as one camera's frame, byte for byte."""
@@ -409,7 +471,7 @@ class SessionWriter:
 
     def finish(self) -> Path:
         """Write ``cameras.toml``; returns the session folder."""
-        text = dumps_calibration(list(self.cameras.values()), {"fps": self.fps}, with_pose=False)
+        text = dumps_calibration(list(self.cameras.values()), {"fps": self.fps, **self.metadata}, with_pose=False)
         write_text(self.root / CAMERAS_FILE, text)
         (self.root / PARTIAL_FILE).unlink(missing_ok=True)
         return self.root

@@ -85,9 +85,12 @@ class _CameraJob:
     detector: DetectorNoise
     depth_noise: DepthNoise
     writer: SessionWriter
+    n_frames: int  # frames per camera; poses[i] is the scene at time i + first_time (frames)
+    first_time: int = 0
 
-    def run(self, cam: Camera, seed: int) -> dict[tuple[str, int], tuple[np.ndarray, np.ndarray]]:
-        """Render, measure and write every frame of ``cam``; returns its detections and their ids."""
+    def run(self, cam: Camera, seed: int, offset: float = 0.0) -> dict[tuple[str, int], tuple[np.ndarray, np.ndarray]]:
+        """Render, measure and write every frame of ``cam`` (frame k taken at time k + ``offset``);
+        returns its detections and their ids."""
         rng = np.random.default_rng(seed)
         color_rays = SensorRays(cam.color, cam.pose)
         depth_rays = SensorRays(cam.depth, cam.depth_to_color.inverse().compose(cam.pose))
@@ -97,7 +100,7 @@ class _CameraJob:
         bias = self.depth_noise.camera_bias(rng)
         radii = np.stack([joint_radii(lk) for lk in self.looks])
         out = {}
-        for t, poses in enumerate(self.poses):
+        for t, poses in enumerate(_at_times(self.poses, np.arange(self.n_frames) + offset - self.first_time)):
             _stop_if_orphaned()
             prims = body_primitives(poses, self.looks)
             color_layer = render(color_rays, room_c, prims, self.looks)
@@ -105,12 +108,33 @@ class _CameraJob:
             kp, ids = detect(cam, poses, color_layer, radii, self.detector, rng)
             out[(cam.name, t)] = (kp, ids)  # ids >= n_people: static figures, not in the 3D ground truth
             self.writer.write_frame(cam.name, t, shade(color_layer, room_shaded, grain, rng), depth)
-        log.info("camera %s: %d frames rendered", cam.name, len(self.poses))
+        log.info("camera %s: %d frames rendered", cam.name, self.n_frames)
         return out
 
 
-def _run_job(job: _CameraJob, cam: Camera, seed: int):
-    return job.run(cam, seed)
+def _at_times(poses: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """(T', K, 17, 3) poses at fractional frame ``times`` (T',) of (T, K, 17, 3), linearly interpolated."""
+    lo = np.clip(np.floor(times).astype(int), 0, len(poses) - 1)
+    frac = (times - lo)[:, None, None, None]
+    if not np.any(frac):
+        return poses[lo]
+    hi = np.minimum(lo + 1, len(poses) - 1)
+    return poses[lo] * (1 - frac) + poses[hi] * frac
+
+
+def _run_job(job: _CameraJob, cam: Camera, seed: int, offset: float):
+    return job.run(cam, seed, offset)
+
+
+def _time_offsets(time_offsets, n_cameras: int) -> np.ndarray:
+    """(V,) checked offsets in frames, the first camera's 0."""
+    if time_offsets is None:
+        return np.zeros(n_cameras)
+    out = np.asarray(time_offsets, dtype=float).reshape(-1)
+    if len(out) != n_cameras or not np.all(np.isfinite(out)) or out[0] != 0:
+        raise InputError(f"time offsets need one finite number per camera ({n_cameras}), the first 0; got "
+                         f"{list(time_offsets)}")  # fmt: skip
+    return out
 
 
 def _die_with(synth_pid: int) -> None:
@@ -140,8 +164,14 @@ def synthesize(
     distortion: bool = False,
     overwrite: bool = False,
     workers: int | None = None,
+    time_offsets: list[float] | None = None,
 ) -> SynthResult:
     """Simulate ``preset`` for ``n_frames`` and write it as a session folder at ``out``.
+
+    ``time_offsets`` (frames, one per camera, the first 0) simulates cameras that were not
+    synchronised: camera c's frame k is taken at frame time k + offset[c] of the first camera.
+    The ground truth is on the first camera's time; the session is marked unsynchronised and
+    ``gt/time_offsets.json`` holds the offsets.
 
     Cameras are rendered in parallel by ``workers`` processes (default: one per CPU core);
     each camera has its own random stream, so the same arguments give byte-identical files
@@ -155,21 +185,27 @@ def synthesize(
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
     cams = rig(preset, size, rng, distortion)
-    tracks, looks = _people(preset, cams, load_clips(mocap), n_frames, fps, rng)
+    offsets = _time_offsets(time_offsets, len(cams))
+    first, last = int(np.floor(offsets.min())), int(np.ceil(offsets.max()))
+    n_times = n_frames + last - first  # the scene from time `first` on, long enough for every camera
+    tracks, looks = _people(preset, cams, load_clips(mocap), n_times, fps, rng)
     statics = [_mannequin(tracks, preset, rng)] if preset.mannequin else []
-    poses = np.concatenate([tracks, *[np.broadcast_to(p, (n_frames, 1, 17, 3)) for p, _ in statics]], axis=1)
+    poses = np.concatenate([tracks, *[np.broadcast_to(p, (n_times, 1, 17, 3)) for p, _ in statics]], axis=1)
     seeds = [int(s) for s in rng.integers(0, 2**62, len(cams))]
-    with SessionWriter(out, [c.with_pose(Pose()) for c in cams], fps, overwrite=overwrite) as writer:
+    meta = {"synchronised": False} if np.any(offsets) else {}
+    with SessionWriter(out, [c.with_pose(Pose()) for c in cams], fps, overwrite=overwrite, metadata=meta) as writer:
         job = _CameraJob(preset.room, poses, looks + [lk for _, lk in statics], len(looks),
-                         DETECTOR_LEVELS[detector], DepthNoise(), writer)  # fmt: skip
+                         DETECTOR_LEVELS[detector], DepthNoise(), writer, n_frames, first)  # fmt: skip
         workers = min(workers or os.cpu_count() or 1, len(cams))
         if workers > 1:
             with ProcessPoolExecutor(workers, initializer=_die_with, initargs=(os.getpid(),)) as pool:
-                results = list(pool.map(_run_job, [job] * len(cams), cams, seeds))
+                results = list(pool.map(_run_job, [job] * len(cams), cams, seeds, offsets.tolist()))
         else:
-            results = [job.run(cam, s) for cam, s in zip(cams, seeds, strict=True)]
+            results = [job.run(cam, s, o) for cam, s, o in zip(cams, seeds, offsets.tolist(), strict=True)]
         merged = {k: v for r in results for k, v in r.items()}
+        tracks = tracks[-first : n_frames - first]  # on the first camera's time
         gt = Poses3D(np.arange(n_frames), np.tile(np.arange(len(looks)), (n_frames, 1)), tracks, "coco17")
-        writer.write_ground_truth(cams, gt, {k: ids for k, (_, ids) in merged.items()})
+        true_offsets = {c.name: float(o) for c, o in zip(cams, offsets, strict=True)} if meta else None
+        writer.write_ground_truth(cams, gt, {k: ids for k, (_, ids) in merged.items()}, true_offsets)
         writer.write_keypoints(Detections2D("coco17", {k: kp for k, (kp, _) in merged.items()}))
     return SynthResult(Path(out), cams, gt, looks, time.perf_counter() - t0)

@@ -61,6 +61,7 @@ from .io.keypoints2d import load_coco_keypoints
 from .io.lock import folder_lock
 from .io.session import CAMERAS_FILE, GT_CALIBRATION, GT_POSES, GT_TIME_OFFSETS, KEYPOINTS_FILE, Session, load_session
 from .io.session_checks import check_color
+from .io.video import VideoFrame
 
 log = logging.getLogger(__name__)
 
@@ -124,9 +125,10 @@ def _fingerprint(path: Path, root: Path) -> str:
 
 
 def _frame_files(session: Session) -> list[Path]:
-    """Every colour and depth frame file of the session's frames."""
-    return [files[cam.name][frame] for cam in session.cameras for files in (session.color_files, session.depth_files)
-            if cam.name in files for frame in session.frames]  # fmt: skip
+    """Every colour and depth frame file of the session's frames (a video once)."""
+    frames = [files[cam.name][frame] for cam in session.cameras for files in (session.color_files, session.depth_files)
+              if cam.name in files for frame in session.frames]  # fmt: skip
+    return list(dict.fromkeys(f.path if isinstance(f, VideoFrame) else f for f in frames))
 
 
 def _session_digests(session: Session) -> dict[str, str]:

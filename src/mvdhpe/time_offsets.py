@@ -20,9 +20,10 @@ come from the people before any calibration:
   docs/method.md).
 - **One offset per camera.** Pair lags are combined by weighted least squares (the first
   camera's offset is 0); a pair's weight grows with its matches and with how sharply its
-  cost rises away from the minimum. A pair whose cost hardly changes with the lag (nobody
-  moved) is left out, one that disagrees with the others is down-weighted (Cauchy, half a
-  frame), and a camera no reliable pair reaches gets a DataError.
+  cost rises away from the minimum. A pair whose cost rises less than ``MIN_SHARPNESS``
+  within ``REFINE_SPAN`` frames (people standing still) is left out, one that disagrees with
+  the others is down-weighted (Cauchy, half a frame), and a camera no reliable pair reaches
+  gets a DataError.
 
 The session is then read on one clock (:meth:`mvdhpe.io.session.Session.shifted`), each
 offset applied to the nearest whole frame.
@@ -62,27 +63,29 @@ MATCH_PX = 10.0  # median Sampson distance (pixels) under which two cameras' det
 PAIR_SCALE = 0.5  # frames: Cauchy scale of a pair lag's disagreement with the offsets
 PAIR_ITERATIONS = 10
 DOUBTFUL_FRAMES = 1.0  # a camera whose pairs disagree with its offset by more (median) gets a warning
-MIN_CONTRAST = 0.1  # a pair counts when its typical lag's cost is this much (relative) above the best one's
+MIN_SHARPNESS = 0.15  # a pair counts when its cost REFINE_SPAN frames from the best lag is this much higher
+REFINE_MOVES = 4  # times the refinement window may move towards a least cost at its edge
 
 
 @dataclass(frozen=True)
 class PairLag:
     """The lag of one camera pair: camera ``a``'s frame t shows the moment of ``b``'s frame t + lag.
 
-    ``points``: matches at the best lag; ``contrast``: how much higher the median lag's cost is
-    than the best one's (relative); ``costs``: the refined cost per whole-frame lag near the best.
+    ``points``: matches at the best lag; ``sharpness``: how much higher the cost is ``REFINE_SPAN``
+    frames either side of the best lag (relative); ``costs``: the refined cost per whole-frame lag
+    near the best.
     """
 
     a: str
     b: str
     lag: float
     points: int
-    contrast: float
+    sharpness: float
     costs: dict[int, float] = field(repr=False)
 
     @property
     def weight(self) -> float:
-        return float(np.sqrt(self.points) * self.contrast) if self.contrast >= MIN_CONTRAST else 0.0
+        return float(np.sqrt(self.points) * self.sharpness) if self.sharpness >= MIN_SHARPNESS else 0.0
 
 
 @dataclass(frozen=True)
@@ -108,7 +111,7 @@ class TimeOffsets:
             "disagreement_frames": self.disagreement,
             "window": list(self.window),
             "pairs": [
-                {"a": p.a, "b": p.b, "lag": p.lag, "points": p.points, "contrast": p.contrast, "weight": p.weight}
+                {"a": p.a, "b": p.b, "lag": p.lag, "points": p.points, "sharpness": p.sharpness, "weight": p.weight}
                 for p in self.pairs
             ],  # fmt: skip
         }
@@ -238,13 +241,21 @@ def pair_lag(
     if not coarse:
         return None
     best = min(coarse, key=lambda lag: coarse[lag][1])
-    fine = _lag_costs(ta, tb, range(best - REFINE_SPAN, best + REFINE_SPAN + 1), focal, MAX_POINTS, coarse[best][0])
-    costs = {lag: c for lag, (_, c) in fine.items()}
-    low = min(costs, key=costs.get)
+    costs: dict[int, float] = {}
+    centre = best
+    for _ in range(REFINE_MOVES):  # whole-frame lags around the least cost, until it is their centre
+        todo = [lag for lag in range(centre - REFINE_SPAN, centre + REFINE_SPAN + 1) if lag not in costs]
+        costs |= {lag: c for lag, (_, c) in _lag_costs(ta, tb, todo, focal, MAX_POINTS, coarse[best][0]).items()}
+        if not costs:
+            return None
+        low = min(costs, key=costs.get)
+        if low == centre:
+            break
+        centre = low
     lag = float(low) + _vertex(costs.get(low - 1), costs[low], costs.get(low + 1))
-    typical = float(np.median([c for _, c in coarse.values()]))
-    contrast = (typical - coarse[best][1]) / max(coarse[best][1], 1e-9)
-    return PairLag(a, b, lag, len(pair_points(ta, tb, low)[0]), float(contrast), costs)
+    far = [costs[k] for k in (low - REFINE_SPAN, low + REFINE_SPAN) if k in costs]
+    sharpness = (float(np.mean(far)) - costs[low]) / max(costs[low], 1e-9) if far else 0.0
+    return PairLag(a, b, lag, len(pair_points(ta, tb, low)[0]), sharpness, costs)
 
 
 def view_tracklets(det: Detections2D, camera: Camera, frames: Sequence[int]) -> dict[int, np.ndarray]:
@@ -383,8 +394,8 @@ def estimate_time_offsets(
             )
             if p is not None:
                 pairs.append(p)
-                log.info("time offsets: %s-%s lag %.2f frames (%d matches, contrast %.2f)",
-                         p.a, p.b, p.lag, p.points, p.contrast)  # fmt: skip
+                log.info("time offsets: %s-%s lag %.2f frames (%d matches, sharpness %.2f)",
+                         p.a, p.b, p.lag, p.points, p.sharpness)  # fmt: skip
     names = [c.name for c in cameras]
     offsets, gap = solve_offsets(names, pairs)
     for name in (n for n in names if gap[n] > DOUBTFUL_FRAMES):

@@ -93,7 +93,7 @@ def detect_images(
     """Run a detector over many views and frames.
 
     Args:
-        images: ``{(view, frame): image file or (H, W, 3) RGB array}``.
+        images: ``{(view, frame): image file, video frame or (H, W, 3) RGB array}``.
         refine: optional second pass (e.g. :func:`~.refine.TopDownRefiner.refine`).
         on_image: called with (key, RGB image, people) after each image (overlays, sizes).
         workers: processes that detect (0: every core), each with a one-thread network; the
@@ -141,7 +141,7 @@ def _detect_one(job: _DetectJob, item: tuple) -> tuple[np.ndarray | None, Person
     """(image or None, people, seconds) of one (key, image or file) item."""
     _, img = item
     t0 = time.perf_counter()
-    img = read_image(img) if isinstance(img, str | Path) else img
+    img = img if isinstance(img, np.ndarray) else read_image(img)  # a file or a video frame
     t1 = time.perf_counter()
     found = job.detector.detect(img)
     t2 = time.perf_counter()

@@ -5,6 +5,7 @@ Layout (all names fixed, frame numbers zero-padded to six digits)::
     SESSION/
       cameras.toml                 intrinsics of every camera (calibration layout, no extrinsics)
       <camera>/color/000000.jpg    colour frames (.jpg or .png), 8-bit
+      <camera>/color.mp4           or one video of them (.mp4 .avi .mov .mkv .m4v): frame i = its i-th frame
       <camera>/depth/000000.png    depth frames, uint16 millimetres, 0 = no reading
       <camera>/keypoints2d.json    optional 2D detections (COCO keypoint JSON)
       gt/calibration.toml          optional true extrinsics (read only by evaluation)
@@ -42,6 +43,7 @@ from .image_files import decode_image
 from .keypoints2d import Detections2D, load_coco_keypoints, save_coco_keypoints
 from .labels import load_labels, save_labels
 from .session_checks import check_depth, check_detections, check_fps, check_keypoint_files
+from .video import VIDEO_SUFFIXES, VideoFrame, read_video_frame, video_info
 
 log = logging.getLogger(__name__)
 
@@ -85,7 +87,7 @@ class Session:
     cameras: tuple[Camera, ...]
     frames: tuple[int, ...]
     fps: float
-    color_files: dict[str, dict[int, Path]] = field(repr=False)
+    color_files: dict[str, dict[int, Path | VideoFrame]] = field(repr=False)
     depth_files: dict[str, dict[int, Path]] = field(repr=False)
     synchronised: bool = True
     frame_shifts: dict[str, int] = field(default_factory=dict)
@@ -96,7 +98,7 @@ class Session:
                 return cam
         raise InputError(f"no camera {name!r} in {self.root}; cameras: {[c.name for c in self.cameras]}")
 
-    def _file(self, files: dict[str, dict[int, Path]], view: str, frame: int, what: str) -> Path:
+    def _file(self, files: dict, view: str, frame: int, what: str) -> Path | VideoFrame:
         self.camera(view)
         try:
             return files[view][frame]
@@ -106,7 +108,7 @@ class Session:
     def color_image(self, view: str, frame: int) -> np.ndarray:
         """(H, W, 3) uint8 RGB colour frame."""
         path = self._file(self.color_files, view, frame, "colour")
-        img = decode_image(path, cv2.IMREAD_COLOR)
+        img = read_video_frame(path) if isinstance(path, VideoFrame) else decode_image(path, cv2.IMREAD_COLOR)
         cam = self.camera(view)
         if img.shape[:2] != (cam.color.height, cam.color.width):
             raise DataError(
@@ -263,6 +265,26 @@ def save_session_keypoints(root: str | Path, det: Detections2D) -> list[Path]:
     return paths
 
 
+def _color_frames(root: Path, cam: Camera, fps: float) -> dict[int, Path | VideoFrame]:
+    """A camera's colour frames: its ``color/`` images, else the frames of its ``color.<video>`` file."""
+    images = _frame_files(root / cam.name / "color", COLOR_SUFFIXES)
+    videos = [root / cam.name / f"color{s}" for s in VIDEO_SUFFIXES if (root / cam.name / f"color{s}").is_file()]
+    if images and videos or len(videos) > 1:
+        raise DataError(f"{root / cam.name}: colour frames both as {', '.join(str(v.name) for v in videos)}"
+                        + (" and a color/ folder" if images else "") + "; keep one")  # fmt: skip
+    if not videos:
+        return images
+    count, video_fps, size = video_info(videos[0])
+    if size != (cam.color.width, cam.color.height):
+        raise DataError(
+            f"{videos[0]} is {size[0]}x{size[1]} but {CAMERAS_FILE} says {cam.color.width}x{cam.color.height}"
+        )
+    if video_fps > 0 and abs(video_fps - fps) > 0.01 * fps:
+        log.warning("%s runs at %.3g frames/s, %s says %.3g: frame numbers follow the video", videos[0], video_fps,
+                    CAMERAS_FILE, fps)  # fmt: skip
+    return {i: VideoFrame(videos[0], i) for i in range(count)}
+
+
 def _synchronise(root: Path, names: list[str], files: dict[str, dict[int, Path]], sync: str) -> tuple[int, ...]:
     sets = {n: set(files[n]) for n in names}
     common = set.intersection(*sets.values())
@@ -300,7 +322,7 @@ def load_session(root: str | Path, sync: str = "strict") -> Session:
     strays = sorted(p.name for p in root.iterdir() if (p / "color").is_dir() and p.name not in names)
     if strays:
         raise DataError(f"{root}: camera folders {strays} are not in {CAMERAS_FILE} (it lists {names})")
-    color = {c.name: _frame_files(root / c.name / "color", COLOR_SUFFIXES) for c in cameras}
+    color = {c.name: _color_frames(root, c, fps) for c in cameras}
     depth = {c.name: _frame_files(root / c.name / "depth", (".png",)) for c in cameras if c.depth is not None}
     files = {**{f"{k}/color": v for k, v in color.items()}, **{f"{k}/depth": v for k, v in depth.items()}}
     empty = [k for k, v in files.items() if not v]

@@ -248,3 +248,24 @@ def test_depth_of_occluders_is_told_from_wrong_depth(office_small, metres, verdi
     assert cam["depth_residual"]["verdict"] == "ok"  # the median sees the other 60 %
     if verdict == "ok":
         assert cam["depth_scale_error"]["verdict"] == "ok" and 0.4 < cam["depth_agreement"]["value"] < 0.7
+
+
+def test_the_epipolar_figure_is_in_units_of_the_peoples_image_size(office_small):
+    """A detector errs in proportion to the person's size in the image, so once people stand taller than
+    PRECISION_HEIGHT_PX the figure no longer grows with the resolution (the same rig at 4x and 8x)."""
+    from dataclasses import replace
+
+    from mvdhpe.calibration.checks import check_calibration
+
+    obs, res = _calibrated(office_small)
+
+    def epipolar(k: float) -> dict[str, float]:
+        cams = [replace(c, color=replace(c.color, K=c.color.K * [[k], [k], [1]], width=c.color.width * k,
+                                         height=c.color.height * k)) for c in res.cameras]  # fmt: skip
+        checks = check_calibration(replace(obs, cameras=cams, pixels=obs.pixels * k), cams, res.report)
+        return {n: cam["checks"]["epipolar_px"]["value"] for n, cam in checks["cameras"].items()}
+
+    small, x4, x8 = epipolar(1), epipolar(4), epipolar(8)
+    for name in small:
+        assert x8[name] == pytest.approx(x4[name], rel=0.02), (x4, x8)
+        assert x4[name] < 3 * small[name] and x8[name] < 6.0  # in pixels it would read 4x and 8x the small figure

@@ -153,3 +153,17 @@ def test_a_synchronised_session_has_no_synchronise_stage(office_small, tmp_path)
     assert main(["-q", "run", str(tmp_path / "s"), "--out", str(tmp_path / "r")]) == 0
     assert not (tmp_path / "r" / "time_offsets.json").exists()
     assert "synchronise" not in json.loads((tmp_path / "r" / "stages.json").read_text())
+
+
+def test_offsets_given_in_cameras_toml_are_applied_when_the_session_is_read(tmp_path):
+    root = _unsynchronised(tmp_path / "s")
+    text = (root / "cameras.toml").read_text()
+    (root / "cameras.toml").write_text(
+        text.replace("[metadata]\n", "[metadata]\ntime_offsets = { kinect_1 = 2, kinect_2 = -1.2 }\n")
+    )
+    session = load_session(root)
+    assert session.synchronised and session.frame_shifts == {"kinect_0": 0, "kinect_1": -2, "kinect_2": 1}
+    assert session.frames == tuple(range(2, 11))
+    (root / "cameras.toml").write_text(text.replace("[metadata]\n", "[metadata]\ntime_offsets = { kinect_9 = 2 }\n"))
+    with pytest.raises(DataError, match="names cameras \\['kinect_9'\\]"):
+        load_session(root)

@@ -10,11 +10,15 @@ Per camera
   reports pixels outside it: keypoints written for another image size fall out). ok >= 0.98,
   failed < 0.8.
 - ``epipolar_px``: median Sampson distance of the camera's keypoint matches with every other
-  camera under the calibrated epipolar geometry, in units of ``tolerance_scale`` pixels. The
-  pairwise estimator's inliers lie within 4 units, so the median stays near that while most
-  matches fit (one wrong cross-view label spoils only its own match; correct calibrations of
-  the sweeps reach 4.7 colour-only and 5.3 at 1280x720, where the simulated detector's pixel
-  errors are largest; a camera with shuffled labels 17): ok <= 6, failed > 10.
+  camera under the calibrated epipolar geometry, in units of the keypoints' expected precision:
+  ``tolerance_scale`` pixels, or more for people who stand tall in the image, as a 2D
+  detector's error grows with the person's size (the simulated one's is 1.2 % of the person's
+  height, so 1 pixel at ``PRECISION_HEIGHT_PX`` = 83 px; the unit is the larger of the two, with
+  the median keypoint height of the camera's matched people). The pairwise estimator's inliers
+  lie within 4 units, so the median stays near that while most matches fit (one wrong
+  cross-view label spoils only its own match; correct calibrations of the sweeps reach 4.7
+  colour-only; a camera with shuffled labels 17): ok <= 6, failed > 10. Without the height
+  unit, right cameras at 1280x720 with people 240-340 px tall read 5.3-6.4 px.
 - ``depth_coverage`` (RGBD cameras): share of its keypoints with a depth reading; the depth
   image covers less than the colour image (Azure Kinect NFOV: about half; 0.3-0.85 seen), but a
   person inside it has depth on most joints. ok >= 0.1, failed < 0.02 (depth in other units, or
@@ -128,6 +132,8 @@ class Bound:
         return "failed" if bad(self.failed) else "doubtful" if bad(self.ok) else "ok"
 
 
+PRECISION_HEIGHT_PX = 1 / 0.012  # person height (px) at which the simulated detector errs by 1 px (1.2 %)
+
 CAMERA_BOUNDS = {
     "keypoints_in_image": Bound(0.98, 0.8, upper=False),
     "epipolar_px": Bound(6.0, 10.0),
@@ -205,20 +211,24 @@ def _image_checks(obs, cameras, X, tolerance_scale, per_cam) -> None:
         u, y = px[seen, v, 0], px[seen, v, 1]
         per_cam[c.name]["keypoints_in_image"] = float(np.mean((u >= 0) & (u < c.color.width) & (y >= 0)
                                                              & (y < c.color.height)))  # fmt: skip
-        e = _epipolar_px(obs, cameras, v)
+        e, height = _epipolar_px(obs, cameras, v)
         if len(e) >= MIN_POINTS:
-            per_cam[c.name]["epipolar_px"] = float(np.median(e)) / tolerance_scale
+            unit = max(tolerance_scale, float(np.nanmedian(height)) / PRECISION_HEIGHT_PX)
+            per_cam[c.name]["epipolar_px"] = float(np.median(e)) / unit
         tri = seen & np.isfinite(X).all(axis=1)
         if tri.sum() >= MIN_POINTS:
             z = (X[tri] @ c.pose.R.T + c.pose.t)[:, 2]
             per_cam[c.name]["in_front"] = float(np.mean(z > 0))
 
 
-def _epipolar_px(obs: Observations, cameras, v: int) -> np.ndarray:
+def _epipolar_px(obs: Observations, cameras, v: int) -> tuple[np.ndarray, np.ndarray]:
     """Sampson distances (pixels of camera v) of every keypoint match of camera v with another
-    camera, under the calibrated epipolar geometry. One wrong cross-view label spoils only its
-    own match, so the median stays with the cameras."""
-    out = []
+    camera, under the calibrated epipolar geometry, and the image height (px) of the person each
+    match belongs to in camera v. One wrong cross-view label spoils only its own match, so the
+    median stays with the cameras."""
+    heights = _person_heights(obs, v)
+    J = len(obs.joints)
+    out, tall = [], []
     for b in range(len(cameras)):
         if b == v:
             continue
@@ -229,7 +239,15 @@ def _epipolar_px(obs: Observations, cameras, v: int) -> np.ndarray:
         t = cameras[b].pose.t - R @ cameras[v].pose.t
         E = skew(t / max(np.linalg.norm(t), 1e-12)) @ R
         out.append(sampson_distance(E, corr.xa, corr.xb) * float(cameras[v].color.K[0, 0]))
-    return np.concatenate(out) if out else np.zeros(0)
+        tall.append(heights[corr.track // J])
+    return (np.concatenate(out), np.concatenate(tall)) if out else (np.zeros(0), np.zeros(0))
+
+
+def _person_heights(obs: Observations, v: int) -> np.ndarray:
+    """(T * P,) height (px) of each person's keypoints in camera v, NaN where fewer than two are seen."""
+    y = np.where(obs.weights[:, :, v] > 0, obs.pixels[:, :, v, :, 1], np.nan)  # (T, P, J)
+    h = np.fmax.reduce(y, axis=-1) - np.fmin.reduce(y, axis=-1)
+    return np.where(np.isfinite(y).sum(axis=-1) >= 2, h, np.nan).reshape(-1)
 
 
 def _pose_checks(obs: Observations, cameras, tolerance_scale: float, per_cam) -> None:

@@ -18,7 +18,9 @@ Layout (all names fixed, frame numbers zero-padded to six digits)::
 must have a ``depth/`` folder. Frame *i* of every camera was taken at the same time unless
 ``[metadata]`` says ``synchronised = false`` (cameras started by hand, without a sync cable):
 then each camera's frame numbers are its own, and :mod:`mvdhpe.time_offsets` finds how they
-line up (:meth:`Session.shifted` applies that).
+line up (:meth:`Session.shifted` applies that). Offsets known otherwise (a clap, a flash) go
+in ``[metadata] time_offsets = {camera = frames, ...}`` (frames after the first camera's
+start): the session is then read on the first camera's clock as loaded.
 ``cameras.toml`` is written last, so an interrupted write never looks like a session.
 """
 
@@ -332,7 +334,23 @@ def load_session(root: str | Path, sync: str = "strict") -> Session:
     session = Session(root, tuple(cameras), frames, fps, color, depth, synchronised)
     _check_gt_cameras(session)
     check_depth(session)
-    return session
+    given = _given_offsets(root, meta, [c.name for c in cameras])
+    return replace(session.shifted(given), synchronised=True) if given is not None else session
+
+
+def _given_offsets(root: Path, meta: dict, names: list[str]) -> dict[str, float] | None:
+    """``[metadata] time_offsets`` (frames after the first camera's start, per camera), if given."""
+    given = meta.get("time_offsets")
+    if given is None:
+        return None
+    where = f"{root / CAMERAS_FILE} [metadata] time_offsets"
+    if not isinstance(given, dict) or not all(isinstance(v, int | float) and not isinstance(v, bool)
+                                              for v in given.values()):  # fmt: skip
+        raise DataError(f"{where} must be a table of frame counts per camera, e.g. {{ kinect_1 = 12.5 }}")
+    unknown = sorted(set(given) - set(names))
+    if unknown:
+        raise DataError(f"{where} names cameras {unknown} that the session does not have ({names})")
+    return {str(k): float(v) for k, v in given.items()}
 
 
 def _check_gt_cameras(session: Session) -> None:

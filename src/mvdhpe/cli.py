@@ -359,11 +359,12 @@ def _workers_arg(text: str) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from .parallel import Engine
     from .pipeline import run
 
-    res = run(
-        args.session, args.out, args.from_stage, args.seed, args.config, args.accept_doubtful or None, args.workers
-    )
+    engine = Engine(args.engine, args.address)
+    res = run(args.session, args.out, args.from_stage, args.seed, args.config, args.accept_doubtful or None,
+              args.workers, engine)  # fmt: skip
     print(f"mvdhpe run: {Path(args.session)} -> {Path(args.out).resolve()}")
     for stage, info in res.stages.items():
         print(f"  {stage:12s} " + ("up to date, skipped" if info["skipped"] else f"{info['seconds']:7.1f} s"))
@@ -411,6 +412,29 @@ def _cmd_config(args: argparse.Namespace) -> int:
     else:
         print(text, end="")
     return 0
+
+
+def _add_engine_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--engine", default="local", choices=["local", "ray"], help="where the per-frame work runs: "
+                        "worker processes here (default) or tasks on a Ray cluster (pip install 'mvdhpe[ray]'); "
+                        "the results are the same")  # fmt: skip
+    parser.add_argument("--address", help="the Ray cluster to join (e.g. auto, ray://head:10001; default: start "
+                        "Ray on this machine)")  # fmt: skip
+
+
+def _cmd_batch(args: argparse.Namespace) -> int:
+    from .batch import run_batch
+    from .parallel import Engine
+
+    rows = run_batch(args.sessions, args.out, args.config, args.workers, Engine(args.engine, args.address),
+                     args.accept_doubtful or None)  # fmt: skip
+    print(f"mvdhpe batch: {sum(r['status'] == 'ok' for r in rows)} of {len(rows)} sessions done -> "
+          f"{(Path(args.out) / 'index.html').resolve()}")  # fmt: skip
+    for r in rows:
+        pcp = r["metrics"].get("pcp.average")
+        score = f", PCP {pcp:.1f} %" if pcp is not None else ""
+        print(f"  {r['name']}: {r['status']} ({r['seconds']:.1f} s{score})" + (f": {r['error']}" if r["error"] else ""))
+    return max((r["exit_status"] for r in rows), default=0)
 
 
 def _add_accept_doubtful(parser: argparse.ArgumentParser) -> None:
@@ -532,11 +556,22 @@ def build_parser() -> argparse.ArgumentParser:
                       "detect, associate, calibrate, reassociate, reconstruct, export or evaluate")  # fmt: skip
     runp.add_argument("--config", help="mvdhpe.toml with the settings to change (mvdhpe config --print-defaults)")
     runp.add_argument("--seed", type=seed_arg, help="seed of every random choice (overrides the config's; default 0)")
-    runp.add_argument("--workers", type=_workers_arg, metavar="N", help="worker processes for detection and the "
-                      "appearance description (overrides the config's; default 1; 0: every core); results do not "
-                      "depend on it")  # fmt: skip
+    runp.add_argument("--workers", type=_workers_arg, metavar="N", help="worker processes for detection, the "
+                      "appearance description, the geometric association and reconstruction (overrides the config's; "
+                      "default 0: every core); results do not depend on it")  # fmt: skip
+    _add_engine_args(runp)
     _add_accept_doubtful(runp)
     runp.set_defaults(func=_cmd_run)
+
+    batch = sub.add_parser("batch", help="mvdhpe run on many sessions, one results folder each, and a page "
+                           "listing them (OUT/index.html)")  # fmt: skip
+    batch.add_argument("sessions", nargs="+", metavar="SESSION")
+    batch.add_argument("--out", required=True, help="folder for one results folder per session and index.html")
+    batch.add_argument("--config", help="mvdhpe.toml for every session")
+    batch.add_argument("--workers", type=_workers_arg, metavar="N", help="worker processes (as for mvdhpe run)")
+    _add_engine_args(batch)
+    _add_accept_doubtful(batch)
+    batch.set_defaults(func=_cmd_batch)
 
     conf = sub.add_parser("config", help="the settings file of mvdhpe run: print the defaults or check a file")
     conf.add_argument("--print-defaults", action="store_true", help="print every key with its default (the default)")

@@ -33,3 +33,16 @@ def seed_arg(text: str) -> int:
     except (ValueError, InputError) as exc:
         raise argparse.ArgumentTypeError(f"must be a whole number from 0 to 4294967295, got {text!r}") from exc
     return seed
+
+
+def parse_ints(text: str, flag: str) -> tuple[int, ...]:
+    """ "300,1000" -> (300, 1000): positive whole numbers separated by commas."""
+    from .errors import InputError
+
+    try:
+        values = tuple(int(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if not values or min(values) < 1:
+        raise InputError(f"{flag} takes positive whole numbers separated by commas (e.g. 300,1000), got {text!r}")
+    return values

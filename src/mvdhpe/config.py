@@ -107,7 +107,7 @@ class RunConfig:
     use several cores)."""
 
     seed: int = 0
-    workers: int = 1
+    workers: int = 0  # worker processes; 0 = every core
     detect: DetectSettings = field(default_factory=DetectSettings)
     synchronise: SynchroniseSettings = field(default_factory=SynchroniseSettings)
     associate: AssociateSettings = field(default_factory=AssociateSettings)
@@ -269,7 +269,7 @@ def parse_config(doc: dict) -> RunConfig:
         if not isinstance(table, dict):
             raise InputError(f"[{name}] must be a table")
         sections[name] = _section(name, table)
-    return RunConfig(seed=doc.get("seed", 0), workers=doc.get("workers", 1), **sections)
+    return RunConfig(seed=doc.get("seed", 0), workers=doc.get("workers", RunConfig().workers), **sections)
 
 
 def load_config(path: str | Path) -> RunConfig:
@@ -302,7 +302,8 @@ def default_config_text() -> str:
     lines = [
         "# mvdhpe run settings; every key shown with its default.",
         f"seed = {RunConfig().seed}",
-        f"workers = {RunConfig().workers}  # worker processes for detection and description; 0 = every core",
+        f"workers = {RunConfig().workers}  # worker processes for the per-frame work (detection, description, "
+        "reassociate, reconstruct); 0 = every core",
         "",
     ]
     for name, cls in _SECTION_CLASSES.items():

@@ -1,8 +1,12 @@
-"""Per-frame work in worker processes, results in input order (the same for any number of workers).
+"""Per-frame work in worker processes or on a Ray cluster, results in input order (the same for
+any number of workers, and for either engine).
 
-Workers are started with ``spawn`` (no state inherited from the parent, so threads of OpenCV or
-of an inference runtime there cannot deadlock a child); each receives the shared, read-only
-context once (``initializer``), then items in chunks.
+Local workers are started with ``spawn`` (no state inherited from the parent, so threads of
+OpenCV or of an inference runtime there cannot deadlock a child); each receives the shared,
+read-only context once (``initializer``), then items in chunks. Inside :func:`using_engine`
+with a Ray engine, the same functions run as Ray tasks: the context goes into Ray's object
+store once, each task takes a chunk of items, and every worker node must have mvdhpe installed
+and see the session's files under the same paths (a shared file system).
 """
 
 from __future__ import annotations
@@ -12,9 +16,13 @@ import logging
 import multiprocessing
 import os
 import signal
+import socket
 import sys
+import uuid
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager
+from dataclasses import dataclass
 from typing import Any
 
 from .errors import InputError
@@ -23,6 +31,31 @@ log = logging.getLogger(__name__)
 
 _context: Any = None  # a worker's shared context (set by _init)
 PR_SET_PDEATHSIG = 1  # prctl option (linux/prctl.h): signal this process when its parent ends
+ENGINES = ("local", "ray")
+RAY_CHUNKS_PER_CPU = 4  # tasks per cluster CPU of one ordered_map (balance against per-task overhead)
+
+
+@dataclass(frozen=True)
+class Engine:
+    """Where :func:`ordered_map` runs its items.
+
+    Attributes:
+        kind: "local" (worker processes on this machine) or "ray" (tasks on a Ray cluster).
+        address: Ray cluster to join ("auto", "ray://head:10001", "10.0.0.5:6379"); None starts a
+            Ray instance on this machine for the time of :func:`using_engine`.
+    """
+
+    kind: str = "local"
+    address: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind not in ENGINES:
+            raise InputError(f"unknown engine {self.kind!r}; engines are {', '.join(ENGINES)}")
+        if self.address is not None and self.kind != "ray":
+            raise InputError("an engine address is for the ray engine (--engine ray --address ADDR)")
+
+
+_engine = Engine()
 
 
 def available_cores() -> int:
@@ -68,6 +101,60 @@ def _call(job: tuple[Callable[[Any, Any], Any], Any]) -> Any:
     return fn(_context, item)
 
 
+@contextmanager
+def using_engine(engine: Engine) -> Iterator[Engine]:
+    """Run every :func:`ordered_map` inside on ``engine`` (a Ray engine joins or starts Ray here,
+    and shuts down what it started on leaving).
+
+    Raises:
+        InputError: the ray engine without Ray installed, or a cluster that cannot be reached.
+    """
+    global _engine
+    started = False
+    if engine.kind == "ray":
+        started = _start_ray(engine.address)
+    previous, _engine = _engine, engine
+    try:
+        yield engine
+    finally:
+        _engine = previous
+        if started:
+            import ray
+
+            ray.shutdown()
+
+
+def _start_ray(address: str | None) -> bool:
+    """Connect to (or start) Ray; True when this call started it."""
+    try:
+        import ray
+    except ImportError:
+        raise InputError("the ray engine needs Ray: pip install 'mvdhpe[ray]'") from None
+    if ray.is_initialized():
+        return False
+    _check_reachable(address)
+    try:
+        ray.init(address=address, include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING)
+    except (ConnectionError, RuntimeError, ValueError) as exc:
+        raise InputError(f"cannot reach the Ray cluster at {address!r}: {exc}") from None
+    log.info("Ray: %s CPUs", ray.cluster_resources().get("CPU"))
+    return True
+
+
+def _check_reachable(address: str | None, timeout_s: float = 5.0) -> None:
+    """A ``host:port`` (or ``ray://host:port``) address must accept a connection (Ray itself would
+    wait for minutes); ``auto`` and None are left to Ray, which answers at once."""
+    if address is None or address == "auto":
+        return
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    if not host or not port.isdigit():
+        raise InputError(f"a Ray address is auto, HOST:PORT or ray://HOST:PORT, got {address!r}")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        raise InputError(f"cannot reach the Ray cluster at {address!r} ({exc}); is its head node running?") from None
+
+
 def ordered_map(
     fn: Callable[[Any, Any], Any], items: Sequence[Any], workers: int, make_context: Callable[..., Any],
     context_args: tuple = (), min_items_per_worker: int = 4,
@@ -77,8 +164,12 @@ def ordered_map(
     Args:
         fn, make_context: module-level functions (a worker imports them by name).
         workers: processes to use; 1 (or too few items to share) runs here, in this process.
+            On the Ray engine the cluster's CPUs count instead.
         context_args: arguments of ``make_context``, sent to each worker once.
     """
+    if _engine.kind == "ray" and items:
+        yield from _ray_map(fn, items, make_context, context_args)
+        return
     n = min(worker_count(workers), max(1, len(items) // min_items_per_worker))
     if n <= 1:
         context = make_context(*context_args)
@@ -95,3 +186,30 @@ def ordered_map(
 
 def _jobs(fn, items: Iterable[Any]) -> Iterator[tuple]:
     return ((fn, item) for item in items)
+
+
+_ray_contexts: dict[str, Any] = {}  # in a Ray worker: the context of the map it last served
+
+
+def _ray_map(fn, items: Sequence[Any], make_context, context_args: tuple) -> Iterator[Any]:
+    """:func:`ordered_map` as Ray tasks, one per chunk of items, gathered in order."""
+    import ray
+
+    cpus = max(1, int(ray.cluster_resources().get("CPU", 1)))
+    size = max(1, -(-len(items) // (RAY_CHUNKS_PER_CPU * cpus)))
+    spec = ray.put((make_context, context_args))
+    task = ray.remote(_ray_task)
+    key = uuid.uuid4().hex
+    refs = [task.remote(fn, key, spec, list(items[i : i + size])) for i in range(0, len(items), size)]
+    log.debug("%d items in %d Ray tasks over %d CPUs", len(items), len(refs), cpus)
+    for ref in refs:
+        yield from ray.get(ref)
+
+
+def _ray_task(fn, key: str, spec: tuple, chunk: list) -> list:
+    """In a Ray worker: ``fn(context, item)`` for a chunk, the context made once per map and worker."""
+    if key not in _ray_contexts:
+        _ray_contexts.clear()
+        make_context, args = spec
+        _ray_contexts[key] = make_context(*args)
+    return [fn(_ray_contexts[key], item) for item in chunk]

@@ -14,6 +14,11 @@ Stages and what they write in the output folder:
 - ``calibrate``: cameras from the people -> ``calibration.toml``, ``calibration_report.json``
 - ``reassociate``: geometric association with those cameras, tracked in 3D -> ``associations.json``
 - ``reconstruct``: depth-constrained triangulation -> ``poses3d.npz``, ``poses3d.jsonl``
+
+``reassociate`` and ``reconstruct`` work through the recording in chunks of frame-sets (in
+``workers`` processes) and keep each finished chunk under ``.partial/<stage>/`` until the
+stage's outputs are written: a run killed in the middle of one resumes from its last finished
+chunk (only chunks of the same inputs are read back).
 - ``export``: one OpenSim TRC file per person -> ``trc/person_<id>.trc``, and the 2D
   detections of every camera as COCO keypoint JSON -> ``keypoints2d.json``
 - ``evaluate`` (only when the session has true cameras; poses scored when it has true poses, also after
@@ -50,6 +55,7 @@ import json
 import logging
 import time
 from collections.abc import Callable
+from contextlib import nullcontext
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -59,9 +65,11 @@ from .errors import InputError
 from .io.atomic import remove, write_dir, write_json, write_text
 from .io.keypoints2d import load_coco_keypoints
 from .io.lock import folder_lock
+from .io.partial import PartialResults
 from .io.session import CAMERAS_FILE, GT_CALIBRATION, GT_POSES, GT_TIME_OFFSETS, KEYPOINTS_FILE, Session, load_session
 from .io.session_checks import check_color
 from .io.video import VideoFrame
+from .parallel import Engine, using_engine
 
 log = logging.getLogger(__name__)
 
@@ -72,6 +80,7 @@ DETECTIONS = "detections2d.json"
 RECORD = "stages.json"
 OFFSETS = "time_offsets.json"
 TRC_DIR = "trc"
+PARTIAL = ".partial"  # finished chunks of a stage that has not finished (see _partial_results)
 OUTPUTS = {
     "detect": (DETECTIONS,),
     "synchronise": (OFFSETS,),
@@ -218,13 +227,15 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
         save_if_accepted(out, res.cameras, res.report["checks"], c.accept_doubtful, {"source": "mvdhpe run"})
 
     def do_reassociate():
-        labels = associate_with_cameras(s(), load_calibration(out / "calibration.toml")).labels
+        cams = load_calibration(out / "calibration.toml")
+        labels = associate_with_cameras(s(), cams, workers=cfg.workers, partial=ctx["partial"]).labels
         save_labels(out / "associations.json", labels)
 
     def do_reconstruct():
         labels, cams = load_labels(out / "associations.json"), load_calibration(out / "calibration.toml")
         rc = mode_config(cfg.reconstruct.mode, cfg.reconstruct.fix_swaps, cfg.reconstruct.pictorial)
-        poses, _ = fill_gaps(reconstruct(s(), labels, cams, rc), cfg.reconstruct.fill_gaps)
+        poses = reconstruct(s(), labels, cams, rc, workers=cfg.workers, partial=ctx["partial"])
+        poses, _ = fill_gaps(poses, cfg.reconstruct.fill_gaps)
         poses = smooth_poses(poses, s().fps, cfg.reconstruct.smoothing)
         save_poses(out / "poses3d.npz", poses)
         save_poses(out / "poses3d.jsonl", poses)
@@ -330,6 +341,23 @@ def _drop_stage(stage: str, out: Path, record: _Record) -> None:
         log.info("%s does not apply to this session: removed %s", stage, ", ".join(stale))
 
 
+def _partial_results(out: Path, stage: str, inputs: str, forced: bool) -> PartialResults:
+    """Where a stage keeps its finished chunks for these inputs (those of other inputs, or all of
+    them when the stage is forced, are removed): a killed run's chunks are read back by the next."""
+    folder = out / PARTIAL / stage
+    if folder.is_dir():
+        for old in folder.iterdir():
+            if forced or old.name != inputs[:16]:
+                remove(old)
+    return PartialResults(folder / inputs[:16])
+
+
+def _drop_partial(out: Path, stage: str) -> None:
+    remove(out / PARTIAL / stage)
+    if (out / PARTIAL).is_dir() and not any((out / PARTIAL).iterdir()):
+        (out / PARTIAL).rmdir()
+
+
 def _remove_leftovers(out: Path) -> None:
     """Temporary files and folders of an interrupted run (only ever removed under the folder's lock)."""
     names = [n for files in OUTPUTS.values() for n in files] + [RECORD, TRC_DIR]
@@ -341,12 +369,16 @@ def _remove_leftovers(out: Path) -> None:
 def run(
     session_path: str | Path, out_dir: str | Path, from_stage: str | None = None, seed: int | None = None,
     config: RunConfig | str | Path | None = None, accept_doubtful: bool | None = None, workers: int | None = None,
+    engine: Engine | None = None,
 ) -> RunResult:  # fmt: skip
     """Run (or resume) every stage on a session; see the module docstring.
 
     Args:
         config: settings (a :class:`~mvdhpe.config.RunConfig` or an ``mvdhpe.toml`` path);
             default: every default. ``seed``, ``accept_doubtful`` and ``workers`` override its values.
+        engine: where the per-frame work runs (:class:`~mvdhpe.parallel.Engine`; default: the
+            current one, worker processes here unless inside ``using_engine``). The results are
+            the same on every engine.
 
     Raises:
         mvdhpe.errors.CalibrationRejected: the calibration failed its self-checks; later stages did not run.
@@ -364,10 +396,11 @@ def run(
     session = load_session(session_path)
     check_color(session)  # before any stage: the appearance association needs the people's colours
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    with folder_lock(out, "wait for that run to finish, or choose another output folder (--out)"):
-        _remove_leftovers(out)
-        return _run_stages(session, out, cfg, from_stage)
+    with using_engine(engine) if engine is not None else nullcontext():  # an unreachable cluster: nothing written
+        out.mkdir(parents=True, exist_ok=True)
+        with folder_lock(out, "wait for that run to finish, or choose another output folder (--out)"):
+            _remove_leftovers(out)
+            return _run_stages(session, out, cfg, from_stage)
 
 
 def _run_stages(session: Session, out: Path, cfg: RunConfig, from_stage: str | None) -> RunResult:
@@ -392,7 +425,9 @@ def _run_stages(session: Session, out: Path, cfg: RunConfig, from_stage: str | N
             result.stages[stage] = {"seconds": 0.0, "skipped": True}
             log.info("%s: up to date, skipped", stage)
         else:
+            ctx["partial"] = _partial_results(out, stage, inputs, forced)
             result.stages[stage] = _run_stage(stage, runners[stage], record, inputs, out)
+            _drop_partial(out, stage)  # the stage's outputs are written: its chunks are not needed
         if stage == "detect":
             ctx["session"] = session.with_detections(load_coco_keypoints(out / DETECTIONS))
         if stage == "synchronise":

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import DataError, InputError
-from .io.atomic import write_bytes, write_text
+from .io.atomic import write_bytes, write_lines
 from .skeleton import convert, joint_set
 
 
@@ -175,7 +175,7 @@ def save_poses(path: str | Path, poses: Poses3D) -> Path:
         np.savez_compressed(buf, **arrays)
         return write_bytes(path, buf.getvalue())
     if path.suffix == ".jsonl":
-        return write_text(path, "".join(json.dumps(rec) + "\n" for rec in _records(poses)))
+        return write_lines(path, (json.dumps(rec) + "\n" for rec in _records(poses)))
     raise InputError(f"poses file must end in .jsonl or .npz, got {path.name}")
 
 

@@ -18,13 +18,17 @@ detections without video).
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..camera import Camera
+from ..io.atomic import write_text
 from ..io.keypoints2d import Detections2D
+from ..io.partial import PartialResults, chunk_spans
+from ..parallel import ordered_map
 from ..progress import progress
 from ..skeleton import COCO13_INDICES, COCO17_MIRROR, body_chirality
 from ..stats import masked_median, nanmedian
@@ -348,19 +352,56 @@ def _centre(X: np.ndarray) -> np.ndarray:
     return nanmedian(X, axis=0)
 
 
+CHUNK_FRAMES = 500  # frame-sets associated between two saved chunks
+MIN_FRAMES_PER_WORKER = 50  # a frame-set takes ~20 ms and starting a worker ~1 s: fewer run here
+
+
 def track_frames(
     det: Detections2D, cameras: Sequence[Camera], frames: Sequence[int], config: GeometricConfig | None = None,
-    track: TrackConfig | None = None,
+    track: TrackConfig | None = None, workers: int = 1, partial: PartialResults | None = None,
 ) -> dict[tuple[str, int], np.ndarray]:  # fmt: skip
     """Geometric association of every frame, linked over time into stable track ids
-    (:class:`GeometricTracker` stepped through ``frames``): ``{(camera, frame): (N,)}`` labels."""
-    coco = det.to_skeleton("coco17")
+    (:class:`GeometricTracker` stepped through ``frames``): ``{(camera, frame): (N,)}`` labels.
+
+    Each frame-set is associated in one of ``workers`` processes (0: every core), the tracks are
+    linked here in frame order, so the labels are the same for any number. With ``partial``,
+    every :data:`CHUNK_FRAMES` frame-sets the labels so far and the tracker's state are saved,
+    and the finished chunks of an interrupted run are read back instead of being redone.
+    """
+    coco, frames = det.to_skeleton("coco17"), [int(f) for f in frames]
     tracker = GeometricTracker(cameras, config, track)
-    out = {}
-    for frame in progress(frames, "reassociate", total=len(frames)):
-        labels = tracker.step([coco.get(c.name, int(frame)) for c in cameras])
-        out.update({(c.name, int(frame)): lab for c, lab in zip(cameras, labels, strict=True)})
+    spans = chunk_spans(len(frames), CHUNK_FRAMES)
+    out: dict[tuple[str, int], np.ndarray] = {}
+    resume = partial.finished(".json") if partial is not None else 0
+    for i in range(min(resume, len(spans))):
+        out.update(tracker.restore(json.loads(partial.path(i, ".json").read_text())))
+    todo = frames[spans[resume].start :] if resume < len(spans) else []
+    keypoints = ([coco.get(c.name, f) for c in cameras] for f in todo)
+    found = ordered_map(
+        _associate, list(keypoints), workers, GeometricContext, (list(cameras), tracker.cfg), MIN_FRAMES_PER_WORKER
+    )
+    found = iter(progress(found, "reassociate", total=len(todo)))
+    for i in range(resume, len(spans)):
+        chunk = {}
+        for f in frames[spans[i]]:
+            labels = tracker.step([coco.get(c.name, f) for c in cameras], next(found))
+            chunk.update({(c.name, f): lab for c, lab in zip(cameras, labels, strict=True)})
+        out.update(chunk)
+        if partial is not None:
+            write_text(partial.path(i, ".json"), json.dumps(tracker.state(chunk)))
     return out
+
+
+@dataclass(frozen=True)
+class GeometricContext:
+    """What a worker associates frame-sets with."""
+
+    cameras: list[Camera]
+    config: GeometricConfig
+
+
+def _associate(ctx: GeometricContext, keypoints: list[np.ndarray]) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    return associate_geometric(ctx.cameras, keypoints, ctx.config, return_flips=True)
 
 
 class GeometricTracker:
@@ -380,10 +421,13 @@ class GeometricTracker:
         self._live: dict[int, tuple[np.ndarray, int]] = {}  # track -> (last skeleton (J, 3), last step)
         self._next_id = self._t = 0
 
-    def step(self, keypoints: Sequence[np.ndarray]) -> list[np.ndarray]:
-        """Track ids (N_v,) of each camera's COCO-17 detections (N_v, 17, 3) of one frame-set (-1: none)."""
+    def step(self, keypoints: Sequence[np.ndarray], found: tuple[list, list] | None = None) -> list[np.ndarray]:
+        """Track ids (N_v,) of each camera's COCO-17 detections (N_v, 17, 3) of one frame-set (-1: none).
+
+        ``found``: this frame-set's :func:`associate_geometric` labels and flips, when already known.
+        """
         cameras, cfg, tcfg, t = self.cameras, self.cfg, self.tcfg, self._t
-        labels, flips = associate_geometric(cameras, keypoints, cfg, return_flips=True)
+        labels, flips = found if found is not None else associate_geometric(cameras, keypoints, cfg, return_flips=True)
         fr = _prepare(cameras, keypoints, cfg)
         fr.flip = np.concatenate(flips).astype(int) if flips else fr.flip
         label = np.concatenate(labels) if labels else np.zeros(0, int)
@@ -397,6 +441,20 @@ class GeometricTracker:
         assign.update(_match_lone(cameras, fr, label, skeletons, live, set(assign.values()), tcfg, cfg))
         self._live, self._t = live, t + 1
         return [np.array([assign.get(int(g), -1) for g in lab], dtype=np.int64) for lab in labels]
+
+    def state(self, labels: dict[tuple[str, int], np.ndarray] | None = None) -> dict:
+        """The tracker's state as JSON-ready data (with ``labels``, the chunk they belong to)."""
+        live = {str(k): {"skeleton": X.tolist(), "step": int(step)} for k, (X, step) in self._live.items()}
+        doc = {"next_id": self._next_id, "step": self._t, "live": live}
+        if labels is not None:
+            doc["labels"] = [[cam, frame, ids.tolist()] for (cam, frame), ids in labels.items()]
+        return doc
+
+    def restore(self, doc: dict) -> dict[tuple[str, int], np.ndarray]:
+        """Continue from a :meth:`state`; returns the labels saved with it."""
+        self._next_id, self._t = int(doc["next_id"]), int(doc["step"])
+        self._live = {int(k): (np.array(v["skeleton"], float), int(v["step"])) for k, v in doc["live"].items()}
+        return {(cam, int(frame)): np.array(ids, dtype=np.int64) for cam, frame, ids in doc.get("labels", [])}
 
 
 def _match_tracks(skeletons: dict[int, np.ndarray], live: dict, tcfg: TrackConfig) -> dict[int, int]:

@@ -10,6 +10,7 @@ import numpy as np
 
 from ..camera import Camera
 from ..errors import DataError, InputError
+from ..io.partial import PartialResults
 from ..io.session import Session
 from ..io.session_checks import check_color
 from ..parallel import ordered_map
@@ -153,8 +154,11 @@ def _in_session_order(session: Session, cameras: Sequence[Camera]) -> list[Camer
     return [by_name[c.name] for c in session.cameras]
 
 
-def associate_with_cameras(session: Session, cameras) -> AssociationResult:
-    """Geometric association and 3D tracking with known cameras (see :mod:`.geometric`)."""
+def associate_with_cameras(
+    session: Session, cameras, workers: int = 1, partial: PartialResults | None = None
+) -> AssociationResult:
+    """Geometric association and 3D tracking with known cameras (see :mod:`.geometric`); ``workers``
+    and ``partial`` as in :func:`.geometric.track_frames` (the labels do not depend on them)."""
     from .geometric import track_frames
 
     det = session.load_keypoints_cached()
@@ -162,7 +166,7 @@ def associate_with_cameras(session: Session, cameras) -> AssociationResult:
         raise DataError(f"{session.root} has no 2D detections (keypoints2d.json per camera)")
     ordered = _in_session_order(session, cameras)
     t0 = time.perf_counter()
-    labels = track_frames(det, ordered, session.frames)
+    labels = track_frames(det, ordered, session.frames, workers=workers, partial=partial)
     return AssociationResult(labels, 0.0, time.perf_counter() - t0)
 
 

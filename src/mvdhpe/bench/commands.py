@@ -194,6 +194,17 @@ def _cmd_bench_panoptic(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_scale(args: argparse.Namespace) -> int:
+    from ..cli_args import parse_ints
+    from .scale import bench_scale, scale_markdown
+
+    res = bench_scale(args.out, parse_ints(args.frames, "--frames"), parse_ints(args.workers, "--workers"),
+                      args.preset, args.size, args.seed, args.detect_frames, args.engines.split(","))  # fmt: skip
+    print(dumps_json(res) if args.json else scale_markdown(res), end="" if not args.json else "\n")
+    print(f"written: {Path(args.out).resolve() / 'scale.md'}, {Path(args.out).resolve() / 'scale.json'}")
+    return 0
+
+
 def _bench_session_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--preset", default="office", help="simulated preset to score")
     p.add_argument("--session", help="score this existing simulated session instead")
@@ -279,6 +290,25 @@ def add_bench_parsers(sub) -> None:
     rb.add_argument("--pictorial", action="store_true", help="choose body joints by a pictorial-structure score")
     rb.add_argument("--dataset", metavar="SHELF", help="the Shelf folder: PCP with its true and estimated cameras")
     rb.set_defaults(func=_cmd_bench_reconstruction)
+
+    sc = bench_sub.add_parser("scale", help="wall time and peak memory of mvdhpe run over the recording's length "
+                              "and the worker count (simulated; markdown + JSON)")  # fmt: skip
+    sc.add_argument("--frames", default="300,1000,3000", help="comma-separated recording lengths in frame-sets")
+    sc.add_argument("--workers", default="1,2", help="comma-separated worker counts")
+    sc.add_argument("--engines", default="local", help="comma-separated: local and / or ray (one Ray run per length, "
+                    "with the most workers)")  # fmt: skip
+    sc.add_argument("--preset", default="office")
+    sc.add_argument("--size", default="small", help="default or small (the simulated image size)")
+    sc.add_argument("--seed", type=seed_arg, default=0)
+    sc.add_argument(
+        "--detect-frames",
+        type=int,
+        default=0,
+        help="also time MoveNet on the colour images of this many frame-sets with each worker count",
+    )
+    sc.add_argument("--out", default="scale", help="folder for scale.md, scale.json, the sessions and the runs")
+    sc.add_argument("--json", action="store_true", help="print JSON")
+    sc.set_defaults(func=_cmd_bench_scale)
 
     dt = bench_sub.add_parser("detector", help="milliseconds per image of the detector at several input sizes")
     dt.add_argument("images", help="an image, a folder of images or one folder per camera")

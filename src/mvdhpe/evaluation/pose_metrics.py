@@ -155,7 +155,7 @@ def evaluate_poses(pred: Poses3D, gt: Poses3D, actors: list[int] | None = None, 
     pred, gt, protocol, scored = _prepare(pred, gt)
     joints = np.array(scored)
     wanted = set(actors) if actors is not None else None
-    part_scores: dict[int, list[np.ndarray]] = {}
+    estimates, truths, owners = [], [], []  # per true person-frame: estimate (J, 3) (NaN: missed), truth, id
     errors: list[np.ndarray] = []
     n_gt = n_matched = 0
     for frame in gt.frames:
@@ -172,9 +172,12 @@ def evaluate_poses(pred: Poses3D, gt: Poses3D, actors: list[int] | None = None, 
                 errors.append(per_joint_error(est[joints], g_joints[gi][joints]))
             else:
                 est = np.full_like(g_joints[gi], np.nan)
-            part_scores.setdefault(int(pid), []).append(pcp_correct(est, g_joints[gi], protocol, alpha))
-    per_actor = {pid: 100.0 * float(_nanmean(np.stack(s))) for pid, s in sorted(part_scores.items())}
-    all_parts = np.concatenate([np.stack(s) for s in part_scores.values()]) if part_scores else None
+            estimates.append(est)
+            truths.append(g_joints[gi])
+            owners.append(int(pid))
+    all_parts = pcp_correct(np.stack(estimates), np.stack(truths), protocol, alpha) if owners else None  # (N, P)
+    owners = np.array(owners)
+    per_actor = {int(pid): 100.0 * float(_nanmean(all_parts[owners == pid])) for pid in np.unique(owners)}
     per_part = {
         name: 100.0 * float(_nanmean(all_parts[:, p])) if all_parts is not None else float("nan")
         for p, name in enumerate(protocol.part_names)

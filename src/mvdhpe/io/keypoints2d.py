@@ -13,6 +13,8 @@ from __future__ import annotations
 import json
 import logging
 import re
+import warnings
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,7 +22,7 @@ import numpy as np
 
 from ..errors import DataError, InputError
 from ..skeleton import convert, joint_set
-from .atomic import write_text
+from .atomic import write_lines
 
 log = logging.getLogger(__name__)
 _FRAME_RE = re.compile(r"(\d+)(?!.*\d)")
@@ -101,16 +103,24 @@ def save_coco_keypoints(
         images: optional ``{(view, frame): (file_name, width, height)}``.
     """
     det = det.to_skeleton("coco17")
-    out = {"images": [], "annotations": [], "categories": [_coco_category()]}
-    for image_id, key in enumerate(sorted(det.keypoints)):
-        view, frame = key
-        file_name, w, h = (images or {}).get(key, (f"{view}/{frame:06d}.jpg", 0, 0))
-        out["images"].append(
-            {"id": image_id, "file_name": file_name, "width": w, "height": h, "camera": view, "frame": frame}
-        )
+    return write_lines(path, _coco_parts_text(det, images or {}))
+
+
+def _coco_parts_text(det: Detections2D, images: dict) -> Iterator[str]:
+    """The text of a COCO keypoint file, image by image (a long recording is never held whole)."""
+    keys = sorted(det.keypoints)
+    yield '{"images": ['
+    for image_id, (view, frame) in enumerate(keys):
+        file_name, w, h = images.get((view, frame), (f"{view}/{frame:06d}.jpg", 0, 0))
+        entry = {"id": image_id, "file_name": file_name, "width": w, "height": h, "camera": view, "frame": frame}
+        yield ("" if image_id == 0 else ", ") + json.dumps(entry)
+    yield '], "annotations": ['
+    n = 0
+    for image_id, key in enumerate(keys):
         for kp, box in zip(det.keypoints[key], det.boxes[key], strict=True):
-            out["annotations"].append(_coco_annotation(len(out["annotations"]), image_id, kp, box))
-    return write_text(path, json.dumps(out))
+            yield ("" if n == 0 else ", ") + json.dumps(_coco_annotation(n, image_id, kp, box))
+            n += 1
+    yield '], "categories": [' + json.dumps(_coco_category()) + "]}"
 
 
 def _coco_category() -> dict:
@@ -208,11 +218,12 @@ def load_coco_keypoints(path: str | Path, view: str | None = None) -> Detections
     keys = _keys(images, view, path)
     kps: dict[tuple[str, int], list] = {}
     boxes: dict[tuple[str, int], list] = {}
+    parsed = _parse_all(anns)
     counts = np.zeros(3, dtype=int)  # NaN scores, absurd coordinates, usable keypoints
-    for ann in anns:
+    for i, ann in enumerate(anns):
         try:
             key = keys[ann["image_id"]] if ann["image_id"] in keys else _image_key({"id": ann["image_id"]}, view)
-            kp, box, found = _parse_annotation(ann)
+            kp, box, found = (parsed[0][i], parsed[1][i], parsed[2][i]) if parsed else _parse_annotation(ann)
         except (KeyError, ValueError, TypeError, OverflowError) as exc:
             raise DataError(f"{path}: bad annotation {ann.get('id', '?')!r}: {exc!r}") from None
         counts += found
@@ -274,6 +285,42 @@ def _parse_annotation(ann: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if not np.all(np.abs(box[:4]) <= MAX_COORDINATE):
         box[:4] = boxes_from_keypoints(kp[None])[0, :4]
     return kp, box, np.array([np.isnan(score).sum(), (scored & ~near).sum(), ok.sum()])
+
+
+def _parse_all(anns: list) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """:func:`_parse_annotation` of every annotation at once: keypoints (N, 17, 3), boxes (N, 5) and
+    counts (N, 3); None when one of them is not of the plain form (each is then read alone, and
+    the first bad one named)."""
+    try:
+        if not all(isinstance(a, dict) and "image_id" in a for a in anns):
+            return None
+        raw = np.array([a["keypoints"] for a in anns], dtype=np.float64).reshape(len(anns), 17, 3)
+        given = np.array(["keypoint_scores" in a for a in anns], dtype=bool)
+        score = np.where(np.all(np.isin(raw[..., 2], (0, 1, 2)), axis=1)[:, None], (raw[..., 2] > 0) * 1.0, raw[..., 2])
+        if given.any():
+            score[given] = np.array([a["keypoint_scores"] for a in anns if "keypoint_scores" in a], np.float64)
+        has_box = np.array(["bbox" in a for a in anns], dtype=bool)
+        xywh = np.full((len(anns), 4), np.nan)
+        if has_box.any():
+            xywh[has_box] = np.array([a["bbox"] for a in anns if "bbox" in a], dtype=np.float64).reshape(-1, 4)
+        given_score = [float(a["score"]) if "score" in a else np.nan for a in anns]
+    except (KeyError, ValueError, TypeError, OverflowError):
+        return None
+    scored = np.isfinite(score) & (score > 0)
+    near = np.all(np.abs(raw[..., :2]) <= MAX_COORDINATE, axis=-1)
+    ok = scored & near
+    kp = np.concatenate([np.where(ok[..., None], raw[..., :2], np.nan), np.where(ok, score, 0.0)[..., None]], axis=-1)
+    finite = np.where(np.isfinite(score), score, np.nan)
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a detection with no finite score
+        mean = np.where(np.any(finite > 0, axis=1), np.nanmean(finite, axis=1), 0.0)
+    conf = np.where([("score" in a) for a in anns], given_score, mean)
+    box = np.column_stack([xywh[:, :2], xywh[:, :2] + xywh[:, 2:], np.where(np.isfinite(conf), conf, 0.0)])
+    far = ~np.all(np.abs(box[:, :4]) <= MAX_COORDINATE, axis=1)
+    if far.any():
+        box[far, :4] = boxes_from_keypoints(kp[far])[:, :4]
+    counts = np.stack([np.isnan(score).sum(1), (scored & ~near).sum(1), ok.sum(1)], axis=1)
+    return kp, box, counts
 
 
 def load_openpose_folder(folder: str | Path, view: str) -> Detections2D:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -12,9 +12,11 @@ from ..camera import Camera
 from ..errors import DataError
 from ..io.keypoints2d import Detections2D
 from ..io.labels import Labels
+from ..io.partial import PartialResults, chunk_spans
 from ..io.session import Session
 from ..observations import Lifted, lift_detections, observations_from_detections
-from ..poses import Poses3D
+from ..parallel import ordered_map
+from ..poses import Poses3D, load_poses, save_poses
 from ..skeleton import COCO17_BONES
 from .body_priors import place_on_rays, repair_limbs
 from .depth_constrained import ReconstructionConfig, triangulate_with_depth
@@ -35,23 +37,68 @@ def with_calibration(session: Session, calibrated: Sequence[Camera]) -> list[Cam
     return [c.with_pose(by_name[c.name].pose) for c in session.cameras]
 
 
+CHUNK_FRAMES = 1000  # frame-sets reconstructed together (each chunk saved, in a worker of its own)
+CHUNK_MARGIN = 30  # frame-sets either side of a chunk that its reconstruction also sees (body priors over time)
+
+
 def reconstruct(
     session: Session, labels: Labels, cameras: Sequence[Camera], config: ReconstructionConfig | None = None,
-    lifted: Lifted | None = None,
+    lifted: Lifted | None = None, workers: int = 1, partial: PartialResults | None = None,
 ) -> Poses3D:  # fmt: skip
     """COCO-17 poses (metres, in the cameras' world) of every labelled person of every frame.
 
     ``views`` of the result counts the views behind each joint (1: from one view's depth).
+
+    The recording is reconstructed in chunks of :data:`CHUNK_FRAMES` frame-sets, each seeing
+    :data:`CHUNK_MARGIN` more either side, so that memory follows the chunk, not the recording.
+    Chunks run in ``workers`` processes (0: every core; the poses do not depend on the number);
+    with ``partial``, each finished chunk is saved and an interrupted run's are read back.
     """
     cfg = config or ReconstructionConfig()
-    det = session.load_keypoints_cached()
-    if det is None:
+    if session.load_keypoints_cached() is None:
         raise DataError(f"{session.root} has no 2D detections (keypoints2d.json per camera)")
     cams = with_calibration(session, cameras)
-    use_depth = cfg.mode != "naive" or cfg.single_view_depth
-    if use_depth and lifted is None and any(c.is_rgbd for c in cams):
-        lifted = lift_detections(session, joints=ALL_JOINTS)
-    return reconstruct_detections(cams, np.asarray(session.frames), det, labels, cfg, lifted)
+    frames = np.asarray(session.frames)
+    spans = chunk_spans(len(frames), CHUNK_FRAMES) or [slice(0, 0)]
+    todo = [i for i in range(len(spans)) if partial is None or not partial.done(i, ".npz")]
+    work = _Chunks(session, labels, cams, cfg, lifted, spans, CHUNK_MARGIN)
+    parts = {i: load_poses(partial.path(i, ".npz")) for i in range(len(spans)) if i not in todo}
+    for i, poses in zip(todo, ordered_map(_reconstruct_chunk, todo, workers, _identity, (work,), 1), strict=True):
+        parts[i] = poses
+        if partial is not None:
+            save_poses(partial.path(i, ".npz"), poses)
+    return parts[0] if len(parts) == 1 else merge_poses([parts[i] for i in sorted(parts)], frames)
+
+
+@dataclass(frozen=True)
+class _Chunks:
+    """What a chunk of :func:`reconstruct` is made from (sent to each worker once)."""
+
+    session: Session
+    labels: Labels
+    cameras: list[Camera]
+    config: ReconstructionConfig
+    lifted: Lifted | None
+    spans: list[slice]
+    margin: int
+
+
+def _identity(value):
+    return value
+
+
+def _reconstruct_chunk(work: _Chunks, index: int) -> Poses3D:
+    """The poses of chunk ``index`` (its margins seen, not returned)."""
+    frames, span, cfg = np.asarray(work.session.frames), work.spans[index], work.config
+    seen = frames[max(0, span.start - work.margin) : span.stop + work.margin]
+    lifted = work.lifted
+    if lifted is None and (cfg.mode != "naive" or cfg.single_view_depth) and any(c.is_rgbd for c in work.cameras):
+        lifted = lift_detections(work.session.subset(seen), joints=ALL_JOINTS)
+    keep = set(seen.tolist())
+    labels = {k: v for k, v in work.labels.items() if k[1] in keep}
+    det = work.session.load_keypoints_cached()
+    poses = reconstruct_detections(work.cameras, seen, det, labels, cfg, lifted)
+    return poses if len(seen) == len(frames) else poses.at_frames(frames[span])
 
 
 GROUP_CELLS = 5_000  # frames x persons reconstructed at once (tens of MB with 4 cameras)

@@ -95,7 +95,7 @@ def test_reconstruction_in_chunks_is_the_same_with_any_number_of_workers(office,
         moved.append(np.linalg.norm(xa - xb, axis=-1).ravel())
     moved = np.concatenate(moved)
     assert np.isfinite(moved).mean() > 0.9
-    assert np.nanmean(moved > 0.01) < 0.03  # chunks of 8 and margins of 3 here; 1000 and 30 by default
+    assert np.nanmean(moved > 0.01) < 0.03  # chunks of 8 and margins of 3 here; 250 and 10 by default
 
 
 def test_an_interrupted_reconstruction_resumes_from_its_finished_chunks(office, whole_labels, tmp_path, monkeypatch):

@@ -29,7 +29,7 @@ def test_a_file_changes_only_its_keys(tmp_path):
     path = tmp_path / "mvdhpe.toml"
     path.write_text('seed = 3\n[reconstruct]\nmode = "naive"\n[calibrate]\ntolerance_scale = 2\n')
     cfg = load_config(path)
-    assert cfg.workers == 1 and load_config(path).stage_settings("associate") == replace(cfg, workers=2).stage_settings(
+    assert cfg.workers == 0 and load_config(path).stage_settings("associate") == replace(cfg, workers=2).stage_settings(
         "associate"
     )  # the worker count is no part of a result's digest
     assert cfg.seed == 3 and cfg.reconstruct.mode == "naive" and cfg.calibrate.tolerance_scale == 2.0

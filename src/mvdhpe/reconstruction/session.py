@@ -37,8 +37,8 @@ def with_calibration(session: Session, calibrated: Sequence[Camera]) -> list[Cam
     return [c.with_pose(by_name[c.name].pose) for c in session.cameras]
 
 
-CHUNK_FRAMES = 1000  # frame-sets reconstructed together (each chunk saved, in a worker of its own)
-CHUNK_MARGIN = 30  # frame-sets either side of a chunk that its reconstruction also sees (body priors over time)
+CHUNK_FRAMES = 250  # frame-sets reconstructed together (each chunk saved, in a worker of its own)
+CHUNK_MARGIN = 10  # frame-sets either side a chunk also sees: twice the body priors' window over time
 
 
 def reconstruct(
@@ -50,7 +50,8 @@ def reconstruct(
     ``views`` of the result counts the views behind each joint (1: from one view's depth).
 
     The recording is reconstructed in chunks of :data:`CHUNK_FRAMES` frame-sets, each seeing
-    :data:`CHUNK_MARGIN` more either side, so that memory follows the chunk, not the recording.
+    :data:`CHUNK_MARGIN` more either side, so that the depth read and the working arrays follow
+    the chunk, not the recording.
     Chunks run in ``workers`` processes (0: every core; the poses do not depend on the number);
     with ``partial``, each finished chunk is saved and an interrupted run's are read back.
     """

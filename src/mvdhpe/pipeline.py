@@ -14,16 +14,16 @@ Stages and what they write in the output folder:
 - ``calibrate``: cameras from the people -> ``calibration.toml``, ``calibration_report.json``
 - ``reassociate``: geometric association with those cameras, tracked in 3D -> ``associations.json``
 - ``reconstruct``: depth-constrained triangulation -> ``poses3d.npz``, ``poses3d.jsonl``
-
-``reassociate`` and ``reconstruct`` work through the recording in chunks of frame-sets (in
-``workers`` processes) and keep each finished chunk under ``.partial/<stage>/`` until the
-stage's outputs are written: a run killed in the middle of one resumes from its last finished
-chunk (only chunks of the same inputs are read back).
 - ``export``: one OpenSim TRC file per person -> ``trc/person_<id>.trc``, and the 2D
   detections of every camera as COCO keypoint JSON -> ``keypoints2d.json``
 - ``evaluate`` (only when the session has true cameras; poses scored when it has true poses, also after
   similarity alignment: ``similarity.*``) -> ``metrics.json``
 - ``report``: one self-contained page with a 3D view, overlays, tables and timings -> ``report.html``
+
+``reassociate`` and ``reconstruct`` work through the recording in chunks of frame-sets (in
+``workers`` processes) and keep each finished chunk under ``.partial/<stage>/`` until the
+stage's outputs are written: a run killed in the middle of one resumes from its last finished
+chunk (only chunks of the same inputs are read back).
 
 A session without depth (colour-only cameras) is associated with the RGB descriptor and
 calibrated RGB-only: metric scale from an assumed stature, pixel tolerances of a real 2D

@@ -144,9 +144,10 @@ def _fit_free(
     elif _parallax(cameras, X, fr.views[members]) < cfg.min_parallax_deg:
         err = _joint_errors(cameras, P, fr, members, free, cfg)
     else:
-        Xb = np.broadcast_to(X, (len(free),) + X.shape)
-        err = np.stack([_errors(cameras, Xb, fr.pixels[o, free], fr.conf[o, free], fr.views[free], cfg)
-                        for o in (0, 1)])  # fmt: skip
+        Xb = np.broadcast_to(X, (2 * len(free),) + X.shape)  # both orientations in one call
+        J = X.shape[0]
+        err = _errors(cameras, Xb, fr.pixels[:, free].reshape(-1, J, 2), fr.conf[:, free].reshape(-1, J),
+                      np.tile(fr.views[free], 2), cfg).reshape(2, len(free))  # fmt: skip
     flip = (err[1] <= cfg.max_flip_error_px) & (err[1] < 0.5 * err[0])
     return np.where(flip, err[1], err[0]), flip.astype(int), toggle
 
@@ -161,12 +162,15 @@ def _joint_errors(cameras, P, fr: _Frame, members: list[int], free: np.ndarray, 
     for o in (0, 1):
         x[o, r, :, fr.views[free]], w[o, r, :, fr.views[free]] = fr.norm[o, free], fr.conf[o, free]
     X = triangulate_linear(P, x, w)  # (2, F, J, 3)
-    err = np.stack([_errors(cameras, X[o], fr.pixels[o, free], fr.conf[o, free], fr.views[free], cfg) for o in (0, 1)])
-    for m in range(len(members)):  # the members must still fit too
-        px, c = np.broadcast_to(pixels[m], (F,) + pixels[m].shape), np.broadcast_to(conf[m], (F, J))
-        for o in (0, 1):
-            err[o] = np.maximum(err[o], _errors(cameras, X[o], px, c, np.full(F, views[m]), cfg))
-    return err
+    M = len(members)  # rows: the candidate, then each member (who must still fit too), per orientation
+    px, c = np.empty((2, M + 1, F, J, 2)), np.empty((2, M + 1, F, J))
+    px[:, 0], c[:, 0] = fr.pixels[:, free], fr.conf[:, free]
+    px[:, 1:], c[:, 1:] = pixels[None, :, None], conf[None, :, None]
+    vv = np.broadcast_to(np.concatenate([[-1], views])[None, :, None], (2, M + 1, F)).copy()
+    vv[:, 0] = fr.views[free]
+    Xr = np.broadcast_to(X[:, None], (2, M + 1, F, J, 3)).reshape(-1, J, 3)
+    err = _errors(cameras, Xr, px.reshape(-1, J, 2), c.reshape(-1, J), vv.reshape(-1), cfg)
+    return err.reshape(2, M + 1, F).max(axis=1)
 
 
 def _parallax(cameras, X: np.ndarray, views: np.ndarray) -> float:
@@ -192,8 +196,9 @@ def _pair_errors(cameras, P, fr: _Frame, ia: np.ndarray, ib: np.ndarray, cfg) ->
     x[r, :, vb], w[r, :, vb] = fr.norm[0, ib], fr.conf[0, ib]
     X = triangulate_linear(P, x, w)  # (D, J, 3)
     ca, cb = fr.conf[0, ia], fr.conf[0, ib]
-    ea = _errors(cameras, X, fr.pixels[0, ia], ca * (cb > 0), va, cfg)
-    err = np.maximum(ea, _errors(cameras, X, fr.pixels[0, ib], cb * (ca > 0), vb, cfg))
+    both = _errors(cameras, np.concatenate([X, X]), np.concatenate([fr.pixels[0, ia], fr.pixels[0, ib]]),
+                   np.concatenate([ca * (cb > 0), cb * (ca > 0)]), np.concatenate([va, vb]), cfg)  # fmt: skip
+    err = np.maximum(both[: len(ia)], both[len(ia) :])
     centre = nanmedian(X, axis=1)  # (D, 3); NaN for pairs sharing no joint
     C = np.stack([c.center for c in cameras])
     ra, rb = C[va] - centre, C[vb] - centre

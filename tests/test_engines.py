@@ -46,3 +46,13 @@ def test_a_batch_on_ray_equals_local_runs_and_lists_every_session(office_small, 
     page = (out / "index.html").read_text()
     assert 'href="office/report.html"' in page and 'href="office-2/report.html"' in page
     assert "no-such-session" in page and "2 of 3 sessions done" in page
+
+
+def test_every_core_means_at_most_one_worker_per_gib_of_memory(monkeypatch):
+    import mvdhpe.parallel as parallel
+
+    monkeypatch.setattr(parallel, "available_cores", lambda: 64)
+    pages = {"SC_PAGE_SIZE": 4096, "SC_PHYS_PAGES": 3 * (1 << 30) // 4096}  # a 3 GiB machine
+    monkeypatch.setattr(parallel.os, "sysconf", lambda name: pages[name])
+    assert parallel.worker_count(0) == 3 and parallel.worker_count(None) == 3
+    assert parallel.worker_count(5) == 5  # a count given is taken as it is

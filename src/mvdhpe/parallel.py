@@ -66,14 +66,22 @@ def available_cores() -> int:
         return os.cpu_count() or 1
 
 
+MEMORY_PER_WORKER = 1 << 30  # bytes of memory an automatic worker count leaves each worker (1 GiB)
+
+
 def worker_count(workers: int | None) -> int:
-    """``workers`` as a count: 0 or None = every available core.
+    """``workers`` as a count: 0 or None = every available core, at most one per GiB of memory
+    (each worker holds its own copy of the session's detections and of the libraries).
 
     Raises:
         InputError: a negative count.
     """
     if workers is None or workers == 0:
-        return available_cores()
+        try:
+            memory = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+        except (AttributeError, ValueError, OSError):  # not on a POSIX system
+            memory = 0
+        return max(1, min(available_cores(), memory // MEMORY_PER_WORKER)) if memory else available_cores()
     if not isinstance(workers, int) or isinstance(workers, bool) or workers < 0:
         raise InputError(f"workers must be 0 (every core) or a positive whole number, got {workers!r}")
     return workers

@@ -60,7 +60,7 @@ def test_bad_files(tmp_path):
     with pytest.raises(DataError, match="not valid JSON"):
         load_coco_keypoints(tmp_path / "k.json")
     (tmp_path / "k.json").write_text(json.dumps([{"image_id": 0, "keypoints": [1, 2, 3]}]))
-    with pytest.raises(DataError, match="51 numbers"):
+    with pytest.raises(DataError, match="1 keypoints per person; expected 17"):
         load_coco_keypoints(tmp_path / "k.json")
     with pytest.raises(DataError, match="no OpenPose JSON"):
         load_openpose_folder(tmp_path / "empty", "c")

@@ -2,10 +2,12 @@
 
 COCO-17 is the canonical joint set. The MVD-HPE paper evaluates 13 of its joints
 (COCO-17 without eyes and ears). Converters map arrays of shape (..., J, D) between
-COCO-17 and SHELF15, CMU Panoptic coco19, OpenPose BODY_25 and OpenPose COCO-18; a
-joint the target set has but the source lacks is NaN. Joints that are not in the source
-(a neck, a pelvis, Shelf's head top) are linear combinations of source joints, with
-fallbacks when the preferred source joints are missing.
+COCO-17 and SHELF15, CMU Panoptic coco19, OpenPose BODY_25, BODY_25B and COCO-18, and
+HALPE_26 (COCO-17 plus head top, neck, pelvis and three points per foot: the skeleton with
+feet that reconstruction carries); a joint the target set has but the source lacks is NaN.
+Joints that are not in the source (a neck, a pelvis, Shelf's head top) are linear
+combinations of source joints, with fallbacks when the preferred source joints are missing.
+Between two sets that are not COCO-17, joints of the same name are copied (a foot stays a foot).
 """
 
 from __future__ import annotations
@@ -37,6 +39,18 @@ BODY25 = (
     "left_knee", "left_ankle", "right_eye", "left_eye", "right_ear", "left_ear",
     "left_big_toe", "left_small_toe", "left_heel", "right_big_toe", "right_small_toe", "right_heel",
 )  # fmt: skip
+#: OpenPose BODY_25B (and Pose2Sim's Body25b): COCO-17, upper neck, head top, feet.
+BODY25B = (
+    *COCO17, "neck", "head_top",
+    "left_big_toe", "left_small_toe", "left_heel", "right_big_toe", "right_small_toe", "right_heel",
+)  # fmt: skip
+#: HALPE_26 (AlphaPose, RTMPose "body with feet", Pose2Sim's default): COCO-17 first, in its order.
+HALPE26 = (
+    *COCO17, "head_top", "neck", "pelvis",
+    "left_big_toe", "right_big_toe", "left_small_toe", "right_small_toe", "left_heel", "right_heel",
+)  # fmt: skip
+#: The feet, in HALPE_26 order.
+FOOT_JOINTS = HALPE26[20:]
 OPENPOSE18 = (
     "nose", "neck", "right_shoulder", "right_elbow", "right_wrist", "left_shoulder",
     "left_elbow", "left_wrist", "right_hip", "right_knee", "right_ankle", "left_hip",
@@ -48,8 +62,12 @@ JOINT_SETS: dict[str, tuple[str, ...]] = {
     "shelf15": SHELF15,
     "panoptic19": PANOPTIC19,
     "body25": BODY25,
+    "body25b": BODY25B,
+    "halpe26": HALPE26,
     "openpose18": OPENPOSE18,
 }
+#: Joint sets whose first 17 joints are COCO-17 in its order.
+COCO17_FIRST = ("coco17", "body25b", "halpe26")
 
 #: Indices into COCO-17 of the paper's 13 evaluated joints (no eyes, no ears).
 COCO13_INDICES = tuple(i for i, n in enumerate(COCO17) if not n.endswith(("_eye", "_ear")))
@@ -122,7 +140,9 @@ def _from_coco_recipes() -> dict[str, dict[str, list[Recipe]]]:
     neck, top = _head_from_coco()
     virtual = {"neck": [_MID_SHOULDER], "pelvis": [_MID_HIP]}
     shelf = {**virtual, "neck": neck, "head_top": top}
-    return {"shelf15": shelf, "panoptic19": virtual, "body25": virtual, "openpose18": virtual}
+    wide = {**virtual, "head_top": top}
+    return {"shelf15": shelf, "panoptic19": virtual, "body25": virtual, "openpose18": virtual, "body25b": wide,
+            "halpe26": wide}
 
 
 _FROM_COCO = _from_coco_recipes()
@@ -144,7 +164,7 @@ def _recipes(src: str, dst: str) -> list[list[Recipe]]:
 
 
 def joint_set(name: str) -> tuple[str, ...]:
-    """Joint names of a set ("coco17", "shelf15", "panoptic19", "body25", "openpose18")."""
+    """Joint names of a set ("coco17", "shelf15", "panoptic19", "body25", "body25b", "halpe26", "openpose18")."""
     try:
         return JOINT_SETS[name]
     except KeyError:
@@ -171,8 +191,9 @@ def combine(x: np.ndarray, names: tuple[str, ...], recipes: list[list[Recipe]]) 
 def convert(x: np.ndarray, src: str, dst: str) -> np.ndarray:
     """Convert joints (..., J_src, D) of set ``src`` to (..., J_dst, D) of set ``dst``.
 
-    Conversions between two non-COCO sets go through COCO-17. Extra channels (for
-    instance a confidence in the last column) are combined with the same weights.
+    Conversions between two non-COCO sets go through COCO-17, except that joints of the same
+    name are copied (BODY_25's feet become HALPE_26's). Extra channels (for instance a
+    confidence in the last column) are combined with the same weights.
     """
     arr = np.asarray(x, dtype=np.float64)
     src_names = joint_set(src)
@@ -182,8 +203,19 @@ def convert(x: np.ndarray, src: str, dst: str) -> np.ndarray:
     if src == dst:
         return arr.copy()
     if src != "coco17" and dst != "coco17":
-        return convert(convert(arr, src, "coco17"), "coco17", dst)
+        out = convert(convert(arr, src, "coco17"), "coco17", dst)
+        shared = [(i, src_names.index(n)) for i, n in enumerate(joint_set(dst)) if n in src_names]
+        found = np.isfinite(arr[..., [j for _, j in shared], :]).all(axis=-1, keepdims=True)
+        out[..., [i for i, _ in shared], :] = np.where(found, arr[..., [j for _, j in shared], :],
+                                                       out[..., [i for i, _ in shared], :])  # fmt: skip
+        return out
     return combine(arr, src_names, _recipes(src, dst))
+
+
+def richest_skeleton(skeleton: str) -> str:
+    """The joint set reconstruction carries for detections of ``skeleton``: HALPE_26 for a set
+    with feet, else COCO-17."""
+    return "halpe26" if set(FOOT_JOINTS) <= set(joint_set(skeleton)) else "coco17"
 
 
 #: The eight limb segments (name, joint a, joint b), shared by bone tables and PCP.

@@ -1,9 +1,11 @@
 """2D person detections per view and frame, and the COCO / OpenPose JSON files that hold them.
 
 - COCO keypoint JSON (what mmpose, detectron2, RTMPose write): ``images`` and
-  ``annotations`` with ``keypoints`` as 17 x (x, y, v-or-score), ``bbox`` as (x, y, w, h) and
-  ``score``; optional ``keypoint_scores``. Our files add ``camera`` and ``frame`` to each
-  image entry; other files are mapped to (view, frame) through their ``file_name``.
+  ``annotations`` with ``keypoints`` as J x (x, y, v-or-score), ``bbox`` as (x, y, w, h) and
+  ``score``; optional ``keypoint_scores``. J is 17 (COCO-17), 26 (HALPE_26) or 133
+  (COCO-WholeBody: its body and feet are kept, as HALPE_26), or the joint set that the
+  category's ``keypoints`` names. Our files add ``camera`` and ``frame`` to each image entry;
+  other files are mapped to (view, frame) through their ``file_name``.
 - OpenPose per-frame JSON: one ``*_<12 digits>_keypoints.json`` per frame with
   ``people[].pose_keypoints_2d`` (BODY_25 or COCO-18 layout).
 """
@@ -21,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError, InputError
-from ..skeleton import convert, joint_set
+from ..skeleton import COCO17_FIRST, JOINT_SETS, convert, joint_set, richest_skeleton
 from .atomic import write_lines
 
 log = logging.getLogger(__name__)
@@ -99,10 +101,12 @@ def save_coco_keypoints(
     """Write COCO keypoint JSON atomically.
 
     Args:
-        det: detections (converted to COCO-17 when in another joint set).
+        det: detections; a joint set that does not start with COCO-17's joints is converted
+            (to HALPE_26 when it has feet, else to COCO-17), so that the first 17 are COCO-17's.
         images: optional ``{(view, frame): (file_name, width, height)}``.
     """
-    det = det.to_skeleton("coco17")
+    if det.skeleton not in COCO17_FIRST:
+        det = det.to_skeleton(richest_skeleton(det.skeleton))
     return write_lines(path, _coco_parts_text(det, images or {}))
 
 
@@ -120,13 +124,11 @@ def _coco_parts_text(det: Detections2D, images: dict) -> Iterator[str]:
         for kp, box in zip(det.keypoints[key], det.boxes[key], strict=True):
             yield ("" if n == 0 else ", ") + json.dumps(_coco_annotation(n, image_id, kp, box))
             n += 1
-    yield '], "categories": [' + json.dumps(_coco_category()) + "]}"
+    yield '], "categories": [' + json.dumps(_coco_category(det.skeleton)) + "]}"
 
 
-def _coco_category() -> dict:
-    from ..skeleton import COCO17
-
-    return {"id": 1, "name": "person", "keypoints": list(COCO17), "skeleton": []}
+def _coco_category(skeleton: str) -> dict:
+    return {"id": 1, "name": "person", "keypoints": list(joint_set(skeleton)), "skeleton": []}
 
 
 def _coco_annotation(ann_id: int, image_id: int, kp: np.ndarray, box: np.ndarray) -> dict:
@@ -207,23 +209,26 @@ def load_coco_keypoints(path: str | Path, view: str | None = None) -> Detections
 
     Keypoints with a score that is not a positive finite number, or with coordinates that are
     not finite or farther than 1e6 px, are read as missing; a file whose every score is not a
-    number is an error.
+    number is an error. The joint set is the one the category names, else it follows from
+    the number of keypoints (see the module docstring).
 
     Args:
         view: camera name for files that do not say it (bare results lists and files
             whose image names carry no camera folder).
     """
     path = Path(path)
-    anns, images = _coco_parts(_read_json(path), path)
+    doc = _read_json(path)
+    anns, images = _coco_parts(doc, path)
+    skeleton, J = _file_skeleton(doc, anns, path)
     keys = _keys(images, view, path)
     kps: dict[tuple[str, int], list] = {}
     boxes: dict[tuple[str, int], list] = {}
-    parsed = _parse_all(anns)
+    parsed = _parse_all(anns, J)
     counts = np.zeros(3, dtype=int)  # NaN scores, absurd coordinates, usable keypoints
     for i, ann in enumerate(anns):
         try:
             key = keys[ann["image_id"]] if ann["image_id"] in keys else _image_key({"id": ann["image_id"]}, view)
-            kp, box, found = (parsed[0][i], parsed[1][i], parsed[2][i]) if parsed else _parse_annotation(ann)
+            kp, box, found = (parsed[0][i], parsed[1][i], parsed[2][i]) if parsed else _parse_annotation(ann, J)
         except (KeyError, ValueError, TypeError, OverflowError) as exc:
             raise DataError(f"{path}: bad annotation {ann.get('id', '?')!r}: {exc!r}") from None
         counts += found
@@ -233,11 +238,45 @@ def load_coco_keypoints(path: str | Path, view: str | None = None) -> Detections
         kps.setdefault(key, [])
         boxes.setdefault(key, [])
     _check_broken(path, *counts)
+    keep = _WHOLEBODY_TO_HALPE if skeleton == WHOLEBODY else slice(None)
     return Detections2D(
-        "coco17",
-        {k: np.array(v).reshape(-1, 17, 3) for k, v in kps.items()},
+        "halpe26" if skeleton == WHOLEBODY else skeleton,
+        {k: _kept(np.array(v).reshape(-1, J, 3), keep) for k, v in kps.items()},
         {k: np.array(v).reshape(-1, 5) for k, v in boxes.items()},
     )
+
+
+WHOLEBODY = "coco_wholebody"  # 133 keypoints: body 0-16, feet 17-22, face, hands
+#: Per HALPE_26 joint, its index among COCO-WholeBody's keypoints (-1: WholeBody has none).
+_WHOLEBODY_TO_HALPE = np.array(list(range(17)) + [-1, -1, -1, 17, 20, 18, 21, 19, 22])
+_COUNTS = {17: "coco17", 26: "halpe26", 133: WHOLEBODY}
+
+
+def _kept(kp: np.ndarray, keep) -> np.ndarray:
+    """(N, J, 3) keypoints -> the joints ``keep`` indexes (-1: missing)."""
+    if isinstance(keep, slice):
+        return kp
+    out = kp[:, np.maximum(keep, 0)]
+    out[:, keep < 0] = (np.nan, np.nan, 0.0)
+    return out
+
+
+def _file_skeleton(doc, anns: list, path: Path) -> tuple[str, int]:
+    """The joint set of a COCO file and its keypoints per person: named by ``categories``, else by count."""
+    cats = doc.get("categories") if isinstance(doc, dict) else None
+    names = cats[0].get("keypoints") if isinstance(cats, list) and cats and isinstance(cats[0], dict) else None
+    if isinstance(names, list):
+        named = next((k for k, v in JOINT_SETS.items() if tuple(names) == v), None)
+        if named is not None:
+            return named, len(names)
+    first = next((a["keypoints"] for a in anns if isinstance(a, dict) and isinstance(a.get("keypoints"), list)), None)
+    count = len(names) if isinstance(names, list) and names else len(first) // 3 if first else 17
+    if count not in _COUNTS:
+        raise DataError(
+            f"{path}: {count} keypoints per person; expected 17 (COCO-17), 26 (HALPE_26) or 133 "
+            f"(COCO-WholeBody), or a joint set named in categories[0].keypoints ({', '.join(JOINT_SETS)})"
+        )
+    return _COUNTS[count], count
 
 
 def _check_broken(path: Path, nan_scores: int, far: int, usable: int) -> None:
@@ -262,11 +301,11 @@ def _numbers(value, size: int, what: str) -> np.ndarray:
     return arr
 
 
-def _parse_annotation(ann: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Keypoints (17, 3), box (5,) and the counts of NaN scores, absurd coordinates and usable keypoints."""
-    raw = _numbers(ann["keypoints"], 51, "keypoints").reshape(17, 3)
+def _parse_annotation(ann: dict, J: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Keypoints (J, 3), box (5,) and the counts of NaN scores, absurd coordinates and usable keypoints."""
+    raw = _numbers(ann["keypoints"], 3 * J, "keypoints").reshape(J, 3)
     if "keypoint_scores" in ann:
-        score = _numbers(ann["keypoint_scores"], 17, "keypoint_scores")
+        score = _numbers(ann["keypoint_scores"], J, "keypoint_scores")
     elif np.all(np.isin(raw[:, 2], (0, 1, 2))):
         score = (raw[:, 2] > 0).astype(float)  # COCO visibility flags
     else:
@@ -287,14 +326,14 @@ def _parse_annotation(ann: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return kp, box, np.array([np.isnan(score).sum(), (scored & ~near).sum(), ok.sum()])
 
 
-def _parse_all(anns: list) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """:func:`_parse_annotation` of every annotation at once: keypoints (N, 17, 3), boxes (N, 5) and
+def _parse_all(anns: list, J: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """:func:`_parse_annotation` of every annotation at once: keypoints (N, J, 3), boxes (N, 5) and
     counts (N, 3); None when one of them is not of the plain form (each is then read alone, and
     the first bad one named)."""
     try:
         if not all(isinstance(a, dict) and "image_id" in a for a in anns):
             return None
-        raw = np.array([a["keypoints"] for a in anns], dtype=np.float64).reshape(len(anns), 17, 3)
+        raw = np.array([a["keypoints"] for a in anns], dtype=np.float64).reshape(len(anns), J, 3)
         given = np.array(["keypoint_scores" in a for a in anns], dtype=bool)
         score = np.where(np.all(np.isin(raw[..., 2], (0, 1, 2)), axis=1)[:, None], (raw[..., 2] > 0) * 1.0, raw[..., 2])
         if given.any():
@@ -323,38 +362,47 @@ def _parse_all(anns: list) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     return kp, box, counts
 
 
-def load_openpose_folder(folder: str | Path, view: str) -> Detections2D:
-    """Read OpenPose's per-frame JSON files (``*_<frame>_keypoints.json``) of one camera.
+#: OpenPose-format JSON (OpenPose, Pose2Sim, AlphaPose converted): values per person -> joint set.
+OPENPOSE_LAYOUTS = {75: "body25", 54: "openpose18", 78: "halpe26", 399: WHOLEBODY}
 
-    Returns BODY_25 or OpenPose COCO-18 detections, whichever layout the files hold.
+
+def load_openpose_folder(folder: str | Path, view: str, skeleton: str | None = None) -> Detections2D:
+    """Read OpenPose-format per-frame JSON files (``*_<frame>_keypoints.json``) of one camera.
+
+    The layout follows from the values per person: BODY_25 (75; ``skeleton="body25b"`` for
+    BODY_25B, which has as many), COCO-18 (54), HALPE_26 (78) or COCO-WholeBody (399; its
+    body and feet are kept, as HALPE_26). Pose2Sim's ``pose/<camera>_json/`` folders hold such files.
     """
     folder = Path(folder)
+    if skeleton not in (None, "body25", "body25b"):
+        raise InputError(f"skeleton {skeleton!r}: only body25 and body25b need naming (both have 75 values)")
     files = sorted(folder.glob("*.json"))
     if not files:
         raise DataError(f"no OpenPose JSON files in {folder}")
     kps: dict[tuple[str, int], np.ndarray] = {}
-    skeleton = None
+    layout = None
     for f in files:
         match = re.search(r"(\d+)(?:_keypoints)?$", f.stem)
         if not match:
             raise DataError(f"{f.name}: no frame number in the file name")
         arr = _openpose_people(f)
-        n_values = arr.shape[1] if len(arr) else None
-        if n_values is not None:
-            this = {75: "body25", 54: "openpose18"}.get(n_values)
-            if this is None or (skeleton is not None and this != skeleton):
-                raise DataError(f"{f}: {n_values} values per person; expected 75 (BODY_25) or 54 (COCO-18)")
-            skeleton = this
+        if len(arr):
+            this = OPENPOSE_LAYOUTS.get(arr.shape[1])
+            if this is None or (layout is not None and this != layout):
+                known = ", ".join(f"{n} ({k})" for n, k in OPENPOSE_LAYOUTS.items())
+                raise DataError(f"{f}: {arr.shape[1]} values per person; expected one layout of {known}")
+            layout = this
         kps[(view, int(match.group(1)))] = arr
-    skeleton = skeleton or "body25"
-    J = len(joint_set(skeleton))
+    layout = layout or "body25"
+    named = skeleton if layout == "body25" and skeleton else layout
+    J = next(n for n, name in OPENPOSE_LAYOUTS.items() if name == layout) // 3
     out = {}
     for key, arr in kps.items():
         kp = arr.reshape(-1, J, 3)
         bad = ~(np.isfinite(kp[..., 2]) & (kp[..., 2] > 0) & np.all(np.abs(kp[..., :2]) <= MAX_COORDINATE, axis=-1))
         kp[bad] = (np.nan, np.nan, 0.0)  # OpenPose writes (0, 0, 0) for a missing joint
-        out[key] = kp
-    return Detections2D(skeleton, out)
+        out[key] = _kept(kp, _WHOLEBODY_TO_HALPE) if layout == WHOLEBODY else kp
+    return Detections2D("halpe26" if named == WHOLEBODY else named, out)
 
 
 def _openpose_people(path: Path) -> np.ndarray:

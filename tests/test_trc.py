@@ -7,7 +7,9 @@ import pytest
 
 from mvdhpe.camera import Pose
 from mvdhpe.errors import DataError
-from mvdhpe.io.trc import TRC_MARKERS, read_trc, save_trc
+from mvdhpe.io.trc import read_trc, save_trc, trc_markers
+from mvdhpe.poses import Poses3D
+from mvdhpe.skeleton import convert
 from mvdhpe.synth.procedural import walking_people
 
 
@@ -23,11 +25,13 @@ def test_z_up_world_maps_like_pose2sim(people, tmp_path):
     assert [p.name for p in paths] == ["person_0.trc", "person_1.trc"]
     lines = paths[0].read_text().splitlines()
     assert lines[0] == "PathFileType\t4\t(X/Y/Z)\tperson_0.trc"
-    assert lines[2].split("\t") == ["30", "30", "12", "17", "m", "30", str(int(people.frames[0])), "12"]
+    assert lines[2].split("\t") == ["30", "30", "12", "19", "m", "30", str(int(people.frames[0])), "12"]
     markers, times, xyz = read_trc(paths[0])
-    assert markers == list(TRC_MARKERS) and np.allclose(np.diff(times), 1 / 30, atol=1e-5)
+    assert markers == list(trc_markers("coco17")) and np.allclose(np.diff(times), 1 / 30, atol=1e-5)
     k = np.argmax(people.ids[0] == 0)
-    np.testing.assert_allclose(xyz[0], people.joints[0, k][:, [1, 2, 0]], atol=1e-6)  # (y, z, x), Y up
+    np.testing.assert_allclose(xyz[0, :17], people.joints[0, k][:, [1, 2, 0]], atol=1e-6)  # (y, z, x), Y up
+    hips = people.joints[0, k, 11:13].mean(axis=0)[[1, 2, 0]]  # Pose2Sim's COCO-17 "Hip": the hips' midpoint
+    np.testing.assert_allclose(xyz[0, markers.index("Hip")], hips, atol=1e-6)
 
 
 def test_up_comes_from_the_people_in_any_world(people, tmp_path):
@@ -52,5 +56,34 @@ def test_opensim_reads_the_file(people, tmp_path):
     osim = pytest.importorskip("opensim", reason="OpenSim's Python package is not installed")
     path = save_trc(tmp_path, people, fps=30.0)[1]
     table = osim.TimeSeriesTableVec3(str(path))
-    assert table.getNumRows() == 12 and list(table.getColumnLabels()) == list(TRC_MARKERS)
+    assert table.getNumRows() == 12 and list(table.getColumnLabels()) == list(trc_markers("coco17"))
     assert table.getTableMetaDataAsString("Units") == "m"
+
+
+#: The markers of Pose2Sim's HALPE_26 OpenSim setup (its Markers_Halpe26.xml, used by its scaling and IK).
+POSE2SIM_HALPE26 = {"Nose", "Head", "Neck", "LShoulder", "RShoulder", "LElbow", "RElbow", "LWrist", "RWrist", "Hip",
+                    "LHip", "RHip", "LKnee", "RKnee", "LAnkle", "RAnkle", "LBigToe", "LSmallToe", "LHeel", "RBigToe",
+                    "RSmallToe", "RHeel"}  # fmt: skip
+
+
+@pytest.fixture
+def feet(people):
+    """The walking people as HALPE_26, with feet 6-20 cm off the ankles."""
+    joints = convert(people.joints, "coco17", "halpe26")
+    for j, off in zip(range(20, 26), ([0.2, 0, -0.05], [0.2, 0, -0.05], [0.18, 0.05, -0.05], [0.18, -0.05, -0.05],
+                                      [-0.06, 0, -0.07], [-0.06, 0, -0.07]), strict=True):  # fmt: skip
+        joints[..., j, :] = joints[..., 15 + j % 2, :] + off
+    return Poses3D(people.frames, people.ids, joints, "halpe26")
+
+
+def test_feet_carry_pose2sims_names(feet, tmp_path):
+    osim = pytest.importorskip("opensim", reason="OpenSim's Python package is not installed")
+    path = save_trc(tmp_path, feet, fps=30.0)[0]
+    markers, _, xyz = read_trc(path)
+    assert POSE2SIM_HALPE26 <= set(markers) and len(markers) == 26
+    k = np.argmax(feet.ids[0] == 0)
+    np.testing.assert_allclose(xyz[0, markers.index("LHeel")], feet.joints[0, k, 24][[1, 2, 0]], atol=1e-6)
+    table = osim.TimeSeriesTableVec3(str(path))
+    assert POSE2SIM_HALPE26 <= set(table.getColumnLabels())
+    heel = table.getDependentColumn("RHeel")[0]
+    np.testing.assert_allclose([heel.get(i) for i in range(3)], feet.joints[0, k, 25][[1, 2, 0]], atol=1e-5)

@@ -62,7 +62,8 @@ class Observations:
     ``pixels`` (T, P, V, J, 2) colour pixels and ``normalized`` the same undistorted to the
     z = 1 plane (NaN where unseen); ``weights`` (T, P, V, J) confidence, 0 where unusable;
     ``points`` (T, P, V, J, 3) camera-frame depth points (NaN without depth);
-    ``frames`` (T,), ``persons`` (P,) labels, ``joints`` (J,) COCO-17 indices.
+    ``frames`` (T,), ``persons`` (P,) labels, ``joints`` (J,) indices into the joint set (COCO-17 unless
+    made otherwise).
     """
 
     cameras: list[Camera]
@@ -143,13 +144,16 @@ def observations_from_detections(
     lifted: Lifted | None = None,
     joints: tuple[int, ...] = COCO13_INDICES,
     min_score: float = MIN_SCORE,
+    skeleton: str = "coco17",
 ) -> Observations:
     """Keypoints (and, with ``lifted``, depth points) of every labelled detection.
+
+    ``joints`` index the joint set ``skeleton`` (the detections are converted to it).
 
     Raises:
         DataError: no labelled person.
     """
-    det = det.to_skeleton("coco17")
+    det = det.to_skeleton(skeleton)
     persons = np.unique(np.concatenate([ids[ids >= 0] for ids in labels.values()] or [np.zeros(0, int)]))
     if len(persons) == 0:
         raise DataError("no labelled person: association found nobody to calibrate from")

@@ -141,8 +141,14 @@ def _from_coco_recipes() -> dict[str, dict[str, list[Recipe]]]:
     virtual = {"neck": [_MID_SHOULDER], "pelvis": [_MID_HIP]}
     shelf = {**virtual, "neck": neck, "head_top": top}
     wide = {**virtual, "head_top": top}
-    return {"shelf15": shelf, "panoptic19": virtual, "body25": virtual, "openpose18": virtual, "body25b": wide,
-            "halpe26": wide}
+    return {
+        "shelf15": shelf,
+        "panoptic19": virtual,
+        "body25": virtual,
+        "openpose18": virtual,
+        "body25b": wide,
+        "halpe26": wide,
+    }
 
 
 _FROM_COCO = _from_coco_recipes()

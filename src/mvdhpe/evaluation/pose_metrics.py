@@ -27,7 +27,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from ..poses import Poses3D
-from ..skeleton import COCO13_INDICES, COCO13_PCP, COCO17, SHELF15, SHELF_PCP, PCPProtocol
+from ..skeleton import COCO13_INDICES, COCO13_PCP, COCO17, COCO17_FIRST, SHELF15, SHELF_PCP, PCPProtocol
 
 _NO_OVERLAP = 1e9
 
@@ -141,7 +141,8 @@ def shelf_from_coco(pred: Poses3D) -> Poses3D:
 
 def _prepare(pred: Poses3D, gt: Poses3D) -> tuple[Poses3D, Poses3D, PCPProtocol, tuple[int, ...]]:
     if gt.skeleton == "shelf15":
-        shelf = shelf_from_coco(pred) if pred.skeleton == "coco17" else pred.to_skeleton("shelf15")
+        coco = pred.skeleton in COCO17_FIRST  # HALPE_26 poses are scored on their COCO-17 core, like COCO-17 ones
+        shelf = shelf_from_coco(pred.to_skeleton("coco17")) if coco else pred.to_skeleton("shelf15")
         return shelf, gt, SHELF_PCP, tuple(range(15))
     return pred.to_skeleton("coco17"), gt.to_skeleton("coco17"), COCO13_PCP, COCO13_INDICES
 

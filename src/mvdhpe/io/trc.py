@@ -5,6 +5,11 @@ Units OrigDataRate OrigDataStartFrame OrigNumFrames`` and its values, then the m
 and ``X1 Y1 Z1 ...``; one tab-separated row per frame: ``Frame#`` (from 1), ``Time`` (s) and
 the coordinates in metres, missing markers as empty fields. OpenSim is Y-up: the vertical of
 the people (median neck-to-ankle direction) becomes +Y, the world x axis (made horizontal) +Z.
+
+Markers carry Pose2Sim's names (``LBigToe``, ``Head`` for the head top, ``Hip`` for the pelvis),
+so that its OpenSim scaling and inverse-kinematics setups (``Scaling_Setup_Pose2Sim_Halpe26.xml``,
+``..._Coco17.xml``) find them: every joint of the poses' set, plus ``Neck`` and ``Hip`` as the
+shoulders' and hips' midpoints where the set has none (as Pose2Sim writes COCO-17).
 """
 
 from __future__ import annotations
@@ -15,13 +20,34 @@ import numpy as np
 
 from ..errors import DataError, InputError
 from ..poses import Poses3D
-from ..skeleton import COCO17
+from ..skeleton import COCO17, COCO17_FIRST, joint_set
 from .atomic import write_text
 
-#: Pose2Sim's names of the COCO-17 joints, in COCO-17 order.
-TRC_MARKERS = ("Nose", "LEye", "REye", "LEar", "REar", "LShoulder", "RShoulder", "LElbow", "RElbow",
-               "LWrist", "RWrist", "LHip", "RHip", "LKnee", "RKnee", "LAnkle", "RAnkle")  # fmt: skip
 SNAP_DEG = 5.0  # a vertical this close to a world axis is taken to be that axis
+_NAMES = {"head_top": "Head", "pelvis": "Hip"}  # Pose2Sim's names that do not follow from ours
+_MIDPOINTS = {"neck": ("left_shoulder", "right_shoulder"), "pelvis": ("left_hip", "right_hip")}
+
+
+def pose2sim_name(joint: str) -> str:
+    """Pose2Sim's marker name of one of our joints: ``left_big_toe`` -> ``LBigToe``, ``pelvis`` -> ``Hip``."""
+    if joint in _NAMES:
+        return _NAMES[joint]
+    side, rest = {"left": "L", "right": "R"}.get(joint.split("_")[0], ""), joint.split("_")
+    return side + "".join(w.capitalize() for w in (rest[1:] if side else rest))
+
+
+def trc_markers(skeleton: str) -> tuple[str, ...]:
+    """Marker names of a TRC file for poses of ``skeleton`` (its joints, then the added midpoints)."""
+    names = joint_set(skeleton)
+    return tuple(pose2sim_name(n) for n in names) + tuple(pose2sim_name(n) for n in _MIDPOINTS if n not in names)
+
+
+def _with_midpoints(joints: np.ndarray, skeleton: str) -> np.ndarray:
+    """Joints (..., J, 3) of ``skeleton`` and the midpoints it lacks -> (..., len(trc_markers(skeleton)), 3)."""
+    names = joint_set(skeleton)
+    extra = [joints[..., [names.index(a), names.index(b)], :].mean(axis=-2) for n, (a, b) in _MIDPOINTS.items()
+             if n not in names]  # fmt: skip
+    return np.concatenate([joints, *(e[..., None, :] for e in extra)], axis=-2)
 
 
 def people_up(joints: np.ndarray) -> np.ndarray:
@@ -50,14 +76,14 @@ def to_opensim_frame(up: np.ndarray) -> np.ndarray:
     return np.stack([np.cross(up, z), up, z])
 
 
-def trc_text(name: str, frames: np.ndarray, joints: np.ndarray, fps: float) -> str:
-    """TRC file contents for one person: ``joints`` (T, 17, 3) already in the OpenSim frame, metres."""
-    T, M = len(frames), len(TRC_MARKERS)
+def trc_text(name: str, frames: np.ndarray, joints: np.ndarray, fps: float, markers: tuple[str, ...]) -> str:
+    """TRC file contents for one person: ``joints`` (T, M, 3) of ``markers`` already in the OpenSim frame, metres."""
+    T, M = len(frames), len(markers)
     lines = [
         f"PathFileType\t4\t(X/Y/Z)\t{name}",
         "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
         f"{fps:g}\t{fps:g}\t{T}\t{M}\tm\t{fps:g}\t{int(frames[0]) if T else 0}\t{T}",
-        "Frame#\tTime\t" + "\t\t\t".join(TRC_MARKERS) + "\t\t",
+        "Frame#\tTime\t" + "\t\t\t".join(markers) + "\t\t",
         "\t\t" + "\t".join(f"X{i + 1}\tY{i + 1}\tZ{i + 1}" for i in range(M)),
     ]
     for t in range(T):
@@ -67,23 +93,24 @@ def trc_text(name: str, frames: np.ndarray, joints: np.ndarray, fps: float) -> s
 
 
 def save_trc(folder: str | Path, poses: Poses3D, fps: float, prefix: str = "person") -> list[Path]:
-    """One ``<prefix>_<id>.trc`` per person of COCO-17 ``poses`` (every frame of ``poses``,
-    empty where the person is unseen), written atomically; returns the paths."""
-    if poses.skeleton != "coco17":
+    """One ``<prefix>_<id>.trc`` per person of ``poses`` (every frame of ``poses``, empty where the
+    person is unseen), written atomically; returns the paths. Poses of a set that does not start
+    with COCO-17 (SHELF15, BODY_25, ...) are converted to COCO-17 first."""
+    if poses.skeleton not in COCO17_FIRST:
         poses = poses.to_skeleton("coco17")
     if fps <= 0:
         raise InputError(f"fps must be positive, got {fps}")
-    R = to_opensim_frame(people_up(poses.joints))
-    frames = np.asarray(poses.frames)
+    R = to_opensim_frame(people_up(poses.joints[..., :17, :]))
+    frames, markers = np.asarray(poses.frames), trc_markers(poses.skeleton)
     paths = []
     for pid in poses.person_ids():
-        joints = np.full((len(frames), 17, 3), np.nan)
+        joints = np.full((len(frames), len(markers), 3), np.nan)
         for t in range(len(frames)):
             k = np.nonzero(poses.ids[t] == pid)[0]
             if len(k):
-                joints[t] = poses.joints[t, k[0]] @ R.T
+                joints[t] = _with_midpoints(poses.joints[t, k[0]], poses.skeleton) @ R.T
         name = f"{prefix}_{int(pid)}.trc"
-        paths.append(write_text(Path(folder) / name, trc_text(name, frames, joints, fps)))
+        paths.append(write_text(Path(folder) / name, trc_text(name, frames, joints, fps, markers)))
     return paths
 
 

@@ -15,17 +15,19 @@ import numpy as np
 
 from ..errors import InputError
 from ..poses import Poses3D
-from ..skeleton import COCO17
+from ..skeleton import COCO17, COCO17_FIRST, joint_set
 
 TRUNK = [COCO17.index(n) for n in ("left_shoulder", "right_shoulder", "left_hip", "right_hip")]
 
 
 def fill_gaps(poses: Poses3D, max_gap: int = 5) -> tuple[Poses3D, int]:
-    """COCO-17 ``poses`` with gaps of at most ``max_gap`` frames filled; returns them and how many joints were."""
+    """``poses`` (COCO-17, or a set that starts with it: HALPE_26) with gaps of at most ``max_gap``
+    frames filled; returns them and how many joints were."""
     if max_gap < 0:
         raise InputError(f"max_gap must be 0 or more frames, got {max_gap}")
-    if poses.skeleton != "coco17":
-        raise InputError(f"gap filling works on COCO-17 poses, got {poses.skeleton}")
+    if poses.skeleton not in COCO17_FIRST:
+        raise InputError(f"gap filling works on poses of {', '.join(COCO17_FIRST)}, got {poses.skeleton}")
+    J = len(joint_set(poses.skeleton))
     if max_gap == 0 or poses.num_frames < 3:
         return poses, 0
     _, tracks, slot = poses.tracks()
@@ -33,18 +35,18 @@ def fill_gaps(poses: Poses3D, max_gap: int = 5) -> tuple[Poses3D, int]:
     present = np.zeros((T, P), bool)
     t, k = np.nonzero(slot >= 0)
     present[t, slot[t, k]] = True
-    finite = np.isfinite(tracks).all(axis=-1)  # (T, P, 17)
+    finite = np.isfinite(tracks).all(axis=-1)  # (T, P, J)
     centre = tracks[:, :, TRUNK].mean(axis=2)  # (T, P, 3), NaN unless the whole trunk is placed
     filled = tracks.copy()
     n = 0
     for p in range(P):
-        for j in range(17):
+        for j in range(J):
             for start, stop in _gaps(finite[:, p, j], present[:, p], max_gap):
                 filled[start:stop, p, j] = _interpolate(tracks[:, p, j], centre[:, p], start, stop)
                 n += stop - start
     marked = np.isfinite(filled).all(axis=-1) & ~finite
-    base = poses.views if poses.views is not None else np.zeros(poses.ids.shape + (17,), np.int64)
-    views_now = np.zeros((T, P, 17), np.int64)
+    base = poses.views if poses.views is not None else np.zeros(poses.ids.shape + (J,), np.int64)
+    views_now = np.zeros((T, P, J), np.int64)
     views_now[t, slot[t, k]] = base[t, k]
     views = np.where(marked, 0, views_now)
     return poses.with_tracks(filled, slot, views), n

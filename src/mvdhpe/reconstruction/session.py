@@ -17,9 +17,10 @@ from ..io.session import Session
 from ..observations import Lifted, lift_detections, observations_from_detections
 from ..parallel import ordered_map
 from ..poses import Poses3D, load_poses, save_poses
-from ..skeleton import COCO17_BONES
+from ..skeleton import COCO17_BONES, joint_set, richest_skeleton
 from .body_priors import place_on_rays, repair_limbs
 from .depth_constrained import ReconstructionConfig, triangulate_with_depth
+from .markers import triangulate_markers
 from .pictorial import select_pictorial
 from .swaps import unswap_views
 
@@ -45,7 +46,8 @@ def reconstruct(
     session: Session, labels: Labels, cameras: Sequence[Camera], config: ReconstructionConfig | None = None,
     lifted: Lifted | None = None, workers: int = 1, partial: PartialResults | None = None,
 ) -> Poses3D:  # fmt: skip
-    """COCO-17 poses (metres, in the cameras' world) of every labelled person of every frame.
+    """Poses (metres, in the cameras' world) of every labelled person of every frame: COCO-17, or
+    HALPE_26 when the detections have feet (the markers past COCO-17 from :mod:`.markers`).
 
     ``views`` of the result counts the views behind each joint (1: from one view's depth).
 
@@ -161,13 +163,15 @@ def merge_poses(parts: list[Poses3D], frames: np.ndarray) -> Poses3D:
                 )
     kept = [int(f) for f in frames]
     K = max((len(v) for v in per_frame.values()), default=0)
+    skeleton = parts[0].skeleton if parts else "coco17"
+    J = len(joint_set(skeleton))
     ids = np.full((len(kept), K), -1, dtype=np.int64)
-    joints = np.full((len(kept), K, 17, 3), np.nan)
-    conf, views = np.zeros((len(kept), K, 17)), np.zeros((len(kept), K, 17), dtype=np.int64)
+    joints = np.full((len(kept), K, J, 3), np.nan)
+    conf, views = np.zeros((len(kept), K, J)), np.zeros((len(kept), K, J), dtype=np.int64)
     for t, f in enumerate(kept):
         for k, (pid, j, c, v) in enumerate(sorted(per_frame.get(f, []), key=lambda e: e[0])):
             ids[t, k], joints[t, k], conf[t, k], views[t, k] = pid, j, c, v
-    return Poses3D(np.array(kept, dtype=np.int64), ids, joints, "coco17", confidence=conf, views=views)
+    return Poses3D(np.array(kept, dtype=np.int64), ids, joints, skeleton, confidence=conf, views=views)
 
 
 def _reconstruct_group(
@@ -177,9 +181,10 @@ def _reconstruct_group(
     """Every labelled person of ``labels`` over ``frames``, as (T, persons) arrays."""
     cfg = config or ReconstructionConfig()
     obs = observations_from_detections(cams, frames, det, labels, lifted, ALL_JOINTS)
+    flips = None
     if cfg.fix_swaps:
-        obs, n = unswap_views(obs, cfg.swap_error_px)
-        log.info("%d views of a person had left and right swapped: mirrored back", n)
+        obs, flips = unswap_views(obs, cfg.swap_error_px)
+        log.info("%d views of a person had left and right swapped: mirrored back", int(flips.sum()))
     T, K, V, J = obs.weights.shape
     world = np.full_like(obs.points, np.nan)
     for v, c in enumerate(cams):
@@ -218,7 +223,13 @@ def _reconstruct_group(
     ids = np.where(seen, obs.persons[None, :], -1)
     log.info("reconstructed %d person-frames over %d frames", int(seen.sum()), T)
     conf = np.where(np.isfinite(joints).all(-1), obs.weights.max(axis=2), 0.0)
-    return Poses3D(obs.frames, ids, joints, "coco17", confidence=conf, views=views.reshape(T, K, J))
+    views = views.reshape(T, K, J)
+    if richest_skeleton(det.skeleton) == "coco17":
+        return Poses3D(obs.frames, ids, joints, "coco17", confidence=conf, views=views)
+    markers, m_conf, m_views = triangulate_markers(cams, frames, det, labels, obs.persons, joints, flips, cfg)
+    ids = np.where(seen | np.isfinite(markers).all(axis=-1).any(axis=-1), obs.persons[None, :], -1)
+    conf, views = np.concatenate([conf, m_conf], axis=2), np.concatenate([views, m_views], axis=2)
+    return Poses3D(obs.frames, ids, np.concatenate([joints, markers], axis=2), "halpe26", confidence=conf, views=views)
 
 
 def _lone_rays(

@@ -35,8 +35,8 @@ BUILD_JOINTS = ("left_shoulder", "right_shoulder", "left_hip", "right_hip")
 HUMAN_BUILD, NOT_HUMAN = 1.5, 2.5  # build errors (factors) of a likely and of an impossible body
 
 
-def unswap_views(obs: Observations, max_error_px: float = 20.0, passes: int = 1) -> tuple[Observations, int]:
-    """Observations with swapped views mirrored back, and how many (person, frame, view) were.
+def unswap_views(obs: Observations, max_error_px: float = 20.0, passes: int = 1) -> tuple[Observations, np.ndarray]:
+    """Observations with swapped views mirrored back, and which (T, P, V) (frame, person, view) were.
 
     ``obs.joints`` must hold left and right joints together (e.g. all 17 COCO joints).
     """
@@ -57,7 +57,7 @@ def unswap_views(obs: Observations, max_error_px: float = 20.0, passes: int = 1)
         norm, w = now.normalized.transpose(0, 1, 3, 2, 4), now.weights.transpose(0, 1, 3, 2)
         full[:, :, joints] = triangulate_linear(P, norm, w)
         flip ^= (tie & (body_chirality(full) < 0))[..., None] & seen  # either way: take the likelier
-    return _mirrored(obs, flip, mirror), int(flip.sum())
+    return _mirrored(obs, flip, mirror), flip
 
 
 def build_error(X: np.ndarray, build: tuple[int, int, int, int]) -> np.ndarray:

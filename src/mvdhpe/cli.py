@@ -68,7 +68,7 @@ def _scale_source(folder: Path) -> str | None:
 
 
 def _scaled_without_depth(source: str | None) -> bool:
-    return source is not None and "depth" not in source
+    return source is not None and "depth" not in source and not source.startswith("given")
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
@@ -358,12 +358,27 @@ def _workers_arg(text: str) -> int:
     return int(text)
 
 
+def _run_config(args: argparse.Namespace):
+    """The run settings: ``--config`` (or the defaults) with ``--calibration``, ``--stature`` and ``--baseline``."""
+    from dataclasses import replace
+
+    from .config import RunConfig, load_config
+
+    cfg = load_config(args.config) if args.config else RunConfig()
+    given = {"file": args.calibration, "stature_m": args.stature, "baseline": " ".join(args.baseline or ())}
+    given = {k: v for k, v in given.items() if v}
+    if given:
+        _scale_settings(args)  # a bad --stature or --baseline named as such
+        cfg = replace(cfg, calibrate=replace(cfg.calibrate, **given))
+    return cfg
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from .parallel import Engine
     from .pipeline import run
 
     engine = Engine(args.engine, args.address)
-    res = run(args.session, args.out, args.from_stage, args.seed, args.config, args.accept_doubtful or None,
+    res = run(args.session, args.out, args.from_stage, args.seed, _run_config(args), args.accept_doubtful or None,
               args.workers, engine)  # fmt: skip
     print(f"mvdhpe run: {Path(args.session)} -> {Path(args.out).resolve()}")
     for stage, info in res.stages.items():
@@ -426,7 +441,7 @@ def _cmd_batch(args: argparse.Namespace) -> int:
     from .batch import run_batch
     from .parallel import Engine
 
-    rows = run_batch(args.sessions, args.out, args.config, args.workers, Engine(args.engine, args.address),
+    rows = run_batch(args.sessions, args.out, _run_config(args), args.workers, Engine(args.engine, args.address),
                      args.accept_doubtful or None)  # fmt: skip
     print(f"mvdhpe batch: {sum(r['status'] == 'ok' for r in rows)} of {len(rows)} sessions done -> "
           f"{(Path(args.out) / 'index.html').resolve()}")  # fmt: skip
@@ -435,6 +450,19 @@ def _cmd_batch(args: argparse.Namespace) -> int:
         score = f", PCP {pcp:.1f} %" if pcp is not None else ""
         print(f"  {r['name']}: {r['status']} ({r['seconds']:.1f} s{score})" + (f": {r['error']}" if r["error"] else ""))
     return max((r["exit_status"] for r in rows), default=0)
+
+
+def _add_scale_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--stature", type=float, metavar="METRES",
+                        help="the people's height, for the metric scale without depth (default: 1.70)")  # fmt: skip
+    parser.add_argument("--baseline", nargs=3, metavar=("CAM_A", "CAM_B", "METRES"),
+                        help="distance between two camera centres, for the metric scale without depth")  # fmt: skip
+
+
+def _add_given_calibration(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--calibration", metavar="FILE", help="use this calibration (ours, Pose2Sim's Calib.toml, "
+                        "aniposelib's) instead of calibrating from the people; overrides [calibrate] file")  # fmt: skip
+    _add_scale_args(parser)
 
 
 def _add_accept_doubtful(parser: argparse.ArgumentParser) -> None:
@@ -541,10 +569,7 @@ def build_parser() -> argparse.ArgumentParser:
     calib.add_argument("--tolerance-scale", default="auto", help="multiply every pixel threshold: 1 for simulated "
                        "detections, 'real' for a real 2D detector's (4 at 1920 px wide, in proportion); "
                        "auto (default): 'real' without depth, else 1, as mvdhpe run")  # fmt: skip
-    calib.add_argument("--stature", type=float, metavar="METRES",
-                       help="the people's height, for the metric scale without depth (default: 1.70)")  # fmt: skip
-    calib.add_argument("--baseline", nargs=3, metavar=("CAM_A", "CAM_B", "METRES"),
-                       help="distance between two camera centres, for the metric scale without depth")  # fmt: skip
+    _add_scale_args(calib)
     calib.add_argument("--seed", type=seed_arg, default=0)
     _add_accept_doubtful(calib)
     calib.set_defaults(func=_cmd_calibrate)
@@ -561,6 +586,7 @@ def build_parser() -> argparse.ArgumentParser:
                       "default 0: every core); results do not depend on it")  # fmt: skip
     _add_engine_args(runp)
     _add_accept_doubtful(runp)
+    _add_given_calibration(runp)
     runp.set_defaults(func=_cmd_run)
 
     batch = sub.add_parser("batch", help="mvdhpe run on many sessions, one results folder each, and a page "
@@ -571,6 +597,7 @@ def build_parser() -> argparse.ArgumentParser:
     batch.add_argument("--workers", type=_workers_arg, metavar="N", help="worker processes (as for mvdhpe run)")
     _add_engine_args(batch)
     _add_accept_doubtful(batch)
+    _add_given_calibration(batch)
     batch.set_defaults(func=_cmd_batch)
 
     conf = sub.add_parser("config", help="the settings file of mvdhpe run: print the defaults or check a file")

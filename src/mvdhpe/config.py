@@ -69,6 +69,7 @@ class CalibrateSettings:
     accept_doubtful: bool = False  # go on with a calibration whose self-checks are doubtful (never failed)
     stature_m: float = 0.0  # the people's height (m), for the metric scale without depth; 0 = assume 1.70
     baseline: str = ""  # "CAM_A CAM_B METRES": distance of two camera centres, for the scale without depth
+    file: str = ""  # a calibration file (ours, Pose2Sim's Calib.toml, aniposelib's) used instead of calibrating
 
     def __post_init__(self) -> None:
         _validate("calibrate", self)

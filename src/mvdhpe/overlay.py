@@ -103,12 +103,15 @@ def reprojection_picture(session, camera, frame_index: int, poses, labels: dict,
         labels: ``{(camera, frame): (N,)}`` person of each detection.
     """
     frame = int(poses.frames[frame_index])
-    img = session.color_image(camera.name, frame)
+    if camera.name in session.keypoints_only:  # no pixels: the keypoints on a dark canvas
+        img = np.full((camera.color.height, camera.color.width, 3), 40, np.uint8)
+    else:
+        img = session.color_image(camera.name, frame)
     scale = width / img.shape[1]
     small = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
     seen = poses.ids[frame_index] >= 0
-    uv = camera.project(poses.joints[frame_index, seen].reshape(-1, 3)).reshape(-1, 17, 2)
+    uv = camera.project(poses.joints[frame_index, seen, :17].reshape(-1, 3)).reshape(-1, 17, 2)
     det = session.load_keypoints_cached()
-    kps = det.get(camera.name, frame) if det is not None else np.zeros((0, 17, 3))
+    kps = det.get(camera.name, frame)[:, :17] if det is not None else np.zeros((0, 17, 3))
     ids = labels.get((camera.name, frame), np.full(len(kps), -1))
     return draw_reprojection(small, kps, ids, uv, poses.ids[frame_index, seen], scale)

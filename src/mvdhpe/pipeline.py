@@ -11,7 +11,10 @@ Stages and what they write in the output folder:
 - ``associate``: appearance association and tracking, on at most ``[associate] sample_frames``
   frame-sets spread over the recording (it feeds calibration only; :mod:`.calibration.sample`)
   -> ``associations_appearance.json``
-- ``calibrate``: cameras from the people -> ``calibration.toml``, ``calibration_report.json``
+- ``calibrate``: cameras from the people -> ``calibration.toml``, ``calibration_report.json``;
+  with a given calibration (``[calibrate] file``, ``--calibration``: ours, Pose2Sim's, aniposelib's)
+  its extrinsics instead (:mod:`.calibration.given`), under the same self-checks (those that need
+  no depth, on the people associated by geometry), and ``associate`` does not apply
 - ``reassociate``: geometric association with those cameras, tracked in 3D -> ``associations.json``
 - ``reconstruct``: depth-constrained triangulation -> ``poses3d.npz``, ``poses3d.jsonl``
 - ``export``: one OpenSim TRC file per person -> ``trc/person_<id>.trc``, and the 2D
@@ -60,6 +63,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from . import __version__
+from .calibration.given import given_cameras
 from .config import RunConfig, load_config
 from .errors import InputError
 from .io.atomic import remove, write_dir, write_json, write_text
@@ -136,7 +140,7 @@ def _fingerprint(path: Path, root: Path) -> str:
 def _frame_files(session: Session) -> list[Path]:
     """Every colour and depth frame file of the session's frames (a video once)."""
     frames = [files[cam.name][frame] for cam in session.cameras for files in (session.color_files, session.depth_files)
-              if cam.name in files for frame in session.frames]  # fmt: skip
+              if cam.name in files for frame in session.frames if frame in files[cam.name]]  # fmt: skip
     return list(dict.fromkeys(f.path if isinstance(f, VideoFrame) else f for f in frames))
 
 
@@ -167,6 +171,7 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
     from .calibration.calibrate import CalibrationConfig, auto_tolerance, calibrate, real_keypoints
     from .calibration.calibrate import auto_method as auto_pairwise
     from .calibration.checks import save_if_accepted
+    from .calibration.given import check_given, given_cameras
     from .calibration.sample import calibration_frames
     from .config import scale_settings
     from .detection import RefineConfig, TopDownRefiner, detect_images
@@ -214,6 +219,16 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
 
     def do_calibrate():
         c = cfg.calibrate
+        if c.file:
+            cams, given = given_cameras(c.file, s().cameras)
+            det, names = s().load_keypoints_cached(), [cam.name for cam in s().cameras]
+            frames = calibration_frames(det, names, s().frames, cfg.associate.sample_frames)
+            checks = check_given(s(), cams, frames, c.tolerance_scale or auto_tolerance(s().cameras, ctx["detected"]))
+            report = {"given": given, "scale": {"source": "given calibration"}, "world": {"frame": "the given one's"},
+                      "checks": checks}  # fmt: skip
+            write_json(out / "calibration_report.json", report)
+            save_if_accepted(out, cams, checks, c.accept_doubtful, {"source": f"given: {given['file']}"})
+            return
         real = real_keypoints(s().cameras, ctx["detected"])  # a real network's keypoints (not simulated ones)
         tolerance = c.tolerance_scale or auto_tolerance(s().cameras, ctx["detected"])
         reassociate = real if c.reassociate == "auto" else c.reassociate == "yes"
@@ -369,13 +384,14 @@ def _remove_leftovers(out: Path) -> None:
 def run(
     session_path: str | Path, out_dir: str | Path, from_stage: str | None = None, seed: int | None = None,
     config: RunConfig | str | Path | None = None, accept_doubtful: bool | None = None, workers: int | None = None,
-    engine: Engine | None = None,
+    engine: Engine | None = None, calibration: str | Path | None = None,
 ) -> RunResult:  # fmt: skip
     """Run (or resume) every stage on a session; see the module docstring.
 
     Args:
         config: settings (a :class:`~mvdhpe.config.RunConfig` or an ``mvdhpe.toml`` path);
-            default: every default. ``seed``, ``accept_doubtful`` and ``workers`` override its values.
+            default: every default. ``seed``, ``accept_doubtful``, ``workers`` and ``calibration``
+            (a calibration file to use instead of calibrating: ``[calibrate] file``) override its values.
         engine: where the per-frame work runs (:class:`~mvdhpe.parallel.Engine`; default: the
             current one, worker processes here unless inside ``using_engine``). The results are
             the same on every engine.
@@ -391,10 +407,15 @@ def run(
         cfg = replace(cfg, calibrate=replace(cfg.calibrate, accept_doubtful=accept_doubtful))
     if workers is not None:
         cfg = replace(cfg, workers=workers)
+    if calibration is not None:
+        cfg = replace(cfg, calibrate=replace(cfg.calibrate, file=str(calibration)))
     if from_stage is not None and from_stage not in STAGES:
         raise InputError(f"unknown stage {from_stage!r}; stages are {', '.join(STAGES)}")
     session = load_session(session_path)
-    check_color(session)  # before any stage: the appearance association needs the people's colours
+    if cfg.calibrate.file:
+        given_cameras(cfg.calibrate.file, session.cameras)  # a file that does not fit: nothing written
+    else:
+        check_color(session)  # before any stage: the appearance association needs the people's colours
     out = Path(out_dir)
     with using_engine(engine) if engine is not None else nullcontext():  # an unreachable cluster: nothing written
         out.mkdir(parents=True, exist_ok=True)
@@ -409,6 +430,7 @@ def _run_stages(session: Session, out: Path, cfg: RunConfig, from_stage: str | N
     record = _Record(out / RECORD)
     has_gt = session.load_gt_cameras() is not None
     needs_detection = session.load_keypoints_cached() is None
+    given = cfg.calibrate.file
     ctx = {"session": session, "detected": needs_detection}
     runners = _runners(ctx, out, cfg)
     result = RunResult(out)
@@ -417,10 +439,13 @@ def _run_stages(session: Session, out: Path, cfg: RunConfig, from_stage: str | N
     for stage in STAGES:
         forced = forced or stage == from_stage  # a stage that does not apply still forces the later ones
         if ((stage == "evaluate" and not has_gt) or (stage == "detect" and not needs_detection)
-                or (stage == "synchronise" and session.synchronised)):  # fmt: skip
+                or (stage == "synchronise" and session.synchronised) or (stage == "associate" and given)):  # fmt: skip
             _drop_stage(stage, out, record)
             continue
-        inputs = _stage_digest(stage, digests, out, cfg.stage_settings(stage))
+        settings = cfg.stage_settings(stage)
+        if stage == "calibrate" and given:  # the file's content, not only its name; its checks' sample
+            settings.update(file=_file_digest(Path(given)), sample_frames=cfg.associate.sample_frames)
+        inputs = _stage_digest(stage, digests, out, settings)
         if not forced and _is_fresh(record.entries.get(stage), inputs, stage, out):
             result.stages[stage] = {"seconds": 0.0, "skipped": True}
             log.info("%s: up to date, skipped", stage)

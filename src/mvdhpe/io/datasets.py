@@ -90,6 +90,7 @@ def describe(path: str | Path) -> DatasetInfo:
     if kind == "session":
         s = session.load_session(root)
         gt = s.load_gt_poses()
+        only = [f"keypoints only (no colour frames): {', '.join(s.keypoints_only)}"] if s.keypoints_only else []
         return DatasetInfo(
             kind,
             root,
@@ -98,7 +99,7 @@ def describe(path: str | Path) -> DatasetInfo:
             s.gt_calibration_path is not None,
             gt is not None,
             len(gt.person_ids()) if gt else 0,
-            [f"fps: {s.fps:g}"],
+            [f"fps: {s.fps:g}", *only],
         )
     if kind == "shelf":
         gt = shelf.load_shelf_gt(root)

@@ -7,7 +7,9 @@ Layout (all names fixed, frame numbers zero-padded to six digits)::
       <camera>/color/000000.jpg    colour frames (.jpg or .png), 8-bit
       <camera>/color.mp4           or one video of them (.mp4 .avi .mov .mkv .m4v): frame i = its i-th frame
       <camera>/depth/000000.png    depth frames, uint16 millimetres, 0 = no reading
-      <camera>/keypoints2d.json    optional 2D detections (COCO keypoint JSON)
+      <camera>/keypoints2d.json    optional 2D detections (COCO keypoint JSON); a camera may have
+                                   them and no colour frames (keypoints only: its frames are the
+                                   file's, and only the stages that need pixels cannot run)
       gt/calibration.toml          optional true extrinsics (read only by evaluation)
       gt/poses3d.npz               optional true 3D poses (or poses3d.jsonl)
       gt/detection_ids.json        optional true person id of every 2D detection (simulations)
@@ -100,8 +102,16 @@ class Session:
                 return cam
         raise InputError(f"no camera {name!r} in {self.root}; cameras: {[c.name for c in self.cameras]}")
 
+    @property
+    def keypoints_only(self) -> list[str]:
+        """Cameras with 2D keypoints but no colour frames."""
+        return [c.name for c in self.cameras if c.name not in self.color_files]
+
     def _file(self, files: dict, view: str, frame: int, what: str) -> Path | VideoFrame:
         self.camera(view)
+        if view not in files and what == "colour":
+            raise DataError(f"{self.root}: camera {view!r} has keypoints only, no colour frames; add them as "
+                            f"{view}/color/000000.jpg ... or {view}/color.mp4")  # fmt: skip
         try:
             return files[view][frame]
         except KeyError:
@@ -149,11 +159,13 @@ class Session:
         """
         count = 0
         for cam in self.cameras:
+            color = cam.name not in self.keypoints_only
             for frame in self.frames:
-                self.color_image(cam.name, frame)
+                if color:
+                    self.color_image(cam.name, frame)
                 if cam.depth is not None:
                     self.depth_image(cam.name, frame)
-                count += 1 + (cam.depth is not None)
+                count += color + (cam.depth is not None)
         return count
 
     @property
@@ -327,15 +339,25 @@ def load_session(root: str | Path, sync: str = "strict") -> Session:
     color = {c.name: _color_frames(root, c, fps) for c in cameras}
     depth = {c.name: _frame_files(root / c.name / "depth", (".png",)) for c in cameras if c.depth is not None}
     files = {**{f"{k}/color": v for k, v in color.items()}, **{f"{k}/depth": v for k, v in depth.items()}}
+    for name in [n for n, v in color.items() if not v and (root / n / KEYPOINTS_FILE).is_file()]:
+        del files[f"{name}/color"], color[name]  # keypoints only
+        files[f"{name}/{KEYPOINTS_FILE}"] = dict.fromkeys(_keypoint_frames(root / name / KEYPOINTS_FILE, name))
     empty = [k for k, v in files.items() if not v]
     if empty:
-        raise DataError(f"{root}: no frames in {', '.join(k + '/' for k in empty)} (expected files like 000000.png)")
+        raise DataError(f"{root}: no frames in {', '.join(k + '/' for k in empty)} (expected files like 000000.png, "
+                        f"a color.mp4, or, for keypoints only, a {KEYPOINTS_FILE})")  # fmt: skip
     frames = _synchronise(root, list(files), files, sync)
     session = Session(root, tuple(cameras), frames, fps, color, depth, synchronised)
     _check_gt_cameras(session)
     check_depth(session)
     given = _given_offsets(root, meta, [c.name for c in cameras])
     return replace(session.shifted(given), synchronised=True) if given is not None else session
+
+
+def _keypoint_frames(path: Path, view: str) -> list[int]:
+    """The frames a camera's keypoint file covers (every image entry, with or without people)."""
+    det = load_coco_keypoints(path, view=view)
+    return sorted({f for v, f in det.keypoints if v == view})
 
 
 def _given_offsets(root: Path, meta: dict, names: list[str]) -> dict[str, float] | None:

@@ -85,6 +85,11 @@ def check_color(session) -> None:
     """Colour of every camera, from its first, middle and last frame: all blank (one colour) is an error
     for the appearance association, which would then match people at random (placeholder images serve
     every other stage)."""
+    if session.keypoints_only:
+        raise DataError(f"{session.root}: cameras {', '.join(session.keypoints_only)} have keypoints only, no "
+                        "colour frames, and the appearance association needs the people's colours: give a "
+                        "calibration (mvdhpe run --calibration FILE), or add each camera's frames "
+                        "(CAMERA/color/ or CAMERA/color.mp4)")  # fmt: skip
     frames = sorted({session.frames[0], session.frames[len(session.frames) // 2], session.frames[-1]})
     for cam in session.cameras:
         files = session.color_files.get(cam.name, {})

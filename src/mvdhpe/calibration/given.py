@@ -1,0 +1,77 @@
+"""A calibration the user already has (ours, Pose2Sim's ``Calib*.toml``, aniposelib's): used instead of
+calibrating from the people.
+
+Its cameras are matched to the session's by name; when no name matches and both have as many
+cameras, by order (as Pose2Sim pairs its calibration with its camera folders). The extrinsics
+are only valid with the intrinsics they were fitted with, so each camera's colour matrix and
+image size must agree with the session's ``cameras.toml`` (within :data:`INTRINSICS_TOLERANCE`).
+:func:`check_given` runs the self-checks on it, so that a calibration of another rig, or of the
+rig before a camera was moved, is caught as one of ours would be.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from ..camera import Camera
+from ..errors import DataError
+from ..io.calibration import load_calibration
+
+log = logging.getLogger(__name__)
+
+INTRINSICS_TOLERANCE = 0.01  # relative difference of focal lengths and principal points accepted
+
+
+def given_cameras(path: str | Path, session_cameras: Sequence[Camera]) -> tuple[list[Camera], dict]:
+    """The session's cameras with the extrinsics of the calibration file ``path``, and a report.
+
+    Raises:
+        DataError: the file is unreadable, its cameras do not match the session's, or their
+            intrinsics differ.
+    """
+    given = load_calibration(path)
+    names = [c.name for c in session_cameras]
+    by_name = {c.name: c for c in given}
+    if set(names) <= set(by_name):
+        matched, how = [by_name[n] for n in names], "by name"
+    elif not set(names) & set(by_name) and len(given) == len(names):
+        matched, how = given, "by order"
+        log.warning("%s names cameras %s, the session %s: matched in order", path, list(by_name), names)
+    else:
+        raise DataError(f"{path} has cameras {list(by_name)} but the session has {names}: give the session's "
+                        "names in the file (name = ...), or as many cameras as the session, in its order")  # fmt: skip
+    for cam, other in zip(session_cameras, matched, strict=True):
+        _check_intrinsics(path, cam, other)
+    report = {"source": "given", "file": str(Path(path).resolve()), "matched": how,
+              "cameras": {c.name: o.name for c, o in zip(session_cameras, matched, strict=True)}}  # fmt: skip
+    return [c.with_pose(o.pose) for c, o in zip(session_cameras, matched, strict=True)], report
+
+
+def _check_intrinsics(path: str | Path, cam: Camera, other: Camera) -> None:
+    a, b = cam.color, other.color
+    if (a.width, a.height) != (b.width, b.height):
+        raise DataError(f"{path}: camera {other.name!r} is {b.width}x{b.height}, the session's {cam.name!r} "
+                        f"{a.width}x{a.height}: a calibration holds for its own image size only")  # fmt: skip
+    ka, kb = a.K[[0, 1, 0, 1], [0, 1, 2, 2]], b.K[[0, 1, 0, 1], [0, 1, 2, 2]]
+    if np.max(np.abs(kb - ka)) / max(abs(ka[:2]).max(), 1.0) > INTRINSICS_TOLERANCE:
+        raise DataError(f"{path}: camera {other.name!r} has the matrix {b.K.tolist()}, the session's {cam.name!r} "
+                        f"{a.K.tolist()} (cameras.toml): the extrinsics hold only with their own intrinsics; "
+                        "put the file's intrinsics in cameras.toml")  # fmt: skip
+
+
+def check_given(session, cameras: Sequence[Camera], frames: Sequence[int], tolerance_scale: float = 1.0) -> dict:
+    """The self-checks of :mod:`.checks` on a given calibration: the people of ``frames`` associated by
+    geometry with ``cameras`` (the session's, with the given extrinsics), their keypoints scored
+    against it (image and pose checks; the depth ones need a calibration of ours)."""
+    from ..association.session import associate_with_cameras
+    from ..observations import observations_from_detections
+    from .checks import check_calibration
+
+    sample = session.subset(frames)
+    labels = associate_with_cameras(sample, cameras).labels
+    obs = observations_from_detections(list(cameras), np.asarray(sample.frames), sample.load_keypoints_cached(), labels)
+    return check_calibration(obs, cameras, {}, tolerance_scale, use_depth=False)

@@ -1,4 +1,4 @@
-"""TRC export for OpenSim: Pose2Sim's layout, Y up, one file per person, missing markers empty."""
+"""TRC export for OpenSim: Pose2Sim's layout, Y up, one file per person, missing markers NaN."""
 
 from __future__ import annotations
 
@@ -54,8 +54,11 @@ def test_no_pose_to_tell_up_from(tmp_path):
 
 def test_opensim_reads_the_file(people, tmp_path):
     osim = pytest.importorskip("opensim", reason="OpenSim's Python package is not installed")
+    people.joints[2, np.argmax(people.ids[2] == 1), 11:13] = np.nan  # no hips: the row's last marker ("Hip") missing
     path = save_trc(tmp_path, people, fps=30.0)[1]
     table = osim.TimeSeriesTableVec3(str(path))
+    hip = table.getDependentColumn("Hip")
+    assert np.isnan(hip[2].get(0)) and np.isfinite(hip[3].get(0))
     assert table.getNumRows() == 12 and list(table.getColumnLabels()) == list(trc_markers("coco17"))
     assert table.getTableMetaDataAsString("Units") == "m"
 

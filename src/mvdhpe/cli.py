@@ -140,13 +140,32 @@ def _cmd_synth(args: argparse.Namespace) -> int:
 
 
 def _cmd_import(args: argparse.Namespace) -> int:
+    from .io.pose2sim import import_trial, is_trial, trial_calibration
     from .io.recordings import import_recordings
 
+    if len(args.recordings) == 1 and is_trial(args.recordings[0]):
+        lines = import_trial(args.recordings[0], args.out, args.overwrite)
+        print(f"mvdhpe import: Pose2Sim trial {args.recordings[0]} -> {Path(args.out).resolve()}")
+        for line in lines:
+            print(f"  {line}")
+        calib = trial_calibration(args.recordings[0])
+        print(f"  next: mvdhpe run {args.out} --out RESULTS [--calibration {calib}] (with it: the trial's cameras)")
+        return 0
     report = import_recordings(args.out, args.recordings, args.overwrite, ".png" if args.png else ".jpg")
     n = len(report.cameras)
     print(f"mvdhpe import: {n} camera{'s' * (n != 1)} -> {Path(report.root).resolve()}")
     for line in report.lines:
         print(f"  {line}")
+    return 0
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from .io.pose2sim import export_trial
+
+    paths = export_trial(args.results, args.pose2sim, args.fps)
+    print(f"mvdhpe export: {Path(args.results)} -> Pose2Sim trial {Path(args.pose2sim).resolve()}")
+    for path in paths:
+        print(f"  {path}")
     return 0
 
 
@@ -513,16 +532,23 @@ def build_parser() -> argparse.ArgumentParser:
     syn.add_argument("--overwrite", action="store_true", help="replace an existing session at OUT")
     syn.set_defaults(func=_cmd_synth)
 
-    imp = sub.add_parser(
-        "import", help="Azure Kinect .mkv or RealSense .bag recordings (one per camera) into a session folder"
-    )
+    imp = sub.add_parser("import", help="Azure Kinect .mkv or RealSense .bag recordings (one per camera), or a "
+                         "Pose2Sim trial folder, into a session folder")  # fmt: skip
     imp.add_argument("out", metavar="SESSION_OUT", help="session folder to write")
-    imp.add_argument("recordings", nargs="+", metavar="RECORDING", help="one recording per camera")
+    imp.add_argument("recordings", nargs="+", metavar="RECORDING", help="one recording per camera, or one Pose2Sim "
+                     "trial (a folder with videos/ or pose/, Config.toml and calibration/ here or above)")  # fmt: skip
     imp.add_argument(
         "--png", action="store_true", help="store raw colour (NV12, YUY2, BGRA; every .bag colour) as PNG, not JPEG"
     )
     imp.add_argument("--overwrite", action="store_true", help="replace an existing session at SESSION_OUT")
     imp.set_defaults(func=_cmd_import)
+
+    exp = sub.add_parser("export", help="a results folder into another tool's layout: a Pose2Sim trial's "
+                         "calibration/ and pose-3d/")  # fmt: skip
+    exp.add_argument("results", help="results folder of mvdhpe run")
+    exp.add_argument("--pose2sim", required=True, metavar="TRIAL", help="the Pose2Sim trial folder to write into")
+    exp.add_argument("--fps", type=float, help="frame rate of the TRC files (default: the trial's, else 30)")
+    exp.set_defaults(func=_cmd_export)
 
     add_bench_parsers(sub)
 

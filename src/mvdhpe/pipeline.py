@@ -233,6 +233,8 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
         tolerance = c.tolerance_scale or auto_tolerance(s().cameras, ctx["detected"])
         reassociate = real if c.reassociate == "auto" else c.reassociate == "yes"
         method = c.method if c.method != "auto" else auto_pairwise(s().cameras)
+        if not c.stature_m and s().stature_m:  # the session's [metadata] stature_m
+            c = replace(c, stature_m=s().stature_m)
         config = CalibrationConfig(method=method, icp=c.icp, floor=c.floor, reassociate=reassociate,
                                    tolerance_scale=tolerance, seed=cfg.seed, **scale_settings(c))  # fmt: skip
         labels = load_labels(out / "associations_appearance.json")

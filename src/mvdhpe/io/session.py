@@ -16,7 +16,8 @@ Layout (all names fixed, frame numbers zero-padded to six digits)::
       gt/time_offsets.json         optional true time offsets of unsynchronised cameras (simulations)
 
 ``cameras.toml`` uses the tables of :mod:`mvdhpe.io.calibration` without ``rotation`` and
-``translation``; a ``[metadata]`` table may give ``fps``. A camera with ``depth_*`` keys
+``translation``; a ``[metadata]`` table may give ``fps`` and ``stature_m`` (the people's mean
+height in metres, when known: the metric scale of cameras without depth). A camera with ``depth_*`` keys
 must have a ``depth/`` folder. Frame *i* of every camera was taken at the same time unless
 ``[metadata]`` says ``synchronised = false`` (cameras started by hand, without a sync cable):
 then each camera's frame numbers are its own, and :mod:`mvdhpe.time_offsets` finds how they
@@ -85,6 +86,7 @@ class Session:
         synchronised: whether frame *i* of every camera is one moment (``[metadata] synchronised``).
         frame_shifts: per camera, its own frame number minus the session's (empty: none; see
             :meth:`shifted`).
+        stature_m: the people's mean height (metres; 0: not given).
     """
 
     root: Path
@@ -95,6 +97,7 @@ class Session:
     depth_files: dict[str, dict[int, Path]] = field(repr=False)
     synchronised: bool = True
     frame_shifts: dict[str, int] = field(default_factory=dict)
+    stature_m: float = 0.0
 
     def camera(self, name: str) -> Camera:
         for cam in self.cameras:
@@ -347,7 +350,11 @@ def load_session(root: str | Path, sync: str = "strict") -> Session:
         raise DataError(f"{root}: no frames in {', '.join(k + '/' for k in empty)} (expected files like 000000.png, "
                         f"a color.mp4, or, for keypoints only, a {KEYPOINTS_FILE})")  # fmt: skip
     frames = _synchronise(root, list(files), files, sync)
-    session = Session(root, tuple(cameras), frames, fps, color, depth, synchronised)
+    stature = meta.get("stature_m", 0.0)
+    if isinstance(stature, bool) or not isinstance(stature, int | float) or not (stature == 0 or 0.5 <= stature <= 2.5):
+        raise DataError(f"{root / CAMERAS_FILE} [metadata] stature_m must be the people's height in metres "
+                        f"(0.5 to 2.5), got {stature!r}")  # fmt: skip
+    session = Session(root, tuple(cameras), frames, fps, color, depth, synchronised, stature_m=float(stature))
     _check_gt_cameras(session)
     check_depth(session)
     given = _given_offsets(root, meta, [c.name for c in cameras])
@@ -426,12 +433,14 @@ class SessionWriter:
     def _clear_previous(self) -> None:
         """Remove the files of the session being replaced (cameras.toml first), nothing else."""
         (self.root / CAMERAS_FILE).unlink(missing_ok=True)
-        old = [p.name for p in self.root.iterdir() if (p / "color").is_dir()]
+        videos = [f"color{s}" for s in VIDEO_SUFFIXES]
+        old = [p.name for p in self.root.iterdir() if any((p / n).exists() for n in ("color", KEYPOINTS_FILE, *videos))]
         for name in old:
             for sub, suffixes in (("color", COLOR_SUFFIXES), ("depth", (".png",))):
                 for f in _frame_files(self.root / name / sub, suffixes).values():
                     f.unlink()
-            (self.root / name / KEYPOINTS_FILE).unlink(missing_ok=True)
+            for f in (KEYPOINTS_FILE, *videos):
+                (self.root / name / f).unlink(missing_ok=True)
         for f in (GT_CALIBRATION, *GT_POSES, GT_DETECTION_IDS, GT_TIME_OFFSETS):
             (self.root / f).unlink(missing_ok=True)
 

@@ -3,7 +3,8 @@
 Header: ``PathFileType 4 (X/Y/Z) <name>``, then ``DataRate CameraRate NumFrames NumMarkers
 Units OrigDataRate OrigDataStartFrame OrigNumFrames`` and its values, then the marker names
 and ``X1 Y1 Z1 ...``; one tab-separated row per frame: ``Frame#`` (from 1), ``Time`` (s) and
-the coordinates in metres, missing markers as empty fields. OpenSim is Y-up: the vertical of
+the coordinates in metres, missing markers as ``NaN`` (OpenSim's reader loses empty fields at the
+end of a row; it and pandas read ``NaN`` as missing). OpenSim is Y-up: the vertical of
 the people (median neck-to-ankle direction) becomes +Y, the world x axis (made horizontal) +Z.
 
 Markers carry Pose2Sim's names (``LBigToe``, ``Head`` for the head top, ``Hip`` for the pelvis),
@@ -76,8 +77,14 @@ def to_opensim_frame(up: np.ndarray) -> np.ndarray:
     return np.stack([np.cross(up, z), up, z])
 
 
-def trc_text(name: str, frames: np.ndarray, joints: np.ndarray, fps: float, markers: tuple[str, ...]) -> str:
-    """TRC file contents for one person: ``joints`` (T, M, 3) of ``markers`` already in the OpenSim frame, metres."""
+def trc_text(
+    name: str, frames: np.ndarray, joints: np.ndarray, fps: float, markers: tuple[str, ...], absolute: bool = False
+) -> str:
+    """TRC file contents for one person: ``joints`` (T, M, 3) of ``markers`` already in the OpenSim frame, metres.
+
+    ``Frame#`` counts from 1 and ``Time`` from 0; with ``absolute``, both are the recording's own
+    (frame number, frame / fps), as Pose2Sim writes them.
+    """
     T, M = len(frames), len(markers)
     lines = [
         f"PathFileType\t4\t(X/Y/Z)\t{name}",
@@ -87,35 +94,47 @@ def trc_text(name: str, frames: np.ndarray, joints: np.ndarray, fps: float, mark
         "\t\t" + "\t".join(f"X{i + 1}\tY{i + 1}\tZ{i + 1}" for i in range(M)),
     ]
     for t in range(T):
-        cells = ["" if not np.isfinite(v) else f"{v:.6f}" for v in joints[t].reshape(-1)]
-        lines.append(f"{t + 1}\t{(frames[t] - frames[0]) / fps:.6f}\t" + "\t".join(cells))
+        cells = ["NaN" if not np.isfinite(v) else f"{v:.6f}" for v in joints[t].reshape(-1)]
+        number, time = (int(frames[t]), frames[t] / fps) if absolute else (t + 1, (frames[t] - frames[0]) / fps)
+        lines.append(f"{number}\t{time:.6f}\t" + "\t".join(cells))
     return "\n".join(lines) + "\n"
 
 
-def save_trc(folder: str | Path, poses: Poses3D, fps: float, prefix: str = "person") -> list[Path]:
-    """One ``<prefix>_<id>.trc`` per person of ``poses`` (every frame of ``poses``, empty where the
+def save_trc(
+    folder: str | Path, poses: Poses3D, fps: float, prefix: str = "person", names: dict[int, str] | None = None
+) -> list[Path]:
+    """One ``<prefix>_<id>.trc`` per person of ``poses`` (every frame of ``poses``, NaN where the
     person is unseen), written atomically; returns the paths. Poses of a set that does not start
-    with COCO-17 (SHELF15, BODY_25, ...) are converted to COCO-17 first."""
+    with COCO-17 (SHELF15, BODY_25, ...) are converted to COCO-17 first.
+
+    ``names``: a file name per person id instead; only those persons are written, each over the
+    frames from its first to its last, with the recording's frame numbers and times.
+    """
     if poses.skeleton not in COCO17_FIRST:
         poses = poses.to_skeleton("coco17")
     if fps <= 0:
         raise InputError(f"fps must be positive, got {fps}")
     R = to_opensim_frame(people_up(poses.joints[..., :17, :]))
-    frames, markers = np.asarray(poses.frames), trc_markers(poses.skeleton)
+    markers = trc_markers(poses.skeleton)
     paths = []
-    for pid in poses.person_ids():
-        joints = np.full((len(frames), len(markers), 3), np.nan)
-        for t in range(len(frames)):
+    for pid in poses.person_ids() if names is None else list(names):
+        rows = np.flatnonzero((poses.ids == pid).any(axis=1))
+        if names is not None and not len(rows):
+            raise InputError(f"no person {pid} in the poses")
+        span = np.arange(len(poses.frames)) if names is None else np.arange(rows[0], rows[-1] + 1)
+        joints = np.full((len(span), len(markers), 3), np.nan)
+        for i, t in enumerate(span):
             k = np.nonzero(poses.ids[t] == pid)[0]
             if len(k):
-                joints[t] = _with_midpoints(poses.joints[t, k[0]], poses.skeleton) @ R.T
-        name = f"{prefix}_{int(pid)}.trc"
-        paths.append(write_text(Path(folder) / name, trc_text(name, frames, joints, fps, markers)))
+                joints[i] = _with_midpoints(poses.joints[t, k[0]], poses.skeleton) @ R.T
+        name = f"{prefix}_{int(pid)}.trc" if names is None else names[pid]
+        text = trc_text(name, np.asarray(poses.frames)[span], joints, fps, markers, absolute=names is not None)
+        paths.append(write_text(Path(folder) / name, text))
     return paths
 
 
 def read_trc(path: str | Path) -> tuple[list[str], np.ndarray, np.ndarray]:
-    """Marker names, times (T,) and coordinates (T, M, 3) (NaN where empty) of a TRC file."""
+    """Marker names, times (T,) and coordinates (T, M, 3) (NaN where missing or empty) of a TRC file."""
     lines = Path(path).read_text().splitlines()
     if len(lines) < 5 or not lines[0].startswith("PathFileType"):
         raise DataError(f"{path} is not a TRC file")

@@ -149,7 +149,7 @@ class ReplayStats:
 
 
 def _frame_inputs(session: Session, cameras: Sequence[Camera], det: Detections2D, frame: int, use_depth: bool):
-    kps = {c.name: det.get(c.name, frame) for c in cameras}
+    kps = {c.name: det.get(c.name, frame, "coco17") for c in cameras}  # live reconstruction is COCO-17
     depth = {c.name: session.depth_image(c.name, frame) for c in cameras if use_depth and c.is_rgbd}
     return kps, depth
 

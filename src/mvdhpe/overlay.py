@@ -112,6 +112,6 @@ def reprojection_picture(session, camera, frame_index: int, poses, labels: dict,
     seen = poses.ids[frame_index] >= 0
     uv = camera.project(poses.joints[frame_index, seen, :17].reshape(-1, 3)).reshape(-1, 17, 2)
     det = session.load_keypoints_cached()
-    kps = det.get(camera.name, frame)[:, :17] if det is not None else np.zeros((0, 17, 3))
+    kps = det.get(camera.name, frame, "coco17") if det is not None else np.zeros((0, 17, 3))
     ids = labels.get((camera.name, frame), np.full(len(kps), -1))
     return draw_reprojection(small, kps, ids, uv, poses.ids[frame_index, seen], scale)

@@ -56,7 +56,7 @@ def describe_frame(
     det = session.load_keypoints_cached()
     parts, views, kps, keys, boxes = [], [], [], [], []
     for v, cam in enumerate(session.cameras):
-        kp = det.get(cam.name, frame)
+        kp = det.get(cam.name, frame, "coco17")  # descriptors know COCO-17's body parts
         color = session.color_image(cam.name, frame)
         depth = session.registered_depth(cam.name, frame) if cam.is_rgbd and method.startswith("3d") else None
         if method.startswith("3d"):

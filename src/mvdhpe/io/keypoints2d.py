@@ -74,10 +74,16 @@ class Detections2D:
     def frames(self) -> list[int]:
         return sorted({f for _, f in self.keypoints})
 
-    def get(self, view: str, frame: int) -> np.ndarray:
-        """(N, J, 3) keypoints of one view and frame, (0, J, 3) when none."""
+    def get(self, view: str, frame: int, skeleton: str | None = None) -> np.ndarray:
+        """(N, J, 3) keypoints of one view and frame, (0, J, 3) when none; in ``skeleton`` when given
+        (converted as :meth:`to_skeleton` does)."""
         empty = np.zeros((0, len(joint_set(self.skeleton)), 3))
-        return self.keypoints.get((view, frame), empty)
+        kp = self.keypoints.get((view, frame), empty)
+        if skeleton is None or skeleton == self.skeleton:
+            return kp
+        out = convert(kp, self.skeleton, skeleton)
+        out[..., 2] = np.nan_to_num(out[..., 2], nan=0.0)
+        return out
 
     def to_skeleton(self, skeleton: str) -> Detections2D:
         """Convert keypoints to another joint set (confidence combined like positions)."""

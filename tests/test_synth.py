@@ -7,19 +7,20 @@ import numpy as np
 import pytest
 
 from conftest import shared
-from mvdhpe.camera import Pose
+from mvdhpe.camera import Camera, Pose
 from mvdhpe.depth import register_depth_to_color
 from mvdhpe.errors import InputError
 from mvdhpe.io.session import load_session
-from mvdhpe.skeleton import COCO17
+from mvdhpe.skeleton import COCO17, COCO17_MIRROR, HALPE26
 from mvdhpe.synth.bvh import coco_from_bvh, forward_kinematics, load_bvh, to_z_up
+from mvdhpe.synth.feet import gait_extras
 from mvdhpe.synth.generate import synthesize
-from mvdhpe.synth.motion import clip_from_bvh, place_people, procedural_clip
+from mvdhpe.synth.motion import clip_from_bvh, place_people, procedural_clip, standing_clip
 from mvdhpe.synth.presets import get_preset, scaled
 from mvdhpe.synth.procedural import KINECT_COLOR, KINECT_DEPTH, KINECT_DEPTH_TO_COLOR, gait_cycle, look_at
 from mvdhpe.synth.render import SensorRays, render, room_layer
 from mvdhpe.synth.scene import Room, body_primitives, joint_radii, random_appearance
-from mvdhpe.synth.sensors import DETECTOR_LEVELS, DepthNoise, detect
+from mvdhpe.synth.sensors import DETECTOR_LEVELS, HALPE26_MIRROR, DepthNoise, detect
 
 TINY_BVH = """HIERARCHY
 ROOT Hips
@@ -133,8 +134,6 @@ def test_registered_depth_matches_the_colour_render(rng):
 
 def test_detector_model(rng):
     look, pose, cam_pose = facing_person(rng)
-    from mvdhpe.camera import Camera
-
     cam = Camera("c", KINECT_COLOR, cam_pose)
     rays = SensorRays(KINECT_COLOR, cam_pose)
     layer = render(rays, room_layer(rays, Room(10, 10, 3)), body_primitives(pose[None], [look]), [look])
@@ -214,6 +213,8 @@ def test_presets_and_bad_requests():
         get_preset("classroom-v2", n_people=3)
     with pytest.raises(InputError, match="at least one frame"):
         synthesize(get_preset("office"), "/nonexistent/x", n_frames=0)
+    with pytest.raises(InputError, match="unknown joint set"):
+        synthesize(get_preset("office"), "/nonexistent/x", skeleton="body25")
     small = scaled(KINECT_COLOR, 0.25)
     assert small.size == (320, 180) and small.K[0, 2] == pytest.approx((639.5 + 0.5) * 0.25 - 0.5)
 
@@ -273,3 +274,138 @@ def test_killed_synth_leaves_no_worker_and_a_rerun_starts_clean(tmp_path):
     session = load_session(out)
     assert session.frames == (0, 1) and len(list(out.glob("*/color/*.jpg"))) == 2 * len(session.cameras)
     assert not list(out.glob(".mvdhpe-partial"))
+
+
+# HALPE_26: the simulator with feet
+
+H = {n: i for i, n in enumerate(HALPE26)}
+SIDES = ("left", "right")
+
+
+def foot_measures(J: np.ndarray) -> dict[str, np.ndarray]:
+    """Per foot (..., 2): heel to big toe, ankle height over the heel, ankle to heel, big to small toe."""
+
+    def dist(a, b):
+        return np.stack(
+            [np.linalg.norm(J[..., H[f"{s}_{a}"], :] - J[..., H[f"{s}_{b}"], :], axis=-1) for s in SIDES], -1
+        )
+
+    drop = np.stack([J[..., H[f"{s}_ankle"], 2] - J[..., H[f"{s}_heel"], 2] for s in SIDES], -1)
+    return {"length": dist("heel", "big_toe"), "drop": drop, "heel": dist("ankle", "heel"),
+            "toes": dist("big_toe", "small_toe")}  # fmt: skip
+
+
+def test_halpe26_mirror_swaps_the_feet():
+    names = [HALPE26[i] for i in HALPE26_MIRROR]
+    assert HALPE26_MIRROR[:17] == COCO17_MIRROR and sorted(HALPE26_MIRROR) == list(range(26))
+    assert names[H["left_big_toe"]] == "right_big_toe" and names[H["right_heel"]] == "left_heel"
+    assert names[H["left_small_toe"]] == "right_small_toe" and names[H["neck"]] == "neck"
+
+
+def test_procedural_feet_are_anatomical():
+    h = 1.75
+    walk = gait_cycle(np.linspace(0, 2 * np.pi, 40), h)
+    J = np.concatenate([walk, gait_extras(walk, h)], axis=1)
+    m = foot_measures(J)
+    assert np.allclose(m["length"], 0.14 * h, rtol=0.01)  # 24.5 cm
+    assert np.all(m["drop"] > 0.02) and np.all((m["heel"] > 0.05) & (m["heel"] < 0.07))
+    assert np.all((m["toes"] > 0.04) & (m["toes"] < 0.07)) and J[:, 20:, 2].min() >= 0.0
+    np.testing.assert_allclose(J[:, H["head_top"], 2], h, atol=0.03)
+    np.testing.assert_allclose(J[:, H["pelvis"]], (walk[:, 11] + walk[:, 12]) / 2)
+    toe_up = J[:, H["left_big_toe"], 2] - J[:, H["left_heel"], 2]
+    assert toe_up.max() > 0.05 and toe_up.min() < -0.02  # heel strike and push-off
+    stand = standing_clip(np.random.default_rng(0), 3.0, skeleton="halpe26").joints  # unit stature
+    flat = stand[:, [H["left_big_toe"], H["right_big_toe"]], 2] - stand[:, [H["left_heel"], H["right_heel"]], 2]
+    assert np.abs(flat).max() < 0.005 and stand[:, 20:, 2].min() >= 0.0
+    np.testing.assert_array_equal(stand[:, :17], standing_clip(np.random.default_rng(0), 3.0).joints)
+
+
+def test_bvh_feet_follow_the_toe_joints():
+    path = shared("mocap", "cmu", "131_01.bvh")
+    coco, halpe = clip_from_bvh(path), clip_from_bvh(path, "halpe26")
+    assert halpe.joints.shape == (len(coco.joints), 26, 3) and np.isfinite(halpe.joints).all()
+    np.testing.assert_array_equal(halpe.joints[:, :17], coco.joints)
+    m = foot_measures(halpe.joints)  # unit stature
+    assert np.all((m["length"] > 0.12) & (m["length"] < 0.15)) and np.mean(m["drop"] > 0) > 0.85  # the toes bend
+    motion = load_bvh(path)
+    raw = to_z_up(forward_kinematics(motion))
+    at = {n: raw[:, i] for i, n in enumerate(motion.names)}
+    mocap = [at[f"{s}Toe_end"] - at[f"{s}Ankle"] for s in ("Left", "Right")]
+    ours = [halpe.joints[:, H[f"{s}_big_toe"]] - halpe.joints[:, H[f"{s}_ankle"]] for s in SIDES]
+    cos = np.sum(_unit(np.stack(mocap)) * _unit(np.stack(ours)), axis=-1)
+    assert cos.min() > 0.9999  # the big toe is the mocap's toe tip, the foot scaled to 0.14 statures
+
+
+def test_bvh_without_toes_gets_procedural_feet(tmp_path):
+    text = shared("mocap", "other", "AV_8Walk_Meredith_HVHA_Rep1.bvh").read_text()
+    (tmp_path / "no_toes.bvh").write_text(text.replace("ToeBase", "Digits"))
+    clip = clip_from_bvh(tmp_path / "no_toes.bvh", "halpe26")
+    m = foot_measures(clip.joints)
+    assert np.isfinite(clip.joints).all() and np.allclose(m["length"], 0.14, rtol=0.01) and np.mean(m["drop"] > 0) > 0.8
+
+
+def _unit(v):
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def test_detector_reports_feet_near_their_projections(rng):
+    look, pose, cam_pose = facing_person(rng)
+    pose = np.concatenate([pose, gait_extras(pose[None], look.height, flat=True)[0]])
+    cam = Camera("c", KINECT_COLOR, cam_pose)
+    rays = SensorRays(KINECT_COLOR, cam_pose)
+    layer = render(rays, room_layer(rays, Room(10, 10, 3)), body_primitives(pose[None, :17], [look]), [look])
+    radii = joint_radii(look, "halpe26")[None]
+    kp, ids = detect(cam, pose[None], layer, radii, DETECTOR_LEVELS["clean"], rng, np.random.default_rng(1))
+    assert kp.shape == (1, 26, 3) and ids.tolist() == [0]
+    np.testing.assert_allclose(kp[0, :, :2], cam.project(pose), atol=3.0)
+    assert np.all(layer.label[tuple(np.rint(cam.project(pose[20:])[:, ::-1]).astype(int).T)] == 0)  # on the shoe
+
+
+@pytest.fixture(scope="module")
+def halpe_session(tmp_path_factory, small_session):
+    """The small office session of ``small_session`` (same seed and size) written as HALPE_26 by the CLI."""
+    from mvdhpe.cli import main
+
+    root = tmp_path_factory.mktemp("synth") / "office26"
+    assert main(["-q", "synth", "--size", "small", "--frames", "4", "--seed", "3", "--skeleton", "halpe26",
+                 "--out", str(root)]) == 0  # fmt: skip
+    return load_session(root)
+
+
+def test_halpe26_session_adds_feet_and_changes_nothing_else(small_session, halpe_session):
+    coco, s = small_session[1], halpe_session
+    gt, gt17 = s.load_gt_poses(), coco.load_gt_poses()
+    assert gt.skeleton == "halpe26" and gt.joints.shape == (4, 4, 26, 3) and np.isfinite(gt.joints).all()
+    np.testing.assert_array_equal(gt.joints[..., :17, :], gt17.joints)
+    m = foot_measures(gt.joints)
+    assert np.all((m["length"] > 0.18) & (m["length"] < 0.30)) and np.all(m["drop"] > 0)
+    assert np.all((m["heel"] > 0.04) & (m["heel"] < 0.09)) and np.all(gt.joints[..., 20:, 2] > -0.01)
+    det, det17 = s.load_keypoints(), coco.load_keypoints()
+    ids, ids17 = s.load_gt_detection_ids(), coco.load_gt_detection_ids()
+    assert det.skeleton == "halpe26" and ids.keys() == ids17.keys()
+    assert all(np.array_equal(ids[k], ids17[k]) for k in ids)
+    for cam in s.cameras:
+        for f in s.frames:
+            kp = det.get(cam.name, f)
+            assert kp.shape[1:] == (26, 3)
+            np.testing.assert_array_equal(kp[:, :17], det17.get(cam.name, f))
+            np.testing.assert_array_equal(s.color_image(cam.name, f), coco.color_image(cam.name, f))
+
+
+def test_halpe26_detections_lie_on_the_true_feet(halpe_session):
+    s = halpe_session
+    det, ids, gt = s.load_keypoints(), s.load_gt_detection_ids(), s.load_gt_poses()
+    errors, n_feet = [], 0
+    for cam in s.load_gt_cameras():
+        for f in s.frames:
+            for kp, person in zip(det.get(cam.name, f), ids[(cam.name, f)], strict=True):
+                if not 0 <= person < gt.joints.shape[1]:
+                    continue
+                uv = cam.project(gt.frame(f)[1][person])
+                body = np.ptp(uv[:17, 1]) + 1.0  # the detector's noise scales with this
+                errors.append(np.linalg.norm(kp[20:, :2] - uv[20:], axis=-1) / body)
+                n_feet += np.isfinite(errors[-1]).sum()
+    errors = np.concatenate(errors)
+    errors = errors[np.isfinite(errors)]
+    assert n_feet > 50 and np.median(errors) < 0.05  # 1.5 x 1.2 % of the body per axis, some occluded (3x)
+    assert np.mean(errors < 0.15) > 0.9  # the rest: left/right swaps and occlusions

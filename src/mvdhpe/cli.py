@@ -130,7 +130,8 @@ def _cmd_synth(args: argparse.Namespace) -> int:
 
     preset = get_preset(args.preset, args.cameras, args.people)
     res = synthesize(preset, args.out, args.frames, args.seed, args.size, args.detector, args.mocap,
-                     distortion=args.distortion, overwrite=args.overwrite, time_offsets=args.time_offsets)  # fmt: skip
+                     distortion=args.distortion, overwrite=args.overwrite, time_offsets=args.time_offsets,
+                     skeleton=args.skeleton)  # fmt: skip
     print(f"mvdhpe synth: {preset.name}, {preset.n_cameras} cameras, {preset.n_people} people, "
           f"{args.frames} frames in {res.seconds:.1f} s -> {Path(res.root).resolve()}")  # fmt: skip
     if args.preview:
@@ -525,6 +526,9 @@ def build_parser() -> argparse.ArgumentParser:
     syn.add_argument("--cameras", type=int, help="override the preset's camera count (2-8)")
     syn.add_argument("--people", type=int, help="override the preset's person count")
     syn.add_argument("--distortion", action="store_true", help="give the colour lenses radial distortion")
+    syn.add_argument("--skeleton", default="coco17", choices=["coco17", "halpe26"],
+                     help="joint set of the ground truth and the 2D detections (halpe26: with head top, neck, "
+                          "pelvis and feet)")  # fmt: skip
     syn.add_argument("--time-offsets", type=_offsets_arg, metavar="F0,F1,...",
                      help="cameras not synchronised: when each camera started after the first, in frames "
                           "(one per camera, the first 0; fractions allowed)")  # fmt: skip

@@ -1,4 +1,4 @@
-"""BVH motion capture: parsing, forward kinematics and COCO-17 joint centres.
+"""BVH motion capture: parsing, forward kinematics, COCO-17 joint centres and HALPE_26 feet.
 
 BVH (Biovision Hierarchy): a joint tree with offsets and per-frame channel values
 (root position, then Euler angles in the order each joint lists, intrinsic, degrees).
@@ -16,6 +16,7 @@ from scipy.spatial.transform import Rotation
 
 from ..errors import DataError
 from ..skeleton import COCO17
+from .feet import FOOT_LENGTH, HEEL_BACK, HEEL_DOWN, SMALL_TOE_BACK, SMALL_TOE_SIDE, assemble_feet
 
 
 @dataclass(frozen=True)
@@ -105,6 +106,14 @@ def _parse_hierarchy(tokens: list[str], path: Path):
 
 def forward_kinematics(motion: BVHMotion) -> np.ndarray:
     """Global joint positions (T, B, 3) in the file's units and axes."""
+    return global_transforms(motion)[0]
+
+
+def global_transforms(motion: BVHMotion) -> tuple[np.ndarray, np.ndarray]:
+    """Global joint positions (T, B, 3) and rotations (T, B, 3, 3) in the file's units and axes.
+
+    A joint's rotation takes its children's offsets to the file's axes.
+    """
     T = len(motion.values)
     B = len(motion.names)
     rot = np.zeros((T, B, 3, 3))
@@ -128,7 +137,7 @@ def forward_kinematics(motion: BVHMotion) -> np.ndarray:
         else:
             rot[:, j] = rot[:, p] @ local_r
             pos[:, j] = pos[:, p] + np.einsum("tij,tj->ti", rot[:, p], local_t)
-    return pos
+    return pos, rot
 
 
 def to_z_up(points: np.ndarray) -> np.ndarray:
@@ -181,3 +190,48 @@ def coco_from_bvh(motion: BVHMotion, positions: np.ndarray) -> tuple[np.ndarray,
         out[f"{side}_eye"] = centre + L * (0.45 * fwd + 0.05 * up + sign * 0.17 * left)
         out[f"{side}_ear"] = centre + L * (0.0 * fwd + sign * 0.4 * left)
     return np.stack([out[n] for n in COCO17], axis=1), centre + 0.55 * L * up
+
+
+#: Toe joints (the ball of the foot; their child, an end site or Mixamo's ``*Toe_End``, is the toe
+#: tip), Mixamo and CMU spellings.
+_TOES = ("ToeBase", "Toe")
+
+
+def _index(motion: BVHMotion, candidates: list[str]) -> int | None:
+    return next((motion.names.index(n) for n in candidates if n in motion.names), None)
+
+
+def feet_from_bvh(motion: BVHMotion, positions: np.ndarray, rotations: np.ndarray, scale: float) -> np.ndarray | None:
+    """HALPE_26 feet (T, 6, 3) from z-up positions (T, B, 3) in units of stature and the file's
+    global rotations (T, B, 3, 3); ``scale`` turns file units into statures. None without toe joints.
+
+    The foot is the BVH foot (ankle, toe joint, toe tip: the big toe) moved by the mocap's ankle and toe
+    rotations, with its toe segments scaled to a FOOT_LENGTH foot. The heel is a fixed point of
+    the ankle's segment and the small toe of the toe's, placed in the rest pose (BVH rest poses
+    stand with the feet flat and the file's y axis up) as :mod:`mvdhpe.synth.feet` sizes them.
+    """
+    up = np.array([0.0, 1.0, 0.0])
+    feet = {}
+    for side, sign in (("left", 1.0), ("right", -1.0)):
+        ankle = _index(motion, _BODY_JOINTS[f"{side}_ankle"])
+        toe = _index(motion, [f"{side.capitalize()}{name}" for name in _TOES])
+        if ankle is None or toe is None:
+            return None
+        tip = next((j for j, parent in enumerate(motion.parents) if parent == toe), None)  # end site or joint
+        to_toe = motion.offsets[toe] * scale
+        to_tip = motion.offsets[tip] * scale if tip is not None else np.zeros(3)
+        reach = to_toe + to_tip
+        sole = reach - up * reach[1]
+        sole /= max(np.linalg.norm(sole), 1e-9)
+        k = (FOOT_LENGTH - HEEL_BACK) / max(reach @ sole, 1e-9)  # the rest foot is FOOT_LENGTH long
+        lateral = sign * np.cross(up, sole)
+        heel = -(HEEL_BACK * sole + HEEL_DOWN * up)
+        small = k * to_tip + SMALL_TOE_SIDE * lateral - SMALL_TOE_BACK * sole
+        base = positions[:, ankle] + to_z_up(rotations[:, ankle] @ (k * to_toe))
+
+        def moved(origin: np.ndarray, joint: int, offset: np.ndarray) -> np.ndarray:
+            return origin + to_z_up(rotations[:, joint] @ offset)
+
+        points = [moved(positions[:, ankle], ankle, heel), moved(base, toe, k * to_tip), moved(base, toe, small)]
+        feet[side] = np.stack(points, axis=-2)
+    return assemble_feet(feet)

@@ -117,9 +117,14 @@ JOINT_RADIUS = np.array([0.035, 0.04, 0.04, 0.05, 0.05, 0.033, 0.033, 0.025, 0.0
                          0.05, 0.05, 0.035, 0.035, 0.031, 0.031])  # fmt: skip
 
 
-def joint_radii(look: Appearance) -> np.ndarray:
-    """(17,) metres from each COCO-17 joint centre to the body surface around it."""
-    return JOINT_RADIUS * look.height * look.girth
+#: The same for HALPE_26's head top, neck, pelvis and feet (toe and heel points lie on the shoe).
+EXTRA_RADIUS = np.array([0.0, 0.03, 0.06, 0.01, 0.01, 0.01, 0.01, 0.01, 0.01])
+
+
+def joint_radii(look: Appearance, skeleton: str = "coco17") -> np.ndarray:
+    """(J,) metres from each joint centre to the body surface around it (J = 17 or HALPE_26's 26)."""
+    radius = JOINT_RADIUS if skeleton == "coco17" else np.concatenate([JOINT_RADIUS, EXTRA_RADIUS])
+    return radius * look.height * look.girth
 
 
 @dataclass

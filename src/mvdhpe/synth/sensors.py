@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..camera import Camera
-from ..skeleton import COCO17_MIRROR
+from ..skeleton import COCO17_MIRROR, FOOT_JOINTS, HALPE26
 from .render import Layer
 
 
@@ -98,6 +98,12 @@ class DetectorNoise:
             ``occluded_miss_share`` of their joints hidden are missed with ``occluded_miss``.
         false_positive: chance per image of a spurious detection.
         min_joints: persons with fewer joints inside the image are not reported.
+        foot_factor: how much larger the error is for the feet (HALPE_26's toes and heels)
+            than for the body: detectors place them less surely than ankles.
+
+    Who is found, the box size and ``min_joints`` count the COCO-17 joints only; the joints
+    past them (HALPE_26's head top, neck, pelvis and feet) take the same errors, misses and
+    left/right swaps.
     """
 
     sigma: float = 0.012
@@ -109,6 +115,7 @@ class DetectorNoise:
     occluded_miss: float = 0.5
     false_positive: float = 0.03
     min_joints: int = 4
+    foot_factor: float = 1.5
 
 
 DETECTOR_LEVELS = {
@@ -116,7 +123,16 @@ DETECTOR_LEVELS = {
     "clean": DetectorNoise(0.002, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 4),
 }
 
-_MIRROR = np.array(COCO17_MIRROR)
+
+def _swap_sides(name: str) -> str:
+    return name.replace("left", "RIGHT").replace("right", "left").replace("RIGHT", "right")
+
+
+#: ``x[..., HALPE26_MIRROR, :]`` swaps left and right joints of HALPE_26 arrays (COCO17_MIRROR, then the feet).
+HALPE26_MIRROR = COCO17_MIRROR + tuple(HALPE26.index(_swap_sides(n)) for n in HALPE26[17:])
+_MIRROR = {17: np.array(COCO17_MIRROR), 26: np.array(HALPE26_MIRROR)}
+_BODY = len(COCO17_MIRROR)  # joints that decide who is found
+_FEET = HALPE26.index(FOOT_JOINTS[0])  # HALPE_26: head top, neck and pelvis, then the feet
 
 
 def detect(
@@ -126,35 +142,40 @@ def detect(
     body_radius: np.ndarray,
     noise: DetectorNoise,
     rng: np.random.Generator,
+    extra_rng: np.random.Generator | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Simulated detections (N, 17, 3) of people (K, 17, 3) in one colour image.
+    """Simulated detections (N, J, 3) of people (K, J, 3) in one colour image; J = 17 or 26.
 
-    A joint is occluded when the colour z-buffer at its pixel shows another person or
-    furniture more than 10 cm in front of the body surface there.
+    ``body_radius`` (K, J): joint centre to body surface, metres. A joint is occluded when the
+    colour z-buffer at its pixel shows another person or furniture more than 10 cm in front of
+    the body surface there. The COCO-17 joints draw from ``rng`` exactly as without the others,
+    which draw from ``extra_rng`` (default: ``rng``).
     """
-    uv = cam.project(joints)  # (K, 17, 2)
+    uv = cam.project(joints)  # (K, J, 2)
     z = cam.pose.apply(joints)[..., 2]
     H, W = layer.z.shape
+    J = joints.shape[1]
+    factor = _sigma_factors(J, noise)
+    extra_rng = rng if extra_rng is None else extra_rng
     out, ids = [], []
     for k in range(len(joints)):
         inside = cam.color.contains(uv[k]) & (z[k] > 0.1)
-        if inside.sum() < noise.min_joints:
+        if inside[:_BODY].sum() < noise.min_joints:
             continue
         ix = np.clip(np.rint(uv[k, :, 0]), 0, W - 1).astype(int)
         iy = np.clip(np.rint(uv[k, :, 1]), 0, H - 1).astype(int)
         occluded = (layer.label[iy, ix] != k) & (layer.z[iy, ix] < z[k] - body_radius[k] - 0.1) & inside
-        share = occluded.sum() / max(inside.sum(), 1)
+        share = occluded[:_BODY].sum() / max(inside[:_BODY].sum(), 1)
         if rng.random() < (noise.occluded_miss if share > noise.occluded_miss_share else noise.person_miss):
             continue
-        box_h = np.ptp(uv[k, inside, 1]) + 1.0
-        sigma = noise.sigma * box_h * np.where(occluded, noise.occluded_factor, 1.0)
-        kp = np.zeros((17, 3))
-        kp[:, :2] = uv[k] + rng.normal(0.0, 1.0, (17, 2)) * sigma[:, None]
-        kp[:, 2] = np.where(occluded, rng.uniform(0.2, 0.6, 17), rng.uniform(0.7, 1.0, 17))
-        keep = inside & (rng.random(17) >= noise.joint_miss)
-        kp[~keep] = [np.nan, np.nan, 0.0]
+        box_h = np.ptp(uv[k, :_BODY][inside[:_BODY], 1]) + 1.0
+        sigma = noise.sigma * box_h * np.where(occluded, noise.occluded_factor, 1.0) * factor
+        kp = _keypoints(uv[k, :_BODY], sigma[:_BODY], occluded[:_BODY], inside[:_BODY], noise, rng)
+        if J > _BODY:
+            more = _keypoints(uv[k, _BODY:], sigma[_BODY:], occluded[_BODY:], inside[_BODY:], noise, extra_rng)
+            kp = np.concatenate([kp, more])
         if rng.random() < noise.swap_prob:
-            kp = kp[_MIRROR]
+            kp = kp[_MIRROR[J]]
         out.append(kp)
         ids.append(k)
     if out and rng.random() < noise.false_positive:
@@ -162,7 +183,28 @@ def detect(
         ghost[:, :2] += rng.uniform(-0.3, 0.3, 2) * [W, H]
         ghost[:, 2] *= rng.uniform(0.3, 0.6)
         ghost[~cam.color.contains(ghost[:, :2])] = [np.nan, np.nan, 0.0]
-        if (ghost[:, 2] > 0).sum() >= noise.min_joints:
+        if (ghost[:_BODY, 2] > 0).sum() >= noise.min_joints:
             out.append(ghost)
             ids.append(-1)
-    return np.array(out).reshape(-1, 17, 3), np.array(ids, dtype=np.int64)
+    return np.array(out).reshape(-1, J, 3), np.array(ids, dtype=np.int64)
+
+
+def _sigma_factors(n_joints: int, noise: DetectorNoise) -> np.ndarray:
+    """(J,) error scale per joint: 1 for the body, ``noise.foot_factor`` for HALPE_26's feet."""
+    factor = np.ones(n_joints)
+    factor[_FEET:] = noise.foot_factor
+    return factor
+
+
+def _keypoints(
+    uv: np.ndarray, sigma: np.ndarray, occluded: np.ndarray, inside: np.ndarray, noise: DetectorNoise, rng
+) -> np.ndarray:
+    """Noisy keypoints (n, 3) x, y, score of projected joints uv (n, 2) with error stds sigma (n,)
+    and masks occluded, inside (n,); missed joints are NaN with score 0."""
+    n = len(uv)
+    kp = np.zeros((n, 3))
+    kp[:, :2] = uv + rng.normal(0.0, 1.0, (n, 2)) * sigma[:, None]
+    kp[:, 2] = np.where(occluded, rng.uniform(0.2, 0.6, n), rng.uniform(0.7, 1.0, n))
+    keep = inside & (rng.random(n) >= noise.joint_miss)
+    kp[~keep] = [np.nan, np.nan, 0.0]
+    return kp

@@ -82,3 +82,23 @@ def test_a_foot_far_from_its_ankle_is_dropped(rig, truth, rng):
     poses = reconstruct_detections(rig, truth.frames, det, labels, ReconstructionConfig(mode="naive"))
     assert np.isnan(poses.joints[3, 0, HALPE26.index("left_big_toe")]).all()
     assert np.isfinite(poses.joints[[2, 4], 0, HALPE26.index("left_big_toe")]).all()
+
+
+def test_a_simulated_halpe26_session_runs_end_to_end_with_the_core_of_coco17(office_small, tmp_path):
+    """The same simulated office with feet: its COCO-17 core scores exactly as without them, and the feet
+    come out near the true ones."""
+    import json
+
+    from mvdhpe.cli import main
+
+    feet = tmp_path / "feet"
+    assert main(["-q", "synth", "--preset", "office", "--frames", "24", "--size", "small", "--skeleton", "halpe26",
+                 "--out", str(feet)]) == 0  # fmt: skip
+    for session, out in ((feet, tmp_path / "r_feet"), (office_small, tmp_path / "r_coco")):
+        assert main(["-q", "run", str(session), "--out", str(out), "--workers", "1"]) == 0
+    with_feet, coco = (json.loads((tmp_path / d / "metrics.json").read_text()) for d in ("r_feet", "r_coco"))
+    assert with_feet["pcp.average"] == coco["pcp.average"] and with_feet["mpjpe_mm"] == coco["mpjpe_mm"]
+    assert with_feet["feet.mpjpe_mm"] < 70.0 and with_feet["feet.found"] > 0.5  # measured 43 mm, 0.64
+    assert with_feet["markers.mpjpe_mm"]["pelvis"] < 50.0
+    markers = (tmp_path / "r_feet" / "trc" / "person_0.trc").read_text().splitlines()[3].split("\t")
+    assert {"LBigToe", "RHeel", "Head", "Hip"} <= set(markers)

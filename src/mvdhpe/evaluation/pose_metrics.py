@@ -17,6 +17,9 @@ Protocol, as computed here:
   is the mean over actors.
 - MPJPE (mm): the mean joint error over matched persons, all finite joint pairs of the
   scored joint set (SHELF15: 15 joints; COCO: the 13 paper joints).
+- Markers past COCO-17 (both in HALPE_26): ``markers.mpjpe_mm`` per marker (head top, neck,
+  pelvis, each foot point) and ``feet.mpjpe_mm`` over the six foot points, of the same matched
+  persons; a marker missing from the estimate is not counted (``feet.found``: the share placed).
 """
 
 from __future__ import annotations
@@ -27,7 +30,17 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from ..poses import Poses3D
-from ..skeleton import COCO13_INDICES, COCO13_PCP, COCO17, COCO17_FIRST, SHELF15, SHELF_PCP, PCPProtocol
+from ..skeleton import (
+    COCO13_INDICES,
+    COCO13_PCP,
+    COCO17,
+    COCO17_FIRST,
+    FOOT_JOINTS,
+    HALPE26,
+    SHELF15,
+    SHELF_PCP,
+    PCPProtocol,
+)  # fmt: skip
 
 _NO_OVERLAP = 1e9
 
@@ -90,6 +103,8 @@ class PoseScores:
     mpjpe_mm: float
     gt_persons: int
     matched: int
+    markers_mm: dict[str, float] | None = None
+    feet_found: float = float("nan")
 
     @property
     def pcp_average(self) -> float:
@@ -104,7 +119,12 @@ class PoseScores:
             "mpjpe_mm": self.mpjpe_mm,
             "persons.gt": self.gt_persons,
             "persons.matched": self.matched,
-        }
+        } | (self._marker_summary() if self.markers_mm else {})
+
+    def _marker_summary(self) -> dict:
+        feet = [self.markers_mm[n] for n in FOOT_JOINTS]
+        return {"markers.mpjpe_mm": self.markers_mm, "feet.mpjpe_mm": float(np.nanmean(feet)),
+                "feet.found": self.feet_found}  # fmt: skip
 
 
 # Shelf's head from COCO-17: neck halfway from the mid-shoulder to the nose, as published Shelf
@@ -153,8 +173,10 @@ def evaluate_poses(pred: Poses3D, gt: Poses3D, actors: list[int] | None = None, 
     Args:
         actors: true person ids to score (default: all of them).
     """
+    wide = (pred, gt) if pred.skeleton == gt.skeleton == "halpe26" else None
     pred, gt, protocol, scored = _prepare(pred, gt)
     joints = np.array(scored)
+    marker_errors: list[np.ndarray] = []  # per matched person-frame: (9,) marker errors
     wanted = set(actors) if actors is not None else None
     estimates, truths, owners = [], [], []  # per true person-frame: estimate (J, 3) (NaN: missed), truth, id
     errors: list[np.ndarray] = []
@@ -171,6 +193,9 @@ def evaluate_poses(pred: Poses3D, gt: Poses3D, actors: list[int] | None = None, 
                 n_matched += 1
                 est = p_joints[pairs[gi]]
                 errors.append(per_joint_error(est[joints], g_joints[gi][joints]))
+                if wide is not None:
+                    p_wide, g_wide = wide[0].frame(frame)[1][pairs[gi]], wide[1].frame(frame)[1][keep][gi]
+                    marker_errors.append(per_joint_error(p_wide[17:], g_wide[17:]))
             else:
                 est = np.full_like(g_joints[gi], np.nan)
             estimates.append(est)
@@ -185,4 +210,9 @@ def evaluate_poses(pred: Poses3D, gt: Poses3D, actors: list[int] | None = None, 
     }
     err = np.concatenate(errors) if errors else np.zeros(0)
     mpjpe = 1000.0 * float(_nanmean(err))
-    return PoseScores(protocol.name, per_actor, per_part, mpjpe, n_gt, n_matched)
+    if not marker_errors:
+        return PoseScores(protocol.name, per_actor, per_part, mpjpe, n_gt, n_matched)
+    m = np.stack(marker_errors)  # (N, 9)
+    markers = {name: 1000.0 * float(_nanmean(m[:, i])) for i, name in enumerate(HALPE26[17:])}
+    found = float(np.isfinite(m[:, 3:]).mean())
+    return PoseScores(protocol.name, per_actor, per_part, mpjpe, n_gt, n_matched, markers, found)

@@ -35,14 +35,15 @@ def seed_arg(text: str) -> int:
     return seed
 
 
-def parse_ints(text: str, flag: str) -> tuple[int, ...]:
-    """ "300,1000" -> (300, 1000): positive whole numbers separated by commas."""
+def parse_ints(text: str, flag: str, lowest: int = 1) -> tuple[int, ...]:
+    """ "300,1000" -> (300, 1000): whole numbers of at least ``lowest`` separated by commas."""
     from .errors import InputError
 
     try:
         values = tuple(int(v) for v in text.split(","))
     except ValueError:
         values = ()
-    if not values or min(values) < 1:
-        raise InputError(f"{flag} takes positive whole numbers separated by commas (e.g. 300,1000), got {text!r}")
+    if not values or min(values) < lowest:
+        what = "positive whole numbers" if lowest == 1 else f"whole numbers of at least {lowest}"
+        raise InputError(f"{flag} takes {what} separated by commas (e.g. 300,1000), got {text!r}")
     return values

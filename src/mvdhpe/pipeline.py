@@ -415,7 +415,7 @@ def run(
         raise InputError(f"unknown stage {from_stage!r}; stages are {', '.join(STAGES)}")
     session = load_session(session_path)
     if cfg.calibrate.file:
-        given_cameras(cfg.calibrate.file, session.cameras)  # a file that does not fit: nothing written
+        given_cameras(cfg.calibrate.file, session.cameras, warn=False)  # a file that does not fit: nothing written
     else:
         check_color(session)  # before any stage: the appearance association needs the people's colours
     out = Path(out_dir)

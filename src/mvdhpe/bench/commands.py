@@ -37,6 +37,16 @@ def _cmd_bench_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_stature(args: argparse.Namespace) -> int:
+    from ..cli_args import parse_ints
+    from .stature import run_stature_bench, stature_markdown
+
+    presets = tuple(p for p in args.presets.split(",") if p)
+    rows = run_stature_bench(args.out, presets, parse_ints(args.seeds, "--seeds", lowest=0), args.frames)
+    print(stature_markdown(rows), end="")
+    return 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from .association import bench_association, bench_association_shelf
 
@@ -246,6 +256,14 @@ def add_bench_parsers(sub) -> None:
     sw.add_argument("--out", default="calibration-sweep", help="folder for sweep.md, sweep.json and the sessions")
     sw.add_argument("--mocap", help="CMU motion-capture BVH folder for the people (default: procedural gait)")
     sw.set_defaults(func=_cmd_bench_sweep)
+
+    st = bench_sub.add_parser("stature", help="metric scale of colour-only calibration from the assumed or the "
+                              "given stature (simulated, mixed statures)")  # fmt: skip
+    st.add_argument("--presets", default="office,garage,classroom,classroom-v2", help="comma-separated presets")
+    st.add_argument("--seeds", default="0,1,2", help="comma-separated seeds")
+    st.add_argument("--frames", type=int, default=150)
+    st.add_argument("--out", default="stature", help="folder for stature.md, stature.json and the sessions")
+    st.set_defaults(func=_cmd_bench_stature)
 
     t1 = bench_sub.add_parser("paper-table1", help="the paper's Table 1 on office, garage and classroom")
     t1.add_argument("--sessions", help="folder with office/, garage/, classroom/ sessions to reuse "

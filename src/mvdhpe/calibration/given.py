@@ -26,8 +26,9 @@ log = logging.getLogger(__name__)
 INTRINSICS_TOLERANCE = 0.01  # relative difference of focal lengths and principal points accepted
 
 
-def given_cameras(path: str | Path, session_cameras: Sequence[Camera]) -> tuple[list[Camera], dict]:
-    """The session's cameras with the extrinsics of the calibration file ``path``, and a report.
+def given_cameras(path: str | Path, session_cameras: Sequence[Camera], warn: bool = True) -> tuple[list[Camera], dict]:
+    """The session's cameras with the extrinsics of the calibration file ``path``, and a report
+    (``warn``: log a match by order).
 
     Raises:
         DataError: the file is unreadable, its cameras do not match the session's, or their
@@ -40,7 +41,8 @@ def given_cameras(path: str | Path, session_cameras: Sequence[Camera]) -> tuple[
         matched, how = [by_name[n] for n in names], "by name"
     elif not set(names) & set(by_name) and len(given) == len(names):
         matched, how = given, "by order"
-        log.warning("%s names cameras %s, the session %s: matched in order", path, list(by_name), names)
+        (log.warning if warn else log.debug)("%s names cameras %s, the session %s: matched in order", path,
+                                             list(by_name), names)  # fmt: skip
     else:
         raise DataError(f"{path} has cameras {list(by_name)} but the session has {names}: give the session's "
                         "names in the file (name = ...), or as many cameras as the session, in its order")  # fmt: skip

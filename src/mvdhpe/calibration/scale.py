@@ -27,6 +27,7 @@ NOSE_TO_ANKLE_PER_STATURE = 0.89  # nose height minus ankle height, as a fractio
 LIMB_PER_STATURE = {("shoulder", "elbow"): 0.186, ("elbow", "wrist"): 0.146, ("hip", "knee"): 0.245,
                     ("knee", "ankle"): 0.246}  # fmt: skip
 MIN_HEIGHTS = 5  # nose-to-ankle distances needed to scale from them
+MIN_PERSON_HEIGHTS = 3  # a person's distances needed for it to count
 MIN_LIMBS = 10  # lengths of one limb needed for it to count in implied_stature
 CONSISTENT_PX = 10.0
 #: Readings farther than this from the densest depth/range ratio's line are left out of the scale fit.
@@ -141,19 +142,27 @@ def implied_stature(skel: np.ndarray, names: list[str], min_lengths: int = MIN_L
 
 
 def _nose_to_ankle(X: np.ndarray, names: list[str]) -> np.ndarray:
-    """Finite nose-to-mid-ankle distances of skeletons (T, P, J, 3); empty without those joints."""
+    """Nose-to-mid-ankle distances (T, P) of skeletons (T, P, J, 3), NaN where unmeasured; (T, 0) without
+    those joints."""
     if not {"nose", "left_ankle", "right_ankle"} <= set(names):
-        return np.zeros(0)
+        return np.zeros((len(X), 0))
     ankle = 0.5 * (X[:, :, names.index("left_ankle")] + X[:, :, names.index("right_ankle")])
-    h = np.linalg.norm(X[:, :, names.index("nose")] - ankle, axis=-1)
-    return h[np.isfinite(h)]
+    return np.linalg.norm(X[:, :, names.index("nose")] - ankle, axis=-1)
+
+
+def person_heights(h: np.ndarray, min_frames: int = MIN_PERSON_HEIGHTS) -> np.ndarray:
+    """Each person's median nose-to-ankle distance from its distances (T, P) over frames (NaN: unmeasured);
+    persons measured fewer than ``min_frames`` times are left out -> (P',)."""
+    keep = h[:, np.isfinite(h).sum(axis=0) >= min_frames]
+    return np.nanmedian(keep, axis=0) if keep.shape[1] else np.zeros(0)
 
 
 def scale_from_stature(
     obs: Observations, cameras: Sequence[Camera], stature_m: float = ASSUMED_STATURE_M
 ) -> tuple[float, str]:
-    """Scale that gives people of ``stature_m``, and the lengths it came from: the median nose-to-ankle
-    distance ("nose to ankle"), else (no ankles: upper-body detections) the limbs ("limbs",
+    """Scale that gives people of mean stature ``stature_m``, and the lengths it came from: the mean over
+    persons of their median nose-to-ankle distance ("nose to ankle", :func:`person_heights`; each person
+    counts once, however long it was seen), else (no ankles: upper-body detections) the limbs ("limbs",
     :func:`implied_stature`).
 
     Raises:
@@ -163,8 +172,9 @@ def scale_from_stature(
     T, P, _, J = obs.weights.shape
     X = triangulate_tracks(obs, cameras).reshape(T, P, J, 3)
     h = _nose_to_ankle(X, names)
-    if len(h) >= MIN_HEIGHTS:
-        return stature_m * NOSE_TO_ANKLE_PER_STATURE / float(np.median(h)), "nose to ankle"
+    people = person_heights(h)
+    if np.isfinite(h).sum() >= MIN_HEIGHTS and len(people):
+        return stature_m * NOSE_TO_ANKLE_PER_STATURE / float(np.mean(people)), "nose to ankle"
     stature = implied_stature(X, names)
     if np.isfinite(stature):
         return stature_m / stature, "limbs"

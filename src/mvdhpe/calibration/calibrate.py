@@ -29,6 +29,7 @@ from .icp import ICPConfig, refine_with_icp
 from .pairwise import METHODS, PairConfig
 from .scale import (
     ASSUMED_STATURE_M,
+    CONSISTENT_PX,
     depth_residual_mm,
     keypoint_error_px,
     scale_from_baseline,
@@ -201,7 +202,7 @@ def _make_metric(
         s = scale_from_baseline(cams, cfg.baseline)
         report["scale"] = {"source": f"given baseline {a}-{b} {metres:g} m", "factor": s}
         return _scaled(cams, s)
-    s, lengths = scale_from_stature(obs, cams, cfg.stature_m)
+    s, lengths = scale_from_stature(obs, cams, cfg.stature_m, CONSISTENT_PX * cfg.tolerance_scale)
     given = "assumed" if cfg.stature_m == ASSUMED_STATURE_M else "given"
     report["scale"] = {"source": f"{given} stature {cfg.stature_m:g} m", "factor": s, "lengths": lengths}
     return _scaled(cams, s)

@@ -158,19 +158,24 @@ def person_heights(h: np.ndarray, min_frames: int = MIN_PERSON_HEIGHTS) -> np.nd
 
 
 def scale_from_stature(
-    obs: Observations, cameras: Sequence[Camera], stature_m: float = ASSUMED_STATURE_M
-) -> tuple[float, str]:
+    obs: Observations, cameras: Sequence[Camera], stature_m: float = ASSUMED_STATURE_M,
+    consistent_px: float = CONSISTENT_PX,
+) -> tuple[float, str]:  # fmt: skip
     """Scale that gives people of mean stature ``stature_m``, and the lengths it came from: the mean over
     persons of their median nose-to-ankle distance ("nose to ankle", :func:`person_heights`; each person
     counts once, however long it was seen), else (no ankles: upper-body detections) the limbs ("limbs",
-    :func:`implied_stature`).
+    :func:`implied_stature`). Only joints that reproject within ``consistent_px`` in every view count:
+    a label that joins two people in different views triangulates to a body no view agrees with.
 
     Raises:
         CalibrationError: neither enough nose-to-ankle distances nor limbs triangulated.
     """
     names = [COCO17[j] for j in obs.joints]
     T, P, _, J = obs.weights.shape
-    X = triangulate_tracks(obs, cameras).reshape(T, P, J, 3)
+    X = triangulate_tracks(obs, cameras)
+    with np.errstate(invalid="ignore"):
+        wrong = (np.nan_to_num(track_reprojection_px(obs, cameras, X), nan=0.0) > consistent_px).any(axis=1)
+    X = np.where(wrong[:, None], np.nan, X).reshape(T, P, J, 3)
     h = _nose_to_ankle(X, names)
     people = person_heights(h)
     if np.isfinite(h).sum() >= MIN_HEIGHTS and len(people):

@@ -191,6 +191,7 @@ def _cmd_associate(args: argparse.Namespace) -> int:
 
 
 def _cmd_detect(args: argparse.Namespace) -> int:
+    from .detection.feet import BlazePoseFeet
     from .detection.refine import RefineConfig
     from .detection.run import build_detector, detect_path
     from .io.session import is_session, save_session_keypoints
@@ -200,13 +201,14 @@ def _cmd_detect(args: argparse.Namespace) -> int:
     sizes = parse_sizes(args.input_size) if args.input_size else ()
     detector = build_detector(args.backend, sizes, args.person_threshold, args.keypoint_threshold, args.model)
     refine = RefineConfig(crop_size=args.refine_size) if args.refine else None
-    res = detect_path(args.input, args.out, detector, refine, overlays=not args.no_overlays)
+    feet = BlazePoseFeet(model_path=args.feet_model) if args.feet or args.feet_model else None
+    res = detect_path(args.input, args.out, detector, refine, overlays=not args.no_overlays, feet=feet)
     if args.write_session:
         save_session_keypoints(args.input, res.detections)
     for (view, frame), kps in sorted(res.detections.keypoints.items()):
         print(f"  {view} frame {frame}: {len(kps)} people")
     n = len(res.images)
-    ms = 1000 * (res.seconds["detect"] + res.seconds["refine"]) / max(n, 1)
+    ms = 1000 * sum(res.seconds[k] for k in ("detect", "refine", "feet") if k in res.seconds) / max(n, 1)
     print(f"mvdhpe detect: {n} images, {sum(len(k) for k in res.detections.keypoints.values())} people, "
           f"{ms:.0f} ms per image -> {res.keypoints_file}" + (f", overlays in {Path(args.out) / 'overlays'}"
                                                               if res.overlays else ""))  # fmt: skip
@@ -572,6 +574,11 @@ def build_parser() -> argparse.ArgumentParser:
     det.add_argument("--refine", action="store_true", help="second, top-down pass on each person's crop")
     det.add_argument("--refine-size", type=int, default=256, help="network input side of the crops")
     det.add_argument("--model", help="model file: MoveNet .tflite, YOLO .onnx or .pt (default: the installed one)")
+    det.add_argument("--feet", action="store_true",
+                     help="heels and big toes from BlazePose on each person's crop: HALPE_26 keypoints "
+                     "(pip install --no-deps mediapipe==0.10.21 for its weights)")  # fmt: skip
+    det.add_argument("--feet-model", help="BlazePose pose_landmark_full.tflite (implies --feet; default: the one "
+                     "in the installed mediapipe)")  # fmt: skip
     det.add_argument("--no-overlays", action="store_true", help="do not write overlay images")
     det.add_argument("--write-session", action="store_true",
                      help="also store the detections in the session (<camera>/keypoints2d.json)")  # fmt: skip

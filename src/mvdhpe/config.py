@@ -30,6 +30,8 @@ class DetectSettings:
     keypoint_threshold: float = 0.1  # joints scoring lower are dropped
     refine: bool = False  # top-down second pass on each person's crop (MoveNet)
     model: str = ""  # model file (MoveNet .tflite, YOLO .onnx); "" = the installed one
+    feet: bool = False  # heels and big toes from BlazePose on each person's crop: HALPE_26 detections
+    feet_model: str = ""  # with feet: BlazePose pose_landmark_full.tflite; "" = the one in the installed mediapipe
 
     def __post_init__(self) -> None:
         _validate("detect", self)

@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 
 from .io.atomic import write_bytes
-from .skeleton import COCO17, LIMBS
+from .skeleton import COCO17, HALPE26, LIMBS
 
 EDGES = [(COCO17.index(a), COCO17.index(b)) for _, a, b in LIMBS] + [
     (COCO17.index("left_shoulder"), COCO17.index("right_shoulder")),
@@ -17,6 +17,12 @@ EDGES = [(COCO17.index(a), COCO17.index(b)) for _, a, b in LIMBS] + [
     (COCO17.index("right_shoulder"), COCO17.index("right_hip")),
     (COCO17.index("nose"), COCO17.index("left_eye")),
     (COCO17.index("nose"), COCO17.index("right_eye")),
+]
+#: HALPE_26's feet: ankle to heel and big toe, heel to big toe, big toe to small toe (drawn for 26 joints).
+FOOT_EDGES = [
+    (HALPE26.index(f"{side}_{a}"), HALPE26.index(f"{side}_{b}"))
+    for side in ("left", "right")
+    for a, b in (("ankle", "heel"), ("ankle", "big_toe"), ("heel", "big_toe"), ("big_toe", "small_toe"))
 ]
 PALETTE = [(230, 25, 75), (60, 180, 75), (255, 225, 25), (0, 130, 200), (245, 130, 48), (145, 30, 180),
            (70, 240, 240), (240, 50, 230), (210, 245, 60), (250, 190, 190)]  # fmt: skip
@@ -35,7 +41,8 @@ def draw_skeletons(
     ids: np.ndarray | None = None,
     thickness: int = 2,
 ) -> np.ndarray:
-    """Draw (N, 17, 3) keypoints (x, y, score) on an RGB image in place, one colour per person.
+    """Draw (N, 17, 3) COCO-17 or (N, 26, 3) HALPE_26 keypoints (x, y, score) on an RGB image in
+    place, one colour per person (HALPE_26: the feet too).
 
     Args:
         ids: (N,) identity per person for its colour (default: its index).
@@ -44,7 +51,7 @@ def draw_skeletons(
         color = person_color(int(ids[n]) if ids is not None else n)
         ok = np.isfinite(kp[:, :2]).all(axis=1) & (kp[:, 2] > min_score)
         pts = np.where(ok[:, None], kp[:, :2] * scale, 0).astype(int)
-        for a, b in EDGES:
+        for a, b in EDGES + (FOOT_EDGES if len(kp) == len(HALPE26) else []):
             if ok[a] and ok[b]:
                 cv2.line(img, tuple(pts[a]), tuple(pts[b]), color, thickness, cv2.LINE_AA)
         for j in np.nonzero(ok)[0]:

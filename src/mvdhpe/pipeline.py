@@ -175,6 +175,7 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
     from .calibration.sample import calibration_frames
     from .config import scale_settings
     from .detection import RefineConfig, TopDownRefiner, detect_images
+    from .detection.feet import BlazePoseFeet
     from .detection.run import build_detector
     from .evaluation import evaluate, time_offset_errors
     from .io.calibration import load_calibration
@@ -198,8 +199,10 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
         if d.refine and d.backend != "movenet":
             raise InputError("[detect] refine needs the movenet back-end")
         refine = TopDownRefiner(detector, RefineConfig()).refine if d.refine else None
+        feet = BlazePoseFeet(model_path=d.feet_model or None).add_feet if d.feet else None
         images = {(v, f): s().color_files[v][f] for v in s().color_files for f in s().frames}
-        save_coco_keypoints(out / DETECTIONS, detect_images(detector, images, refine, workers=cfg.workers)[0])
+        found = detect_images(detector, images, refine, workers=cfg.workers, feet=feet)[0]
+        save_coco_keypoints(out / DETECTIONS, found)
 
     def do_synchronise():
         c, det, names = cfg.synchronise, s().load_keypoints_cached(), [cam.name for cam in s().cameras]

@@ -4,16 +4,20 @@ Back-ends: :class:`~.movenet.MoveNet` (default: Google MoveNet MultiPose Lightni
 and detections computed elsewhere, read from COCO keypoint JSON
 (:func:`mvdhpe.io.keypoints2d.load_coco_keypoints`) or OpenPose JSON
 (:func:`mvdhpe.io.keypoints2d.load_openpose_folder`). :class:`~.refine.TopDownRefiner` adds
-an optional per-person second pass.
+an optional per-person second pass; :class:`~.feet.BlazePoseFeet` an optional last one that
+adds heels and big toes (HALPE_26 detections).
 """
 
 from .base import Detector, PersonDetections, detect_images
+from .feet import BlazePoseFeet, FeetConfig
 from .images import read_image
 from .movenet import MoveNet, MoveNetConfig
 from .refine import RefineConfig, TopDownRefiner
 
 __all__ = [
+    "BlazePoseFeet",
     "Detector",
+    "FeetConfig",
     "MoveNet",
     "MoveNetConfig",
     "PersonDetections",

@@ -16,6 +16,7 @@ from ..errors import InputError
 from ..io.keypoints2d import Detections2D
 from ..parallel import ordered_map
 from ..progress import progress
+from ..skeleton import joint_set
 from .images import read_image
 
 log = logging.getLogger(__name__)
@@ -26,17 +27,21 @@ class PersonDetections:
     """People found in one image.
 
     Attributes:
-        keypoints: (N, 17, 3) COCO-17 pixel x, y and score in [0, 1]; a joint below the
-            detector's keypoint threshold has x = y = NaN and score 0.
+        keypoints: (N, J, 3) pixel x, y and score in [0, 1] of the joint set ``skeleton``
+            (COCO-17: J = 17; with feet, HALPE_26: J = 26); a joint below the detector's
+            keypoint threshold has x = y = NaN and score 0.
         boxes: (N, 5) x0, y0, x1, y1, person score.
+        skeleton: "coco17" or "halpe26".
     """
 
     keypoints: np.ndarray
     boxes: np.ndarray
+    skeleton: str = "coco17"
 
     def __post_init__(self) -> None:
-        if self.keypoints.ndim != 3 or self.keypoints.shape[1:] != (17, 3):
-            raise InputError(f"keypoints must be (N, 17, 3), got {self.keypoints.shape}")
+        J = len(joint_set(self.skeleton))
+        if self.keypoints.ndim != 3 or self.keypoints.shape[1:] != (J, 3):
+            raise InputError(f"keypoints must be (N, {J}, 3), got {self.keypoints.shape}")
         if self.boxes.shape != (len(self.keypoints), 5):
             raise InputError(f"boxes must be ({len(self.keypoints)}, 5), got {self.boxes.shape}")
 
@@ -44,8 +49,8 @@ class PersonDetections:
         return len(self.keypoints)
 
     @staticmethod
-    def empty() -> PersonDetections:
-        return PersonDetections(np.zeros((0, 17, 3)), np.zeros((0, 5)))
+    def empty(skeleton: str = "coco17") -> PersonDetections:
+        return PersonDetections(np.zeros((0, len(joint_set(skeleton)), 3)), np.zeros((0, 5)), skeleton)
 
 
 def finalize(
@@ -89,6 +94,7 @@ def detect_images(
     refine: Callable[[np.ndarray, PersonDetections], PersonDetections] | None = None,
     on_image: Callable[[tuple[str, int], np.ndarray, PersonDetections], None] | None = None,
     workers: int = 1,
+    feet: Callable[[np.ndarray, PersonDetections], PersonDetections] | None = None,
 ) -> tuple[Detections2D, dict[str, float]]:
     """Run a detector over many views and frames.
 
@@ -98,16 +104,18 @@ def detect_images(
         on_image: called with (key, RGB image, people) after each image (overlays, sizes).
         workers: processes that detect (0: every core), each with a one-thread network; the
             detections are the same for any number.
+        feet: optional last pass that turns COCO-17 people into HALPE_26 ones
+            (:meth:`~.feet.BlazePoseFeet.add_feet`).
 
     Returns:
-        COCO-17 detections keyed like ``images``, and timings (seconds: read, detect, refine;
-        summed over the workers).
+        COCO-17 detections keyed like ``images`` (HALPE_26 with ``feet``), and timings (seconds:
+        read, detect, refine, and feet with ``feet``; summed over the workers).
     """
     kps, boxes = {}, {}
-    timing = {"read": 0.0, "detect": 0.0, "refine": 0.0}
+    timing = {"read": 0.0, "detect": 0.0, "refine": 0.0, **({"feet": 0.0} if feet is not None else {})}
     keys = sorted(images)
     jobs = [(key, images[key]) for key in keys]
-    context = (detector, refine, workers != 1, on_image is not None)
+    context = (detector, refine, workers != 1, on_image is not None, feet)
     found_all = ordered_map(_detect_one, jobs, workers, _DetectJob, context)
     for key, (img, found, seconds) in zip(keys, progress(found_all, "detect images", total=len(keys)), strict=True):
         for name, value in seconds.items():
@@ -116,18 +124,19 @@ def detect_images(
         if on_image is not None:
             on_image(key, img, found)
         log.debug("%s frame %d: %d people", key[0], key[1], len(found))
-    return Detections2D("coco17", kps, boxes), timing
+    return Detections2D("halpe26" if feet is not None else "coco17", kps, boxes), timing
 
 
 @dataclass
 class _DetectJob:
     """What a worker detects with: the detector (one network thread when ``single_thread``), the
-    refinement, and whether the image goes back with the people (for ``on_image``)."""
+    refinement, whether the image goes back with the people (for ``on_image``), and the feet pass."""
 
     detector: Detector
     refine: Callable[[np.ndarray, PersonDetections], PersonDetections] | None
     single_thread: bool
     return_image: bool
+    feet: Callable[[np.ndarray, PersonDetections], PersonDetections] | None = None
 
     def __post_init__(self) -> None:
         if self.single_thread and hasattr(self.detector, "single_threaded"):
@@ -135,6 +144,9 @@ class _DetectJob:
             owner = getattr(self.refine, "__self__", None)  # a refiner's bound method: its model too
             if owner is not None and hasattr(owner, "model"):
                 owner.model = self.detector
+        feet_owner = getattr(self.feet, "__self__", None)
+        if self.single_thread and hasattr(feet_owner, "single_threaded"):
+            self.feet = getattr(feet_owner.single_threaded(), self.feet.__name__)
 
 
 def _detect_one(job: _DetectJob, item: tuple) -> tuple[np.ndarray | None, PersonDetections, dict[str, float]]:
@@ -147,5 +159,9 @@ def _detect_one(job: _DetectJob, item: tuple) -> tuple[np.ndarray | None, Person
     t2 = time.perf_counter()
     if job.refine is not None and len(found):
         found = job.refine(img, found)
-    seconds = {"read": t1 - t0, "detect": t2 - t1, "refine": time.perf_counter() - t2}
+    t3 = time.perf_counter()
+    seconds = {"read": t1 - t0, "detect": t2 - t1, "refine": t3 - t2}
+    if job.feet is not None:
+        found = job.feet(img, found)
+        seconds["feet"] = time.perf_counter() - t3
     return (img if job.return_image else None), found, seconds

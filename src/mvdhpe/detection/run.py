@@ -13,6 +13,7 @@ from ..errors import InputError
 from ..io.keypoints2d import Detections2D, save_coco_keypoints
 from ..overlay import draw_boxes, draw_skeletons, save_image
 from .base import Detector, detect_images
+from .feet import BlazePoseFeet
 from .images import find_images
 from .movenet import MoveNet, MoveNetConfig
 from .refine import RefineConfig, TopDownRefiner
@@ -29,7 +30,7 @@ class DetectionRun:
     """What :func:`detect_path` found and wrote.
 
     Attributes:
-        detections: COCO-17 people per (view, frame).
+        detections: COCO-17 people per (view, frame) (HALPE_26 with feet).
         images: the source image of every (view, frame).
         keypoints_file: the COCO keypoint JSON written.
         overlays: overlay image per (view, frame) (empty when not asked for).
@@ -79,6 +80,7 @@ def detect_path(
     detector: Detector | None = None,
     refine: RefineConfig | None = None,
     overlays: bool = True,
+    feet: BlazePoseFeet | None = None,
 ) -> DetectionRun:
     """Detect people in an image, a folder of images, per-camera folders or a session.
 
@@ -89,6 +91,7 @@ def detect_path(
     Args:
         detector: default :class:`~.movenet.MoveNet` with its defaults.
         refine: top-down second pass (MoveNet only).
+        feet: last pass that adds heels and big toes (HALPE_26 detections).
     """
     images = find_images(path)
     model = detector if detector is not None else MoveNet()
@@ -104,7 +107,7 @@ def detect_path(
             picture = overlay_image(image, found.keypoints, found.boxes)
             written[key] = save_image(out / OVERLAY_DIR / f"{key[0]}_{key[1]:06d}.jpg", picture)
 
-    det, seconds = detect_images(model, images, refiner, keep)
+    det, seconds = detect_images(model, images, refiner, keep, feet=feet.add_feet if feet is not None else None)
     keypoints_file = save_coco_keypoints(out / KEYPOINTS_FILE, det, entries)
     log.info("%d images, %d people", len(images), sum(len(k) for k in det.keypoints.values()))
     return DetectionRun(det, images, keypoints_file, written, seconds)

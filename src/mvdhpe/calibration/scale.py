@@ -28,6 +28,7 @@ LIMB_PER_STATURE = {("shoulder", "elbow"): 0.186, ("elbow", "wrist"): 0.146, ("h
                     ("knee", "ankle"): 0.246}  # fmt: skip
 MIN_HEIGHTS = 5  # nose-to-ankle distances needed to scale from them
 MIN_PERSON_HEIGHTS = 3  # a person's distances needed for it to count
+INCONSISTENT_OVER_MEDIAN = 3.0  # a joint's worst reprojection error over the median joint's: a wrong match
 MIN_LIMBS = 10  # lengths of one limb needed for it to count in implied_stature
 CONSISTENT_PX = 10.0
 #: Readings farther than this from the densest depth/range ratio's line are left out of the scale fit.
@@ -164,8 +165,10 @@ def scale_from_stature(
     """Scale that gives people of mean stature ``stature_m``, and the lengths it came from: the mean over
     persons of their median nose-to-ankle distance ("nose to ankle", :func:`person_heights`; each person
     counts once, however long it was seen), else (no ankles: upper-body detections) the limbs ("limbs",
-    :func:`implied_stature`). Only joints that reproject within ``consistent_px`` in every view count:
-    a label that joins two people in different views triangulates to a body no view agrees with.
+    :func:`implied_stature`). Only joints that reproject in every view within ``consistent_px``, or
+    within :data:`INCONSISTENT_OVER_MEDIAN` times the median joint's worst error when that is more
+    (noisy keypoints), count: a label that joins two people in different views triangulates to a
+    body no view agrees with.
 
     Raises:
         CalibrationError: neither enough nose-to-ankle distances nor limbs triangulated.
@@ -173,9 +176,10 @@ def scale_from_stature(
     names = [COCO17[j] for j in obs.joints]
     T, P, _, J = obs.weights.shape
     X = triangulate_tracks(obs, cameras)
-    with np.errstate(invalid="ignore"):
-        wrong = (np.nan_to_num(track_reprojection_px(obs, cameras, X), nan=0.0) > consistent_px).any(axis=1)
-    X = np.where(wrong[:, None], np.nan, X).reshape(T, P, J, 3)
+    worst = np.nanmax(np.nan_to_num(track_reprojection_px(obs, cameras, X), nan=0.0), axis=1)  # (Q,)
+    seen = worst[np.isfinite(X).all(axis=1) & (worst > 0)]
+    limit = max(consistent_px, INCONSISTENT_OVER_MEDIAN * float(np.median(seen))) if len(seen) else consistent_px
+    X = np.where((worst > limit)[:, None], np.nan, X).reshape(T, P, J, 3)
     h = _nose_to_ankle(X, names)
     people = person_heights(h)
     if np.isfinite(h).sum() >= MIN_HEIGHTS and len(people):

@@ -105,7 +105,9 @@ def test_round_trip_with_the_trials_calibration_writes_pose2sims_layout(trial, t
     assert files[0].name.startswith("Trial_1_P0_") and files[0].name.endswith(f"{int(poses.frames[0])}-23.trc")
     markers, times, xyz = read_trc(files[0])
     assert POSE2SIM_HALPE26 <= set(markers) and times[0] == pytest.approx(poses.frames[0] / 30)
-    assert np.isfinite(xyz[:, markers.index("RAnkle")]).mean() > 0.9
+    assert files[0].read_text().splitlines()[3].endswith("RHeel\t\t\t")  # what Pose2Sim's augmenter looks for
+    placed = np.isfinite(xyz).all(axis=-1).any(axis=0)  # gaps filled as Pose2Sim fills its own
+    assert np.isfinite(xyz[:, placed]).all() and placed[markers.index("RAnkle")] and not placed[markers.index("LHeel")]
     table = osim.TimeSeriesTableVec3(str(files[0]))
     assert POSE2SIM_HALPE26 <= set(table.getColumnLabels())
 

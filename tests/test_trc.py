@@ -90,3 +90,14 @@ def test_feet_carry_pose2sims_names(feet, tmp_path):
     assert POSE2SIM_HALPE26 <= set(table.getColumnLabels())
     heel = table.getDependentColumn("RHeel")[0]
     np.testing.assert_allclose([heel.get(i) for i in range(3)], feet.joints[0, k, 25][[1, 2, 0]], atol=1e-5)
+
+
+def test_gaps_are_filled_as_pose2sim_fills_its_own():
+    from mvdhpe.io.trc import fill_marker_gaps
+
+    x = np.full((10, 2, 3), np.nan)
+    x[[2, 5, 9], 0] = np.array([0.0, 3.0, 9.0])[:, None]
+    short = fill_marker_gaps(x, 2)[:, 0, 0]  # the 2-frame gap interpolated, the 3-frame one and the ends nearest
+    np.testing.assert_allclose(short, [0, 0, 0, 1, 2, 3, 3, 3, 9, 9])
+    np.testing.assert_allclose(fill_marker_gaps(x, 3)[6:9, 0, 0], [4.5, 6, 7.5])
+    assert np.isnan(fill_marker_gaps(x, 3)[:, 1]).all()  # never placed: stays missing

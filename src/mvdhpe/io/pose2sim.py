@@ -18,8 +18,10 @@ then uses the trial's extrinsics; without it the cameras are calibrated from the
 
 :func:`export_trial` writes a results folder back: ``calibration/Calib_mvdhpe.toml`` (the newest
 .toml, so Pose2Sim's later stages use it) and ``pose-3d/<trial>_P<n>_<first>-<last>.trc`` per
-person (``<trial>_<first>-<last>.trc`` for one), the markers named as Pose2Sim names them, so that
-``Pose2Sim.filtering()``, ``markerAugmentation()`` and ``kinematics()`` run on them.
+person (``<trial>_<first>-<last>.trc`` for one), the markers named as Pose2Sim names them and their
+gaps filled as Pose2Sim fills its own (:data:`POSE2SIM_MAX_GAP`), so that ``Pose2Sim.filtering()``,
+``markerAugmentation()`` and ``kinematics()`` run on them (a marker no view ever placed, such as the
+small toes that BlazePose does not give, stays NaN; the marker augmentation needs the small toes).
 """
 
 from __future__ import annotations
@@ -47,6 +49,9 @@ log = logging.getLogger(__name__)
 #: Pose2Sim's ``pose_model`` names whose JSON layout is ambiguous (75 values) -> our joint set.
 POSE_MODELS = {"body_25b": "body25b", "body_25": "body25"}
 EXPORTED_CALIBRATION = "Calib_mvdhpe.toml"
+#: Gaps interpolated in the exported TRC files (Pose2Sim's ``interp_if_gap_smaller_than``); longer ones and
+#: the ends take the nearest value, as Pose2Sim's own triangulation fills them.
+POSE2SIM_MAX_GAP = 20
 
 
 def is_trial(path: str | Path) -> bool:
@@ -196,7 +201,9 @@ def export_trial(results: str | Path, trial: str | Path, fps: float | None = Non
     poses = load_poses(results / "poses3d.npz")
     rate = fps or (_fps(trial_config(trial), _sources(trial)) if is_trial(trial) else 30.0)
     name = trial.resolve().name
-    return written + save_trc(trial / "pose-3d", poses, rate, names=trial_trc_names(poses, name))
+    return written + save_trc(
+        trial / "pose-3d", poses, rate, names=trial_trc_names(poses, name), fill_gaps=POSE2SIM_MAX_GAP
+    )
 
 
 def trial_trc_names(poses: Poses3D, trial: str) -> dict[int, str]:

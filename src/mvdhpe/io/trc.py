@@ -90,8 +90,8 @@ def trc_text(
         f"PathFileType\t4\t(X/Y/Z)\t{name}",
         "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
         f"{fps:g}\t{fps:g}\t{T}\t{M}\tm\t{fps:g}\t{int(frames[0]) if T else 0}\t{T}",
-        "Frame#\tTime\t" + "\t\t\t".join(markers) + "\t\t",
-        "\t\t" + "\t".join(f"X{i + 1}\tY{i + 1}\tZ{i + 1}" for i in range(M)),
+        "Frame#\tTime\t" + "\t\t\t".join(markers) + "\t\t\t",  # Pose2Sim's tools look for the three tabs
+        "\t\t" + "\t".join(f"X{i + 1}\tY{i + 1}\tZ{i + 1}" for i in range(M)) + "\t",
     ]
     for t in range(T):
         cells = ["NaN" if not np.isfinite(v) else f"{v:.6f}" for v in joints[t].reshape(-1)]
@@ -100,15 +100,41 @@ def trc_text(
     return "\n".join(lines) + "\n"
 
 
+def fill_marker_gaps(joints: np.ndarray, max_gap: int) -> np.ndarray:
+    """Markers (T, M, 3) with no missing value, as Pose2Sim's triangulation writes them: gaps of at most
+    ``max_gap`` frames interpolated linearly, the others (and the ends) given the nearest value; a
+    marker never placed stays NaN."""
+    out = joints.copy()
+    t = np.arange(len(joints))
+    for m in range(joints.shape[1]):
+        ok = np.isfinite(joints[:, m]).all(axis=-1)
+        if not ok.any() or ok.all():
+            continue
+        known = t[ok]
+        after = np.clip(np.searchsorted(known, t), 0, len(known) - 1)
+        before = np.clip(after - 1, 0, len(known) - 1)
+        gap = known[after] - known[before] - 1
+        inner = ~ok & (t > known[0]) & (t < known[-1]) & (gap <= max_gap)
+        for axis in range(3):
+            out[inner, m, axis] = np.interp(t[inner], known, joints[ok, m, axis])
+        near = np.where(np.abs(t - known[before]) <= np.abs(known[after] - t), known[before], known[after])
+        rest = ~ok & ~inner
+        out[rest, m] = joints[near[rest], m]
+    return out
+
+
 def save_trc(
-    folder: str | Path, poses: Poses3D, fps: float, prefix: str = "person", names: dict[int, str] | None = None
-) -> list[Path]:
+    folder: str | Path, poses: Poses3D, fps: float, prefix: str = "person", names: dict[int, str] | None = None,
+    fill_gaps: int | None = None,
+) -> list[Path]:  # fmt: skip
     """One ``<prefix>_<id>.trc`` per person of ``poses`` (every frame of ``poses``, NaN where the
     person is unseen), written atomically; returns the paths. Poses of a set that does not start
     with COCO-17 (SHELF15, BODY_25, ...) are converted to COCO-17 first.
 
     ``names``: a file name per person id instead; only those persons are written, each over the
     frames from its first to its last, with the recording's frame numbers and times.
+    ``fill_gaps``: fill every marker's gaps as :func:`fill_marker_gaps` does (Pose2Sim's filter and
+    marker augmentation need rows without missing values).
     """
     if poses.skeleton not in COCO17_FIRST:
         poses = poses.to_skeleton("coco17")
@@ -127,6 +153,8 @@ def save_trc(
             k = np.nonzero(poses.ids[t] == pid)[0]
             if len(k):
                 joints[i] = _with_midpoints(poses.joints[t, k[0]], poses.skeleton) @ R.T
+        if fill_gaps is not None:
+            joints = fill_marker_gaps(joints, fill_gaps)
         name = f"{prefix}_{int(pid)}.trc" if names is None else names[pid]
         text = trc_text(name, np.asarray(poses.frames)[span], joints, fps, markers, absolute=names is not None)
         paths.append(write_text(Path(folder) / name, text))

@@ -1,28 +1,32 @@
 """``mvdhpe bench stature``: the metric scale of colour-only calibration, from an assumed or a given stature.
 
 Without depth the scale comes from the people's height. Each cell simulates a preset (its people
-1.50-1.95 m tall, drawn per seed), calibrates it RGB-only as ``mvdhpe run`` does on a colour-only
-session (bounded sample, appearance association, ``rgb`` calibration), once with the default
-stature (:data:`~mvdhpe.calibration.scale.ASSUMED_STATURE_M`) and once with the people's true mean
-height given, and reports the scale error: the calibrated camera distances over the true ones, less 1.
+1.50-1.95 m tall, drawn per seed) without depth, calibrates it as ``mvdhpe run`` does on a
+colour-only session (bounded sample, RGB appearance association, ``rgb`` calibration with a real
+detector's tolerances and the geometric second round), once with the default stature
+(:data:`~mvdhpe.calibration.scale.ASSUMED_STATURE_M`) and once with the people's true mean height
+given, and reports the scale error: the calibrated camera distances over the true ones, less 1.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from ..association.session import associate
-from ..calibration.calibrate import CalibrationConfig, calibrate
+from ..calibration.calibrate import CalibrationConfig, auto_tolerance, calibrate, real_keypoints
 from ..calibration.sample import calibration_frames
 from ..calibration.scale import ASSUMED_STATURE_M
 from ..config import AssociateSettings
 from ..evaluation import evaluate_cameras
 from ..io.atomic import write_json, write_text
-from ..io.session import Session, is_session, load_session
+from ..io.calibration import dumps_calibration, load_calibration, load_metadata
+from ..io.session import CAMERAS_FILE, Session, is_session, load_session
 from ..synth.generate import synthesize
 from ..synth.presets import get_preset
 
@@ -35,8 +39,17 @@ def _recording(root: Path, preset: str, seed: int, frames: int) -> tuple[Session
     path = root / f"{preset}-small-seed{seed}-{frames}"
     if not (is_session(path) and (path / STATURES).is_file()):
         res = synthesize(get_preset(preset), path, frames, seed, size="small", overwrite=True)
+        _colour_only(path)
         write_text(path / STATURES, json.dumps([lk.height for lk in res.looks]))
     return load_session(path), json.loads((path / STATURES).read_text())
+
+
+def _colour_only(path: Path) -> None:
+    """Turn a simulated session into a colour-only one: no depth sensors in cameras.toml, no depth frames."""
+    cams = [replace(c, depth=None, depth_to_color=None) for c in load_calibration(path / CAMERAS_FILE, False)]
+    write_text(path / CAMERAS_FILE, dumps_calibration(cams, load_metadata(path / CAMERAS_FILE), with_pose=False))
+    for cam in cams:
+        shutil.rmtree(path / cam.name / "depth", ignore_errors=True)
 
 
 def scale_error(session: Session, seed: int, stature_m: float) -> float:
@@ -44,7 +57,10 @@ def scale_error(session: Session, seed: int, stature_m: float) -> float:
     det, names = session.load_keypoints_cached(), [c.name for c in session.cameras]
     sample = session.subset(calibration_frames(det, names, session.frames, AssociateSettings().sample_frames))
     labels = associate(sample, "rgb", seed=seed).labels
-    res = calibrate(sample, labels, CalibrationConfig(method="rgb", seed=seed, stature_m=stature_m))
+    cams = session.cameras
+    config = CalibrationConfig(method="rgb", seed=seed, stature_m=stature_m, reassociate=real_keypoints(cams),
+                               tolerance_scale=auto_tolerance(cams))  # fmt: skip
+    res = calibrate(sample, labels, config)
     m = evaluate_cameras(res.cameras, session.load_gt_cameras()).summary()
     return 1.0 / m["camera.similarity.scale"] - 1.0
 

@@ -76,3 +76,9 @@ def test_cameras_match_by_name_else_by_order_and_intrinsics_must_agree(office_sm
     other = [replace(truth[0], color=replace(truth[0].color, K=K)), *truth[1:]]
     with pytest.raises(DataError, match="kinect_0.*intrinsics"):
         given_cameras(save_calibration(tmp_path / "k.toml", other), session.cameras)
+    lens = [replace(truth[1], color=replace(truth[1].color, dist=np.array([-0.3, 0.1, 0.0, 0.0]))), truth[0],
+            *truth[2:]]  # fmt: skip
+    with pytest.raises(DataError, match="kinect_1.*distortions"):
+        given_cameras(save_calibration(tmp_path / "d.toml", lens), session.cameras)
+    with pytest.raises(DataError, match="is a folder; give one of its files.*calib.toml"):
+        given_cameras(tmp_path, session.cameras)

@@ -64,3 +64,20 @@ def test_bad_files(tmp_path):
         load_coco_keypoints(tmp_path / "k.json")
     with pytest.raises(DataError, match="no OpenPose JSON"):
         load_openpose_folder(tmp_path / "empty", "c")
+
+
+def test_openpose_layouts_a_camera_without_people_and_merging_keep_the_feet(tmp_path):
+    rng = np.random.default_rng(0)
+    for name, values in (("halpe", 78), ("coco", 51), ("empty", None)):
+        folder = tmp_path / name
+        folder.mkdir()
+        people = [] if values is None else [{"pose_keypoints_2d": (rng.random(values) * 100 + 1).tolist()}]
+        (folder / f"{name}_000003.json").write_text(json.dumps({"people": people}))
+    halpe, coco = load_openpose_folder(tmp_path / "halpe", "a"), load_openpose_folder(tmp_path / "coco", "b")
+    assert (halpe.skeleton, coco.skeleton) == ("halpe26", "coco17")
+    empty = load_openpose_folder(tmp_path / "empty", "c", skeleton="halpe26")  # nobody seen: the named layout
+    assert empty.skeleton == "halpe26" and empty.get("c", 3).shape == (0, 26, 3)
+    assert load_openpose_folder(tmp_path / "empty", "c").merged(halpe).skeleton == "halpe26"  # no people: no say
+    assert coco.merged(halpe).skeleton == "halpe26" and halpe.merged(coco).get("b", 3).shape == (1, 26, 3)
+    with pytest.raises(DataError, match="78 values per person, but body25b has 75"):
+        load_openpose_folder(tmp_path / "halpe", "a", skeleton="body25b")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 
 import cv2
 import numpy as np
@@ -10,9 +11,9 @@ import pytest
 import tomli_w
 
 from mvdhpe.cli import main
-from mvdhpe.errors import DataError
+from mvdhpe.errors import DataError, InputError
 from mvdhpe.io.calibration import load_calibration
-from mvdhpe.io.pose2sim import EXPORTED_CALIBRATION, import_trial
+from mvdhpe.io.pose2sim import EXPORTED_CALIBRATION, export_trial, import_trial
 from mvdhpe.io.session import load_session
 from mvdhpe.io.trc import read_trc
 from mvdhpe.poses import load_poses
@@ -125,3 +126,25 @@ def test_a_trial_without_intrinsics_or_with_a_camera_lacking_keypoints_is_refuse
     with pytest.raises(DataError, match=r"\['cam04'\] have a video but no pose"):
         import_trial(bare, tmp_path / "s")
     assert not (tmp_path / "s").exists()
+
+
+def test_export_refuses_what_would_mislead_pose2sim_and_writes_nothing_then(trial, tmp_path):
+    assert main(["-q", "import", str(tmp_path / "s"), str(trial)]) == 0
+    calib = trial / "calibration" / "Calib.toml"
+    assert main(["-q", "run", str(tmp_path / "s"), "--out", str(tmp_path / "r"), "--calibration", str(calib)]) == 0
+    with pytest.raises(DataError, match="not a Pose2Sim trial"):
+        export_trial(tmp_path / "r", tmp_path / "s")  # the session, not the trial
+    with pytest.raises(DataError, match="give the --out folder of mvdhpe run"):
+        export_trial(tmp_path / "s", trial)
+    copy = tmp_path / "T"
+    shutil.copytree(trial, copy, ignore=shutil.ignore_patterns("pose-3d", EXPORTED_CALIBRATION))
+    (copy / "pose-3d").mkdir()
+    (copy / "pose-3d" / "T_0-23.trc").write_text("Pose2Sim's own triangulation")
+    with pytest.raises(DataError, match="already holds T_0-23.trc.*--overwrite"):
+        export_trial(tmp_path / "r", copy)
+    with pytest.raises(InputError, match="fps must be positive"):
+        export_trial(tmp_path / "r", copy, fps=0, overwrite=True)
+    assert not (copy / "calibration" / EXPORTED_CALIBRATION).exists()  # nothing written by the refusals
+    written = export_trial(tmp_path / "r", copy, overwrite=True)
+    assert sorted(p.name for p in (copy / "pose-3d").iterdir()) == sorted(p.name for p in written[:-1])
+    assert main(["-q", "import", str(trial), str(tmp_path / "s2")]) == 2  # the arguments swapped: named

@@ -12,7 +12,7 @@ from pathlib import Path
 from . import __version__
 from .bench.commands import add_bench_parsers
 from .cli_args import ASSOCIATIONS_FILE, parse_sizes, seed_arg
-from .errors import MvdhpeError
+from .errors import InputError, MvdhpeError
 from .io.atomic import dumps_json
 
 log = logging.getLogger("mvdhpe")
@@ -144,6 +144,12 @@ def _cmd_import(args: argparse.Namespace) -> int:
     from .io.pose2sim import import_trial, is_trial, trial_calibration
     from .io.recordings import import_recordings
 
+    if is_trial(args.out):
+        raise InputError(f"{args.out} is a Pose2Sim trial: the session to write comes first (mvdhpe import "
+                         "SESSION_OUT TRIAL)")  # fmt: skip
+    if len(args.recordings) == 1 and Path(args.recordings[0]).is_dir() and not is_trial(args.recordings[0]):
+        raise InputError(f"{args.recordings[0]} is a folder but not a Pose2Sim trial (videos/ or pose/, and a "
+                         "Config.toml there or in the folder above); recordings are .mkv or .bag files")  # fmt: skip
     if len(args.recordings) == 1 and is_trial(args.recordings[0]):
         lines = import_trial(args.recordings[0], args.out, args.overwrite)
         print(f"mvdhpe import: Pose2Sim trial {args.recordings[0]} -> {Path(args.out).resolve()}")
@@ -163,7 +169,7 @@ def _cmd_import(args: argparse.Namespace) -> int:
 def _cmd_export(args: argparse.Namespace) -> int:
     from .io.pose2sim import export_trial
 
-    paths = export_trial(args.results, args.pose2sim, args.fps)
+    paths = export_trial(args.results, args.pose2sim, args.fps, args.overwrite)
     print(f"mvdhpe export: {Path(args.results)} -> Pose2Sim trial {Path(args.pose2sim).resolve()}")
     for path in paths:
         print(f"  {path}")
@@ -553,7 +559,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "calibration/ and pose-3d/")  # fmt: skip
     exp.add_argument("results", help="results folder of mvdhpe run")
     exp.add_argument("--pose2sim", required=True, metavar="TRIAL", help="the Pose2Sim trial folder to write into")
-    exp.add_argument("--fps", type=float, help="frame rate of the TRC files (default: the trial's, else 30)")
+    exp.add_argument("--fps", type=float, help="frame rate of the TRC files (default: the trial's)")
+    exp.add_argument("--overwrite", action="store_true", help="replace the trial's pose-3d/ folder when it holds files")
     exp.set_defaults(func=_cmd_export)
 
     add_bench_parsers(sub)

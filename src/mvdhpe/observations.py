@@ -153,7 +153,6 @@ def observations_from_detections(
     Raises:
         DataError: no labelled person.
     """
-    det = det.to_skeleton(skeleton)
     persons = np.unique(np.concatenate([ids[ids >= 0] for ids in labels.values()] or [np.zeros(0, int)]))
     if len(persons) == 0:
         raise DataError("no labelled person: association found nobody to calibrate from")
@@ -165,7 +164,7 @@ def observations_from_detections(
     for t, frame in enumerate(frames):
         for v, cam in enumerate(cameras):
             key = (cam.name, int(frame))
-            kp, ids = det.get(*key), labels.get(key, np.zeros(0, int))
+            kp, ids = det.get(*key, skeleton), labels.get(key, np.zeros(0, int))  # only these frames converted
             ids = np.asarray(ids[: len(kp)], int)
             person, n = np.unique(ids, return_index=True)  # the first detection per view wins
             n = n[person >= 0]
@@ -189,13 +188,12 @@ def lift_detections(
     det = session.load_keypoints_cached()
     if det is None:
         raise DataError(f"{session.root} has no 2D detections (keypoints2d.json per camera); run detection first")
-    det = det.to_skeleton("coco17")
     jobs = [(c, int(f)) for f in session.frames for c in session.cameras if c.is_rgbd and len(det.get(c.name, int(f)))]
 
     def lift(job):
         cam, frame = job
-        return lift_keypoints(cam, session.depth_image(cam.name, frame), det.get(cam.name, frame), joints,
-                              surface_correction)  # fmt: skip
+        kp = det.get(cam.name, frame, "coco17")  # the session's frames only, not the whole recording
+        return lift_keypoints(cam, session.depth_image(cam.name, frame), kp, joints, surface_correction)
 
     with ThreadPoolExecutor(max(1, workers)) as pool:
         lifted = progress(pool.map(lift, jobs), "depth lifting", total=len(jobs))

@@ -65,7 +65,7 @@ from pathlib import Path
 from . import __version__
 from .calibration.given import given_cameras
 from .config import RunConfig, load_config
-from .errors import InputError
+from .errors import DataError, InputError
 from .io.atomic import remove, write_dir, write_json, write_text
 from .io.keypoints2d import load_coco_keypoints
 from .io.lock import folder_lock
@@ -171,7 +171,7 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
     from .calibration.calibrate import CalibrationConfig, auto_tolerance, calibrate, real_keypoints
     from .calibration.calibrate import auto_method as auto_pairwise
     from .calibration.checks import save_if_accepted
-    from .calibration.given import check_given, given_cameras
+    from .calibration.given import calibrate_given
     from .calibration.sample import calibration_frames
     from .config import scale_settings
     from .detection import RefineConfig, TopDownRefiner, detect_images
@@ -223,14 +223,12 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
     def do_calibrate():
         c = cfg.calibrate
         if c.file:
-            cams, given = given_cameras(c.file, s().cameras)
-            det, names = s().load_keypoints_cached(), [cam.name for cam in s().cameras]
-            frames = calibration_frames(det, names, s().frames, cfg.associate.sample_frames)
-            checks = check_given(s(), cams, frames, c.tolerance_scale or auto_tolerance(s().cameras, ctx["detected"]))
-            report = {"given": given, "scale": {"source": "given calibration"}, "world": {"frame": "the given one's"},
-                      "checks": checks}  # fmt: skip
+            if c.stature_m or c.baseline:
+                log.warning("the given calibration %s fixes the scale: the stature and baseline are not used", c.file)
+            tolerance = c.tolerance_scale or auto_tolerance(s().cameras, ctx["detected"])
+            cams, report = calibrate_given(s(), c.file, cfg.associate.sample_frames, tolerance)
             write_json(out / "calibration_report.json", report)
-            save_if_accepted(out, cams, checks, c.accept_doubtful, {"source": f"given: {given['file']}"})
+            save_if_accepted(out, cams, report["checks"], c.accept_doubtful, {"source": f"given: {c.file}"})
             return
         real = real_keypoints(s().cameras, ctx["detected"])  # a real network's keypoints (not simulated ones)
         tolerance = c.tolerance_scale or auto_tolerance(s().cameras, ctx["detected"])
@@ -417,6 +415,10 @@ def run(
     if from_stage is not None and from_stage not in STAGES:
         raise InputError(f"unknown stage {from_stage!r}; stages are {', '.join(STAGES)}")
     session = load_session(session_path)
+    if session.keypoints_only and not session.synchronised:
+        raise DataError(f"{session.root}: cameras without a sync cable are put on one clock from the people's "
+                        f"colours, and {', '.join(session.keypoints_only)} have keypoints only: give the time "
+                        f"offsets ([metadata] time_offsets in {CAMERAS_FILE}) or the colour frames")  # fmt: skip
     if cfg.calibrate.file:
         given_cameras(cfg.calibrate.file, session.cameras, warn=False)  # a file that does not fit: nothing written
     else:

@@ -24,6 +24,7 @@ from ..io.calibration import load_calibration
 log = logging.getLogger(__name__)
 
 INTRINSICS_TOLERANCE = 0.01  # relative difference of focal lengths and principal points accepted
+DISTORTION_TOLERANCE = 0.01  # difference of any distortion coefficient accepted
 
 
 def given_cameras(path: str | Path, session_cameras: Sequence[Camera], warn: bool = True) -> tuple[list[Camera], dict]:
@@ -34,6 +35,13 @@ def given_cameras(path: str | Path, session_cameras: Sequence[Camera], warn: boo
         DataError: the file is unreadable, its cameras do not match the session's, or their
             intrinsics differ.
     """
+    path = Path(path)
+    if path.is_dir():
+        found = ", ".join(sorted(f.name for f in path.glob("*.toml"))) or "none"
+        raise DataError(f"the given calibration {path} is a folder; give one of its files (.toml there: {found})")
+    if not path.is_file():
+        raise DataError(f"the given calibration {path} does not exist (--calibration FILE, [calibrate] file; a "
+                        "relative path is read from the working folder)")  # fmt: skip
     given = load_calibration(path)
     names = [c.name for c in session_cameras]
     by_name = {c.name: c for c in given}
@@ -54,6 +62,7 @@ def given_cameras(path: str | Path, session_cameras: Sequence[Camera], warn: boo
 
 
 def _check_intrinsics(path: str | Path, cam: Camera, other: Camera) -> None:
+    """The file's colour intrinsics of ``other`` must be the session's of ``cam``: size, matrix, lens."""
     a, b = cam.color, other.color
     if (a.width, a.height) != (b.width, b.height):
         raise DataError(f"{path}: camera {other.name!r} is {b.width}x{b.height}, the session's {cam.name!r} "
@@ -63,6 +72,12 @@ def _check_intrinsics(path: str | Path, cam: Camera, other: Camera) -> None:
         raise DataError(f"{path}: camera {other.name!r} has the matrix {b.K.tolist()}, the session's {cam.name!r} "
                         f"{a.K.tolist()} (cameras.toml): the extrinsics hold only with their own intrinsics; "
                         "put the file's intrinsics in cameras.toml")  # fmt: skip
+    n = max(a.dist.size, b.dist.size)
+    da, db = (np.pad(d, (0, n - d.size)) for d in (a.dist, b.dist))
+    if a.fisheye != b.fisheye or np.max(np.abs(da - db), initial=0.0) > DISTORTION_TOLERANCE:
+        raise DataError(f"{path}: camera {other.name!r} has the distortions {b.dist.tolist()} (fisheye "
+                        f"{b.fisheye}), the session's {cam.name!r} {a.dist.tolist()} (fisheye {a.fisheye}): the "
+                        "extrinsics hold only with their own lens model; put the file's in cameras.toml")  # fmt: skip
 
 
 def check_given(session, cameras: Sequence[Camera], frames: Sequence[int], tolerance_scale: float = 1.0) -> dict:
@@ -77,3 +92,17 @@ def check_given(session, cameras: Sequence[Camera], frames: Sequence[int], toler
     labels = associate_with_cameras(sample, cameras).labels
     obs = observations_from_detections(list(cameras), np.asarray(sample.frames), sample.load_keypoints_cached(), labels)
     return check_calibration(obs, cameras, {}, tolerance_scale, use_depth=False)
+
+
+def calibrate_given(session, path: str | Path, sample_frames: int, tolerance_scale: float = 1.0) -> tuple[list, dict]:
+    """The session's cameras with the extrinsics of the file ``path`` and a calibration report holding the
+    match (``given``) and the self-checks (``checks``) on at most ``sample_frames`` frame-sets chosen as
+    for calibrating (:func:`.sample.calibration_frames`)."""
+    from .sample import calibration_frames
+
+    cams, given = given_cameras(path, session.cameras)
+    names = [c.name for c in session.cameras]
+    frames = calibration_frames(session.load_keypoints_cached(), names, session.frames, sample_frames)
+    checks = check_given(session, cams, frames, tolerance_scale)
+    return cams, {"given": given, "scale": {"source": "given calibration"}, "world": {"frame": "the given one's"},
+                  "checks": checks}  # fmt: skip

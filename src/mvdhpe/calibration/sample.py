@@ -23,7 +23,7 @@ def frame_scores(det: Detections2D, cameras: list[str], frames) -> np.ndarray:
     for i, frame in enumerate(frames):
         per_cam = []
         for cam in cameras:
-            kp = det.get(cam, int(frame))
+            kp = det.get(cam, int(frame), "coco17")  # the same choice with or without feet
             per_cam.append(int(((kp[..., 2] >= GOOD_SCORE).sum(axis=-1) >= GOOD_KEYPOINTS).sum()) if len(kp) else 0)
         per_cam = np.array(per_cam)
         scores[i] = 1000 * (per_cam > 0).sum() + per_cam.sum()

@@ -81,6 +81,8 @@ class Detections2D:
         kp = self.keypoints.get((view, frame), empty)
         if skeleton is None or skeleton == self.skeleton:
             return kp
+        if skeleton == "coco17" and self.skeleton in COCO17_FIRST:
+            return kp[:, :17]
         out = convert(kp, self.skeleton, skeleton)
         out[..., 2] = np.nan_to_num(out[..., 2], nan=0.0)
         return out
@@ -95,9 +97,17 @@ class Detections2D:
         return Detections2D(skeleton, kps, dict(self.boxes))
 
     def merged(self, other: Detections2D) -> Detections2D:
-        """Union of two detection sets of the same skeleton (other wins on a shared key)."""
+        """Union of two detection sets (other wins on a shared key), in one joint set: the one with
+        people when the other has none, else HALPE_26 when either has feet, else this one's."""
         if other.skeleton != self.skeleton:
-            other = other.to_skeleton(self.skeleton)
+            if not any(len(v) for v in self.keypoints.values()):
+                target = other.skeleton
+            elif not any(len(v) for v in other.keypoints.values()):
+                target = self.skeleton
+            else:
+                wide = "halpe26" in {richest_skeleton(self.skeleton), richest_skeleton(other.skeleton)}
+                target = "halpe26" if wide else self.skeleton
+            self, other = self.to_skeleton(target), other.to_skeleton(target)
         return Detections2D(self.skeleton, {**self.keypoints, **other.keypoints}, {**self.boxes, **other.boxes})
 
 
@@ -369,46 +379,55 @@ def _parse_all(anns: list, J: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] 
 
 
 #: OpenPose-format JSON (OpenPose, Pose2Sim, AlphaPose converted): values per person -> joint set.
-OPENPOSE_LAYOUTS = {75: "body25", 54: "openpose18", 78: "halpe26", 399: WHOLEBODY}
+OPENPOSE_LAYOUTS = {51: "coco17", 54: "openpose18", 75: "body25", 78: "halpe26", 399: WHOLEBODY}
+_LAYOUT_VALUES = {"body25b": 75, **{name: n for n, name in OPENPOSE_LAYOUTS.items()}}
 
 
 def load_openpose_folder(folder: str | Path, view: str, skeleton: str | None = None) -> Detections2D:
     """Read OpenPose-format per-frame JSON files (``*_<frame>_keypoints.json``) of one camera.
 
-    The layout follows from the values per person: BODY_25 (75; ``skeleton="body25b"`` for
-    BODY_25B, which has as many), COCO-18 (54), HALPE_26 (78) or COCO-WholeBody (399; its
-    body and feet are kept, as HALPE_26). Pose2Sim's ``pose/<camera>_json/`` folders hold such files.
+    The layout follows from the values per person: COCO-17 (51), COCO-18 (54), BODY_25 (75),
+    HALPE_26 (78) or COCO-WholeBody (399; its body and feet are kept, as HALPE_26). ``skeleton``
+    names the expected one ("body25b" for BODY_25B, which has as many values as BODY_25; a folder
+    without any person takes it). Pose2Sim's ``pose/<camera>_json/`` folders hold such files.
     """
     folder = Path(folder)
-    if skeleton not in (None, "body25", "body25b"):
-        raise InputError(f"skeleton {skeleton!r}: only body25 and body25b need naming (both have 75 values)")
+    if skeleton is not None and skeleton not in _LAYOUT_VALUES:
+        raise InputError(f"skeleton {skeleton!r}: OpenPose-format files hold one of {', '.join(_LAYOUT_VALUES)}")
     files = sorted(folder.glob("*.json"))
     if not files:
         raise DataError(f"no OpenPose JSON files in {folder}")
-    kps: dict[tuple[str, int], np.ndarray] = {}
-    layout = None
-    for f in files:
-        match = re.search(r"(\d+)(?:_keypoints)?$", f.stem)
-        if not match:
-            raise DataError(f"{f.name}: no frame number in the file name")
-        arr = _openpose_people(f)
-        if len(arr):
-            this = OPENPOSE_LAYOUTS.get(arr.shape[1])
-            if this is None or (layout is not None and this != layout):
-                known = ", ".join(f"{n} ({k})" for n, k in OPENPOSE_LAYOUTS.items())
-                raise DataError(f"{f}: {arr.shape[1]} values per person; expected one layout of {known}")
-            layout = this
-        kps[(view, int(match.group(1)))] = arr
-    layout = layout or "body25"
-    named = skeleton if layout == "body25" and skeleton else layout
-    J = next(n for n, name in OPENPOSE_LAYOUTS.items() if name == layout) // 3
+    kps = {(view, _frame_number(f)): _openpose_people(f) for f in files}
+    layout = _openpose_layout(kps, folder, skeleton)
+    J = _LAYOUT_VALUES[layout] // 3
     out = {}
     for key, arr in kps.items():
         kp = arr.reshape(-1, J, 3)
         bad = ~(np.isfinite(kp[..., 2]) & (kp[..., 2] > 0) & np.all(np.abs(kp[..., :2]) <= MAX_COORDINATE, axis=-1))
         kp[bad] = (np.nan, np.nan, 0.0)  # OpenPose writes (0, 0, 0) for a missing joint
         out[key] = _kept(kp, _WHOLEBODY_TO_HALPE) if layout == WHOLEBODY else kp
-    return Detections2D("halpe26" if named == WHOLEBODY else named, out)
+    return Detections2D("halpe26" if layout == WHOLEBODY else layout, out)
+
+
+def _frame_number(path: Path) -> int:
+    match = re.search(r"(\d+)(?:_keypoints)?$", path.stem)
+    if not match:
+        raise DataError(f"{path.name}: no frame number in the file name")
+    return int(match.group(1))
+
+
+def _openpose_layout(kps: dict, folder: Path, skeleton: str | None) -> str:
+    """The one joint set of a camera's OpenPose files (``skeleton`` when given, checked; BODY_25 when
+    no file has a person and none is given)."""
+    counts = sorted({arr.shape[1] for arr in kps.values() if len(arr)})
+    known = ", ".join(f"{n} ({k})" for n, k in OPENPOSE_LAYOUTS.items())
+    if len(counts) > 1 or (counts and counts[0] not in OPENPOSE_LAYOUTS):
+        raise DataError(f"{folder}: {' and '.join(map(str, counts))} values per person; expected one layout of {known}")
+    if skeleton is not None and counts and counts[0] != _LAYOUT_VALUES[skeleton]:
+        raise DataError(f"{folder}: {counts[0]} values per person, but {skeleton} has {_LAYOUT_VALUES[skeleton]}")
+    if skeleton is not None:
+        return skeleton
+    return OPENPOSE_LAYOUTS[counts[0]] if counts else "body25"
 
 
 def _openpose_people(path: Path) -> np.ndarray:

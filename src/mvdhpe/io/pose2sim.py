@@ -8,16 +8,17 @@ A Pose2Sim trial (the folder ``Pose2Sim.runAll()`` runs in) holds::
     TRIAL/calibration/Calib*.toml  cameras (Pose2Sim picks the newest .toml); or in the project
                                    folder above a batch of trials, with its own Config.toml
 
-:func:`import_trial` writes a session: cameras named after the videos or JSON folders (sorted,
-the order Pose2Sim pairs them with the calibration's cameras), their intrinsics from the
+:func:`import_trial` writes a session: cameras named after the videos or JSON folders (sorted by
+their last number, the order in which Pose2Sim pairs them with the calibration's cameras), their intrinsics from the
 calibration, each video hard-linked (copied across file systems) as ``<camera>/color.<ext>``,
 the 2D keypoints as ``<camera>/keypoints2d.json`` in their own joint set (HALPE_26 keeps its
 feet), the frame rate, and the mean of ``participant_height`` as ``[metadata] stature_m`` (the
 metric scale without depth). ``mvdhpe run SESSION --calibration TRIAL/calibration/Calib.toml``
 then uses the trial's extrinsics; without it the cameras are calibrated from the people.
 
-:func:`export_trial` writes a results folder back: ``calibration/Calib_mvdhpe.toml`` (the newest
-.toml, so Pose2Sim's later stages use it) and ``pose-3d/<trial>_P<n>_<first>-<last>.trc`` per
+:func:`export_trial` writes a results folder back: ``Calib_mvdhpe.toml`` beside the calibration the
+trial uses (the newest .toml there, so Pose2Sim's later stages use it) and
+``pose-3d/<trial>_P<n>_<first>-<last>.trc`` per
 person (``<trial>_<first>-<last>.trc`` for one), the markers named as Pose2Sim names them and their
 gaps filled as Pose2Sim fills its own (:data:`POSE2SIM_MAX_GAP`), so that ``Pose2Sim.filtering()``,
 ``markerAugmentation()`` and ``kinematics()`` run on them (a marker no view ever placed, such as the
@@ -28,6 +29,7 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 import shutil
 from dataclasses import replace
 from pathlib import Path
@@ -35,19 +37,23 @@ from pathlib import Path
 import numpy as np
 
 from ..camera import Camera
-from ..errors import DataError
+from ..errors import DataError, InputError
 from ..poses import Poses3D, load_poses
-from .atomic import write_text
+from .atomic import write_dir, write_text
 from .calibration import dumps_calibration, load_calibration, read_toml
-from .keypoints2d import Detections2D, load_openpose_folder
+from .keypoints2d import WHOLEBODY, Detections2D, load_openpose_folder
 from .session import SessionWriter
 from .trc import save_trc
 from .video import VIDEO_SUFFIXES, video_info
 
 log = logging.getLogger(__name__)
 
-#: Pose2Sim's ``pose_model`` names whose JSON layout is ambiguous (75 values) -> our joint set.
-POSE_MODELS = {"body_25b": "body25b", "body_25": "body25"}
+#: Pose2Sim's ``pose_model`` names (lower case) -> the layout of its JSON files (see ``load_openpose_folder``).
+POSE_MODELS = {
+    "body_with_feet": "halpe26", "halpe_26": "halpe26", "lower_body": "halpe26", "body": "coco17",
+    "coco_17": "coco17", "whole_body": WHOLEBODY, "whole_body_wrist": WHOLEBODY, "coco_133": WHOLEBODY,
+    "coco_133_wrist": WHOLEBODY, "body_25": "body25", "body_25b": "body25b", "coco": "openpose18",
+}  # fmt: skip
 EXPORTED_CALIBRATION = "Calib_mvdhpe.toml"
 #: Gaps interpolated in the exported TRC files (Pose2Sim's ``interp_if_gap_smaller_than``); longer ones and
 #: the ends take the nearest value, as Pose2Sim's own triangulation fills them.
@@ -83,8 +89,14 @@ def trial_calibration(trial: str | Path) -> Path | None:
     return None
 
 
+def _camera_order(name: str) -> tuple:
+    """Sort key of camera names as Pose2Sim sorts them: by their last number (cam2 before cam10), then by name."""
+    numbers = re.findall(r"\d+", name)
+    return (int(numbers[-1]) if numbers else -1, name)
+
+
 def _sources(trial: Path) -> dict[str, dict[str, Path]]:
-    """Per camera name (sorted), its ``video`` and its ``pose`` JSON folder (either may be absent)."""
+    """Per camera name (in Pose2Sim's order), its ``video`` and its ``pose`` JSON folder (either may be absent)."""
     out: dict[str, dict[str, Path]] = {}
     videos = trial / "videos"
     for f in sorted(videos.iterdir()) if videos.is_dir() else []:
@@ -96,7 +108,12 @@ def _sources(trial: Path) -> dict[str, dict[str, Path]]:
             out.setdefault(d.name[: -len("_json")], {})["pose"] = d
     if not out:
         raise DataError(f"{trial}: no videos in videos/ and no <camera>_json folders in pose/")
-    return dict(sorted(out.items()))
+    for later in ("pose-sync", "pose-associated"):
+        if (trial / later).is_dir():
+            log.warning("%s: %s/ is left aside: mvdhpe reads pose/ and does its own synchronisation and association "
+                        "(cameras without a sync cable: set [metadata] synchronised = false in the session's "
+                        "cameras.toml)", trial, later)  # fmt: skip
+    return dict(sorted(out.items(), key=lambda item: _camera_order(item[0])))
 
 
 def _cameras(trial: Path, names: list[str]) -> list[Camera]:
@@ -135,7 +152,11 @@ def _stature(config: dict) -> float | None:
 
 
 def _keypoints(sources: dict[str, dict[str, Path]], pose_model: str) -> Detections2D | None:
+    """Every camera's pose JSON, in the layout ``pose_model`` names (DataError for one mvdhpe does not read)."""
     hint = POSE_MODELS.get(pose_model.lower())
+    if hint is None and any("pose" in s for s in sources.values()):
+        raise DataError(f"Config.toml [pose] pose_model = {pose_model!r}: mvdhpe reads the JSON of "
+                        f"{', '.join(sorted(POSE_MODELS))}")  # fmt: skip
     det = None
     for name, src in sources.items():
         if "pose" in src:
@@ -186,24 +207,42 @@ def _link(src: Path, dest: Path) -> None:
         shutil.copyfile(src, dest)
 
 
-def export_trial(results: str | Path, trial: str | Path, fps: float | None = None) -> list[Path]:
+def export_trial(
+    results: str | Path, trial: str | Path, fps: float | None = None, overwrite: bool = False
+) -> list[Path]:
     """Write a results folder's calibration and poses into a Pose2Sim trial; returns the files written.
 
+    The TRC files replace ``pose-3d/`` as a whole (only with ``overwrite`` when it holds files:
+    Pose2Sim's later stages read every TRC there); the calibration goes last, beside the one the
+    trial uses (``calibration/`` of the trial, else of its project).
+
     Raises:
-        DataError: the results folder lacks ``calibration.toml`` or ``poses3d.npz``.
+        DataError: ``trial`` is not a Pose2Sim trial, the results folder lacks ``calibration.toml`` or
+            ``poses3d.npz``, or ``pose-3d/`` holds files and ``overwrite`` is not given.
+        InputError: ``fps`` is not positive.
     """
     results, trial = Path(results), Path(trial)
+    if not is_trial(trial):
+        raise DataError(f"{trial} is not a Pose2Sim trial (videos/ or pose/, and a Config.toml here or in the "
+                        "folder above): give the trial the session was imported from")  # fmt: skip
     for name in ("calibration.toml", "poses3d.npz"):
         if not (results / name).is_file():
-            raise DataError(f"{results} has no {name}: run mvdhpe run first")
-    cams = load_calibration(results / "calibration.toml")
-    written = [write_text(trial / "calibration" / EXPORTED_CALIBRATION, dumps_calibration(cams, {"source": "mvdhpe"}))]
+            raise DataError(f"{results} has no {name}: give the --out folder of mvdhpe run")
+    rate = float(fps) if fps is not None else _fps(trial_config(trial), _sources(trial))
+    if not rate > 0:
+        raise InputError(f"--fps must be positive, got {fps}")
+    folder = trial / "pose-3d"
+    held = sorted(p.name for p in folder.iterdir()) if folder.is_dir() else []
+    if held and not overwrite:
+        raise DataError(f"{folder} already holds {', '.join(held[:4])}{' ...' * (len(held) > 4)}: Pose2Sim's later "
+                        "stages read every TRC file there; move them, or replace the folder (--overwrite)")  # fmt: skip
     poses = load_poses(results / "poses3d.npz")
-    rate = fps or (_fps(trial_config(trial), _sources(trial)) if is_trial(trial) else 30.0)
-    name = trial.resolve().name
-    return written + save_trc(
-        trial / "pose-3d", poses, rate, names=trial_trc_names(poses, name), fill_gaps=POSE2SIM_MAX_GAP
-    )
+    names = trial_trc_names(poses, trial.resolve().name)
+    write_dir(folder, lambda tmp: save_trc(tmp, poses, rate, names=names, fill_gaps=POSE2SIM_MAX_GAP))
+    used = trial_calibration(trial)
+    calib = (used.parent if used is not None else trial / "calibration") / EXPORTED_CALIBRATION
+    cams = load_calibration(results / "calibration.toml")
+    return [folder / n for n in names.values()] + [write_text(calib, dumps_calibration(cams, {"source": "mvdhpe"}))]
 
 
 def trial_trc_names(poses: Poses3D, trial: str) -> dict[int, str]:

@@ -415,7 +415,7 @@ class SessionWriter:
         if (self.root / CAMERAS_FILE).exists() and not overwrite:
             raise DataError(
                 f"{self.root} already holds a session; choose another folder or replace it "
-                "(mvdhpe synth --overwrite; overwrite=True in Python)"
+                "(--overwrite; overwrite=True in Python)"
             )
         if color_format not in (".jpg", ".png"):
             raise InputError(f"color_format must be '.jpg' or '.png', got {color_format!r}")

@@ -9,7 +9,7 @@ pixel mostly hits the floor.
 Body prior: each marker hangs from an anchor of the core (the ankle for the foot points, the
 shoulders' midpoint for the neck, ...). A marker whose distance to its anchor departs from the
 person's median over the sequence by more than the limb tolerance (relative), and by more than
-:data:`MIN_DEVIATION_M`, is dropped.
+:data:`MIN_DEVIATION_M`, is dropped, and so is one whose anchor is missing in that frame.
 """
 
 from __future__ import annotations
@@ -82,15 +82,17 @@ def triangulate_markers(
 
 
 def _anchored(X: np.ndarray, core: np.ndarray, tolerance: float) -> np.ndarray:
-    """Markers (T, P, M, 3) with those too far from (or too near) their anchor, for the person, set to NaN."""
+    """Markers (T, P, M, 3) with those too far from (or too near) their anchor, for the person, set to NaN, and
+    those whose anchor is missing (nothing to check them against)."""
     out = X.copy()
     dropped = 0
     for m, j in enumerate(MARKERS):
         anchor = core[..., [COCO17.index(n) for n in ANCHORS[HALPE26[j]]], :].mean(axis=-2)  # (T, P, 3)
         length = np.linalg.norm(X[..., m, :] - anchor, axis=-1)  # (T, P)
         ref = nanmedian(length, axis=0)  # (P,)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            bad = np.isfinite(length) & ~(np.abs(length - ref) <= np.maximum(tolerance * ref, MIN_DEVIATION_M))
+        placed = np.isfinite(X[..., m, :]).all(axis=-1)
+        with np.errstate(invalid="ignore", divide="ignore"):  # no anchor or no median: it cannot be checked
+            bad = placed & ~(np.abs(length - ref) <= np.maximum(tolerance * ref, MIN_DEVIATION_M))
         out[..., m, :][bad] = np.nan
         dropped += int(bad.sum())
     log.info("markers beyond COCO-17: %d dropped by their distance to the body", dropped)

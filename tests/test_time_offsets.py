@@ -167,3 +167,29 @@ def test_offsets_given_in_cameras_toml_are_applied_when_the_session_is_read(tmp_
     (root / "cameras.toml").write_text(text.replace("[metadata]\n", "[metadata]\ntime_offsets = { kinect_9 = 2 }\n"))
     with pytest.raises(DataError, match="names cameras \\['kinect_9'\\]"):
         load_session(root)
+
+
+def test_a_fractional_offset_interpolates_keypoints_to_the_true_instant(office_small):
+    """Camera kinect_1 started 2.5 frames late: session frame t is its own time t - 2.5, so with
+    ``interpolate`` its keypoints are halfway between its own frames t - 2 and t - 3 (paired by person)."""
+    from mvdhpe.io.session import load_session
+
+    session = load_session(office_small)
+    own = session.load_keypoints()
+    nearest = session.shifted({"kinect_1": 2.5})
+    blended = session.shifted({"kinect_1": 2.5}, interpolate=True)
+    ids = session.load_gt_detection_ids()
+    t, checked = 10, 0
+    a, b = own.get("kinect_1", t - 2), own.get("kinect_1", t - 3)
+    near, mid = nearest.load_keypoints_cached().get("kinect_1", t), blended.load_keypoints_cached().get("kinect_1", t)
+    np.testing.assert_array_equal(near, a)  # round(2.5) = 2: the nearest frame is t - 2
+    for n, pid in enumerate(ids[("kinect_1", t - 2)]):
+        m = np.flatnonzero(ids[("kinect_1", t - 3)] == pid)
+        if pid < 0 or not len(m):
+            continue
+        ok = (a[n, :, 2] >= 0.3) & (b[m[0], :, 2] >= 0.3)
+        np.testing.assert_allclose(mid[n, ok, :2], 0.5 * (a[n, ok, :2] + b[m[0], ok, :2]))
+        np.testing.assert_array_equal(mid[n, ~ok, :2], a[n, ~ok, :2])
+        checked += 1
+    assert checked >= 2
+    np.testing.assert_array_equal(blended.load_keypoints_cached().get("kinect_0", t), own.get("kinect_0", t))

@@ -210,7 +210,7 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
         log.info("time offsets from frames %d-%d", window[0], window[-1])
         labels = associate(s().subset(window), auto_method(s()), seed=cfg.seed, workers=cfg.workers).labels
         res = estimate_time_offsets(det, labels, s().cameras, window, s().fps, round(c.max_offset_s * s().fps))
-        write_json(out / OFFSETS, res.to_json())
+        write_json(out / OFFSETS, {**res.to_json(), "keypoints": "interpolated" if c.interpolate else "nearest frame"})
 
     def do_associate():
         method = cfg.associate.method if cfg.associate.method != "auto" else auto_method(s())
@@ -463,7 +463,8 @@ def _run_stages(session: Session, out: Path, cfg: RunConfig, from_stage: str | N
         if stage == "detect":
             ctx["session"] = session.with_detections(load_coco_keypoints(out / DETECTIONS))
         if stage == "synchronise":
-            ctx["session"] = ctx["session"].shifted(json.loads((out / OFFSETS).read_text())["offsets_frames"])
+            found = json.loads((out / OFFSETS).read_text())
+            ctx["session"] = ctx["session"].shifted(found["offsets_frames"], found.get("keypoints") == "interpolated")
             log.info("on the first camera's clock: %d of %d frames", len(ctx["session"].frames), len(session.frames))
     if "evaluate" in record.entries:  # fresh or written by this run
         result.metrics = json.loads((out / "metrics.json").read_text())

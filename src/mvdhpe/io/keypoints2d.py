@@ -111,6 +111,33 @@ class Detections2D:
         return Detections2D(self.skeleton, {**self.keypoints, **other.keypoints}, {**self.boxes, **other.boxes})
 
 
+LINK_GATE = 0.3  # a person in the neighbouring frame is the same within this fraction of its size
+
+
+def blend_detections(kp: np.ndarray, other: np.ndarray, weight: float, min_score: float = 0.3) -> np.ndarray:
+    """Keypoints (N, J, 3) moved ``weight`` of the way toward the same persons in ``other`` (M, J, 3): persons
+    paired one to one by their median keypoint distance (Hungarian, within ``LINK_GATE`` of the person's
+    size); a joint either lacks (score below ``min_score``) and an unpaired person stay as in ``kp``."""
+    from scipy.optimize import linear_sum_assignment
+
+    def xy(k):
+        return np.where((k[..., 2:] >= min_score), k[..., :2], np.nan)
+
+    a, b = xy(kp), xy(other)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # persons without a shared joint
+        cost = np.nanmedian(np.linalg.norm(a[:, None] - b[None], axis=-1), axis=-1)  # (N, M)
+        size = np.array([np.nanmax(np.ptp(p[np.isfinite(p).all(axis=1)], axis=0), initial=0.0) if
+                         np.isfinite(p).all(axis=1).sum() >= 2 else 0.0 for p in a])  # fmt: skip
+    cost = np.where(np.isfinite(cost), cost, 1e9)
+    out = kp.copy()
+    for r, c in zip(*linear_sum_assignment(cost), strict=True):
+        if cost[r, c] < LINK_GATE * size[r]:
+            both = np.isfinite(a[r]).all(axis=1) & np.isfinite(b[c]).all(axis=1)
+            out[r, both, :2] = (1 - weight) * kp[r, both, :2] + weight * other[c, both, :2]
+    return out
+
+
 def save_coco_keypoints(
     path: str | Path, det: Detections2D, images: dict[tuple[str, int], tuple[str, int, int]] | None = None
 ) -> Path:

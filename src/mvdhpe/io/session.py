@@ -45,7 +45,7 @@ from ..poses import Poses3D, load_poses, save_poses
 from .atomic import write_bytes, write_text
 from .calibration import dumps_calibration, load_calibration, load_metadata, save_calibration
 from .image_files import decode_image
-from .keypoints2d import Detections2D, load_coco_keypoints, save_coco_keypoints
+from .keypoints2d import Detections2D, blend_detections, load_coco_keypoints, save_coco_keypoints
 from .labels import load_labels, save_labels
 from .session_checks import check_depth, check_detections, check_fps, check_keypoint_files
 from .video import VIDEO_SUFFIXES, VideoFrame, read_video_frame, video_info
@@ -207,13 +207,15 @@ class Session:
             raise InputError(f"frames {missing[:5]} are not in the session {self.root}")
         return replace(self, frames=tuple(int(f) for f in frames)).with_detections(self.load_keypoints_cached())
 
-    def shifted(self, offsets: dict[str, float]) -> Session:
+    def shifted(self, offsets: dict[str, float], interpolate: bool = False) -> Session:
         """This session on one clock: camera c's own frame ``t - round(offsets[c])`` becomes frame t.
 
         ``offsets`` (frames, see :mod:`mvdhpe.time_offsets`) say when each camera started after the
         first one; each is applied to the nearest whole frame. Frames are those every camera then
-        has; detections (as loaded) move with their frames. Raises InputError for an unknown
-        camera, or when no frame is left."""
+        has; detections (as loaded) move with their frames. With ``interpolate``, the keypoints of
+        a camera whose offset has a fraction are blended with those of its neighbouring frame at
+        the true instant (:func:`~.keypoints2d.blend_detections`; colour and depth stay the nearest
+        frame's). Raises InputError for an unknown camera, or when no frame is left."""
         unknown = sorted(set(offsets) - {c.name for c in self.cameras})
         if unknown:
             raise InputError(f"time offsets name cameras {unknown} that {self.root} does not have")
@@ -234,6 +236,10 @@ class Session:
         if det is not None:
             kps = {(v, f - move[v]): kp for (v, f), kp in det.keypoints.items()}
             boxes = {(v, f - move[v]): b for (v, f), b in det.boxes.items()}
+            if interpolate:
+                fraction = {c.name: float(offsets.get(c.name, 0.0)) - round(float(offsets.get(c.name, 0.0)))
+                            for c in self.cameras}  # fmt: skip
+                kps, boxes = _at_true_instants(kps, boxes, fraction)
             object.__setattr__(out, "_keypoints", Detections2D(det.skeleton, kps, boxes))
         return out
 
@@ -266,6 +272,22 @@ class Session:
             check_detections(self, paths[name], name, det)
             out = det if out is None else out.merged(det)
         return out
+
+
+def _at_true_instants(kps: dict, boxes: dict, fraction: dict[str, float]) -> tuple[dict, dict]:
+    """Keypoints of session frame t of a camera whose offset has ``fraction`` f: its own nearest frame's
+    blended by |f| with the frame before (f > 0) or after; the boxes of blended frames are recomputed."""
+    kps, boxes = dict(kps), dict(boxes)
+    blended = {}
+    for (view, frame), kp in kps.items():
+        f = fraction.get(view, 0.0)
+        other = kps.get((view, frame - int(np.sign(f))))
+        if abs(f) > 1e-6 and other is not None and len(kp) and len(other):
+            blended[(view, frame)] = blend_detections(kp, other, abs(f))
+    for key, kp in blended.items():
+        kps[key] = kp
+        boxes.pop(key, None)
+    return kps, boxes
 
 
 def save_session_keypoints(root: str | Path, det: Detections2D) -> list[Path]:

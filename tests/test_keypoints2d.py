@@ -81,3 +81,30 @@ def test_openpose_layouts_a_camera_without_people_and_merging_keep_the_feet(tmp_
     assert coco.merged(halpe).skeleton == "halpe26" and halpe.merged(coco).get("b", 3).shape == (1, 26, 3)
     with pytest.raises(DataError, match="78 values per person, but body25b has 75"):
         load_openpose_folder(tmp_path / "halpe", "a", skeleton="body25b")
+
+
+def _frontal_person() -> np.ndarray:
+    """(1, 17, 3) COCO-17 keypoints of a person facing the camera, 145 px tall."""
+    xy = [(100, 40), (97, 37), (103, 37), (94, 39), (106, 39), (85, 60), (115, 60), (80, 85), (120, 85),
+          (78, 110), (122, 110), (90, 115), (110, 115), (90, 150), (110, 150), (90, 185), (110, 185)]  # fmt: skip
+    return np.concatenate([np.array(xy, float), np.ones((17, 1))], axis=1)[None]
+
+
+@pytest.mark.parametrize("swapped", ["body", "legs"])
+def test_a_neighbour_detected_left_right_swapped_is_blended_uncrossed(swapped):
+    """A detector's left-right swap in the neighbouring frame (whole body, or the legs alone) must not
+    put the blended limbs halfway between the two sides: the partner's sides are crossed back."""
+    from mvdhpe.io.keypoints2d import blend_detections
+    from mvdhpe.skeleton import mirror_indices
+
+    kp = _frontal_person()
+    moved = kp + [4.0, 0.0, 0.0]
+    mirror = np.array(mirror_indices("coco17"))
+    order = mirror if swapped == "body" else np.where(np.arange(17) >= 11, mirror, np.arange(17))
+    other = moved[:, order]
+    half = blend_detections(kp, other, 0.5, mirror=tuple(mirror))
+    apart = np.linalg.norm(kp[0, :, :2] - kp[0, mirror, :2], axis=1) >= 14.5  # every pair but the eyes and ears
+    np.testing.assert_allclose(half[0, apart, :2], kp[0, apart, :2] + [2.0, 0.0])
+    np.testing.assert_allclose(half[0, 0, :2], [102.0, 40.0])  # the nose has no other side
+    plain = blend_detections(kp, other, 0.5)  # without the mirror: the ankles meet in the middle
+    assert abs(plain[0, 15, 0] - 102.0) < 1e-9 and abs(plain[0, 16, 0] - 102.0) < 1e-9

@@ -193,3 +193,31 @@ def test_a_fractional_offset_interpolates_keypoints_to_the_true_instant(office_s
         checked += 1
     assert checked >= 2
     np.testing.assert_array_equal(blended.load_keypoints_cached().get("kinect_0", t), own.get("kinect_0", t))
+
+
+def test_depth_of_interpolated_keypoints_is_read_at_the_true_instant(tmp_path):
+    """Cameras started 2.5 and 1.5 frames off: with ``interpolate`` each keypoint's depth point is read
+    in both neighbouring frames at that frame's own keypoint and blended, so it lies nearer the true
+    joint of that instant than the nearest frame's depth point; a subset of frames keeps this."""
+    from mvdhpe.observations import lift_detections
+
+    session = load_session(_unsynchronised(tmp_path / "s", offsets=(0, 2.5, -1.5)))
+    true, ids = session.load_gt_time_offsets(), session.load_gt_detection_ids()
+    gt, cams = session.load_gt_poses(), {c.name: c for c in session.load_gt_cameras()}
+
+    def median_error_mm(one_clock) -> float:
+        errs = []
+        for (view, t), points in lift_detections(one_clock, joints=tuple(range(17))).items():
+            for n, pid in enumerate(ids[(view, t + one_clock.frame_shifts[view])]):
+                if view != "kinect_0" and 0 <= pid < gt.joints.shape[1]:
+                    joints = cams[view].pose.apply(gt.joints[list(gt.frames).index(t), pid])
+                    errs.append(np.linalg.norm(points[n] - joints, axis=-1))
+        return 1000 * float(np.nanmedian(np.concatenate(errs)))
+
+    interpolated = session.shifted(true, interpolate=True)
+    nearest, between = median_error_mm(session.shifted(true)), median_error_mm(interpolated)
+    assert between < nearest - 5.0, (nearest, between)  # 28 mm against 38 mm when written
+    part = interpolated.subset(interpolated.frames[2:5])
+    whole, some = lift_detections(interpolated), lift_detections(part)
+    for key, points in some.items():
+        np.testing.assert_array_equal(points, whole[key])

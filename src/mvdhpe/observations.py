@@ -192,12 +192,30 @@ def lift_detections(
 
     def lift(job):
         cam, frame = job
+        between = session.sub_frames.between(cam.name, frame, "coco17") if session.sub_frames else None
+        if between is not None:
+            return lift_between(session, cam, frame, between, joints, surface_correction)
         kp = det.get(cam.name, frame, "coco17")  # the session's frames only, not the whole recording
         return lift_keypoints(cam, session.depth_image(cam.name, frame), kp, joints, surface_correction)
 
     with ThreadPoolExecutor(max(1, workers)) as pool:
         lifted = progress(pool.map(lift, jobs), "depth lifting", total=len(jobs))
         return {(c.name, f): pts for (c, f), pts in zip(jobs, lifted, strict=True)}
+
+
+def lift_between(
+    session: Session, cam: Camera, frame: int, between: tuple, joints: tuple[int, ...], surface_correction: bool
+) -> np.ndarray:
+    """Depth points (N, J, 3) at the true instant of keypoints blended between two frames
+    (:meth:`~mvdhpe.io.session.SubFrames.between`): each frame's depth read at that frame's own
+    keypoints, blended with the keypoints' weights; the nearest frame's alone where the other has none."""
+    own, other, partner, weight = between
+    near = lift_keypoints(cam, session.depth_image(cam.name, frame), own, joints, surface_correction)
+    try:
+        far = lift_keypoints(cam, session.depth_image(cam.name, other), partner, joints, surface_correction)
+    except DataError:  # the other frame's depth is not in the recording
+        return near
+    return np.where(np.isfinite(far), (1 - weight) * near + weight * far, near)
 
 
 def gather_observations(

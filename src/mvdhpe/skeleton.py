@@ -177,6 +177,12 @@ def joint_set(name: str) -> tuple[str, ...]:
         raise InputError(f"unknown joint set {name!r}; known: {', '.join(JOINT_SETS)}") from None
 
 
+def mirror_indices(name: str) -> tuple[int, ...]:
+    """``x[..., mirror_indices(name), :]`` swaps the left and right joints of arrays of joint set ``name``."""
+    names = joint_set(name)
+    return tuple(names.index(_swap_sides(n)) for n in names)
+
+
 def combine(x: np.ndarray, names: tuple[str, ...], recipes: list[list[Recipe]]) -> np.ndarray:
     """Evaluate joint recipes on (..., J, D) arrays -> (..., len(recipes), D).
 

@@ -16,7 +16,7 @@ import json
 import logging
 import re
 import warnings
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -79,13 +79,7 @@ class Detections2D:
         (converted as :meth:`to_skeleton` does)."""
         empty = np.zeros((0, len(joint_set(self.skeleton)), 3))
         kp = self.keypoints.get((view, frame), empty)
-        if skeleton is None or skeleton == self.skeleton:
-            return kp
-        if skeleton == "coco17" and self.skeleton in COCO17_FIRST:
-            return kp[:, :17]
-        out = convert(kp, self.skeleton, skeleton)
-        out[..., 2] = np.nan_to_num(out[..., 2], nan=0.0)
-        return out
+        return kp if skeleton is None else keypoints_in(kp, self.skeleton, skeleton)
 
     def to_skeleton(self, skeleton: str) -> Detections2D:
         """Convert keypoints to another joint set (confidence combined like positions)."""
@@ -112,29 +106,97 @@ class Detections2D:
 
 
 LINK_GATE = 0.3  # a person in the neighbouring frame is the same within this fraction of its size
+SWAP_MIN_SEPARATION = 0.1  # left-right pairs closer than this fraction of the person's size are never crossed
 
 
-def blend_detections(kp: np.ndarray, other: np.ndarray, weight: float, min_score: float = 0.3) -> np.ndarray:
-    """Keypoints (N, J, 3) moved ``weight`` of the way toward the same persons in ``other`` (M, J, 3): persons
-    paired one to one by their median keypoint distance (Hungarian, within ``LINK_GATE`` of the person's
-    size); a joint either lacks (score below ``min_score``) and an unpaired person stay as in ``kp``."""
+def keypoints_in(kp: np.ndarray, skeleton: str, target: str) -> np.ndarray:
+    """Keypoints (N, J, 3) of ``skeleton`` in the joint set ``target`` (N, J', 3): a slice for COCO-17 of a
+    set that starts with it, else converted as :meth:`Detections2D.to_skeleton` does."""
+    if target == skeleton:
+        return kp
+    if target == "coco17" and skeleton in COCO17_FIRST:
+        return kp[:, :17]
+    out = convert(kp, skeleton, target)
+    out[..., 2] = np.nan_to_num(out[..., 2], nan=0.0)
+    return out
+
+
+def blend_detections(
+    kp: np.ndarray, other: np.ndarray, weight: float, min_score: float = 0.3, mirror: Sequence[int] | None = None
+) -> np.ndarray:
+    """Keypoints (N, J, 3) moved ``weight`` of the way toward the same persons in ``other`` (M, J, 3), paired
+    by :func:`paired_keypoints`; a joint either lacks (score below ``min_score``) and an unpaired person stay
+    as in ``kp``."""
+    partner = paired_keypoints(kp, other, min_score, mirror)
+    both = np.isfinite(partner[..., :2]).all(axis=-1)
+    out = kp.copy()
+    out[both, :2] = (1 - weight) * kp[both, :2] + weight * partner[both, :2]
+    return out
+
+
+def paired_keypoints(
+    kp: np.ndarray, other: np.ndarray, min_score: float = 0.3, mirror: Sequence[int] | None = None
+) -> np.ndarray:
+    """``other``'s persons (M, J, 3) in the order of ``kp``'s (N, J, 3): (N, J, 3), NaN x and y (score 0)
+    where a person has no partner or either lacks the joint (score below ``min_score``).
+
+    Persons are paired one to one by their median keypoint distance (Hungarian, within ``LINK_GATE`` of
+    the person's size). With ``mirror`` (the joint set's :func:`~mvdhpe.skeleton.mirror_indices`), a
+    detector's left-right swap in either frame is undone: a partner may be paired mirrored, and each of
+    its left-right joint pairs is crossed where that lies closer to ``kp``'s."""
     from scipy.optimize import linear_sum_assignment
 
-    def xy(k):
-        return np.where((k[..., 2:] >= min_score), k[..., :2], np.nan)
-
-    a, b = xy(kp), xy(other)
+    a, b = _scored_xy(kp, min_score), _scored_xy(other, min_score)
+    cost = _median_distance(a, b)
+    if mirror is not None:
+        cost = np.fmin(cost, _median_distance(a, b[:, list(mirror)]))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # persons without a shared joint
-        cost = np.nanmedian(np.linalg.norm(a[:, None] - b[None], axis=-1), axis=-1)  # (N, M)
         size = np.array([np.nanmax(np.ptp(p[np.isfinite(p).all(axis=1)], axis=0), initial=0.0) if
                          np.isfinite(p).all(axis=1).sum() >= 2 else 0.0 for p in a])  # fmt: skip
     cost = np.where(np.isfinite(cost), cost, 1e9)
-    out = kp.copy()
+    out = np.zeros_like(kp)
+    out[..., :2] = np.nan
     for r, c in zip(*linear_sum_assignment(cost), strict=True):
         if cost[r, c] < LINK_GATE * size[r]:
-            both = np.isfinite(a[r]).all(axis=1) & np.isfinite(b[c]).all(axis=1)
-            out[r, both, :2] = (1 - weight) * kp[r, both, :2] + weight * other[c, both, :2]
+            partner = other[c] if mirror is None else _crossed_where_closer(a[r], other[c], size[r], min_score, mirror)
+            both = np.isfinite(a[r]).all(axis=1) & np.isfinite(_scored_xy(partner, min_score)).all(axis=1)
+            out[r, both] = partner[both]
+    return out
+
+
+def _scored_xy(kp: np.ndarray, min_score: float) -> np.ndarray:
+    """(..., J, 2) pixel positions, NaN where the score is below ``min_score``."""
+    return np.where((kp[..., 2:] >= min_score), kp[..., :2], np.nan)
+
+
+def _median_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N, M) median over shared joints of the pixel distance between persons a (N, J, 2) and b (M, J, 2)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # persons without a shared joint
+        return np.nanmedian(np.linalg.norm(a[:, None] - b[None], axis=-1), axis=-1)
+
+
+def _crossed_where_closer(
+    own: np.ndarray, partner: np.ndarray, size: float, min_score: float, mirror: Sequence[int]
+) -> np.ndarray:
+    """``partner`` (J, 3) with each left-right pair swapped where the swapped pair lies closer to ``own``
+    (J, 2) by more than the pair's own separation, for pairs at least ``SWAP_MIN_SEPARATION`` of the
+    person's ``size`` apart (the eyes, or both sides of a person seen side on, would flip on noise, and
+    blending them either way costs little); pairs either lacks stay."""
+    left = np.array([j for j, m in enumerate(mirror) if m > j], dtype=int)
+    right = np.asarray(mirror)[left]
+    p = _scored_xy(partner, min_score)
+
+    def dist(x, y):
+        return np.linalg.norm(x - y, axis=-1)
+
+    separation = dist(own[left], own[right])
+    straight = dist(own[left], p[left]) + dist(own[right], p[right])
+    crossed = dist(own[left], p[right]) + dist(own[right], p[left])
+    swap = (crossed + separation < straight) & (separation >= SWAP_MIN_SEPARATION * size)  # False if any is missing
+    out = partner.copy()
+    out[left[swap]], out[right[swap]] = partner[right[swap]], partner[left[swap]]
     return out
 
 

@@ -42,10 +42,18 @@ from ..camera import Camera
 from ..depth import depth_from_mm, depth_to_mm, register_depth_to_color
 from ..errors import DataError, InputError
 from ..poses import Poses3D, load_poses, save_poses
+from ..skeleton import mirror_indices
 from .atomic import write_bytes, write_text
 from .calibration import dumps_calibration, load_calibration, load_metadata, save_calibration
 from .image_files import decode_image
-from .keypoints2d import Detections2D, blend_detections, load_coco_keypoints, save_coco_keypoints
+from .keypoints2d import (
+    Detections2D,
+    blend_detections,
+    keypoints_in,
+    load_coco_keypoints,
+    paired_keypoints,
+    save_coco_keypoints,
+)
 from .labels import load_labels, save_labels
 from .session_checks import check_depth, check_detections, check_fps, check_keypoint_files
 from .video import VIDEO_SUFFIXES, VideoFrame, read_video_frame, video_info
@@ -87,6 +95,8 @@ class Session:
         frame_shifts: per camera, its own frame number minus the session's (empty: none; see
             :meth:`shifted`).
         stature_m: the people's mean height (metres; 0: not given).
+        sub_frames: for cameras whose keypoints were moved to the true instant between two of
+            their frames (:meth:`shifted`), what is needed to read depth at that instant too.
     """
 
     root: Path
@@ -98,6 +108,7 @@ class Session:
     synchronised: bool = True
     frame_shifts: dict[str, int] = field(default_factory=dict)
     stature_m: float = 0.0
+    sub_frames: SubFrames | None = field(default=None, repr=False)
 
     def camera(self, name: str) -> Camera:
         for cam in self.cameras:
@@ -205,7 +216,9 @@ class Session:
         missing = sorted(set(int(f) for f in frames) - set(self.frames))
         if missing:
             raise InputError(f"frames {missing[:5]} are not in the session {self.root}")
-        return replace(self, frames=tuple(int(f) for f in frames)).with_detections(self.load_keypoints_cached())
+        out = replace(self, frames=tuple(int(f) for f in frames))
+        object.__setattr__(out, "_keypoints", self.load_keypoints_cached())
+        return out
 
     def shifted(self, offsets: dict[str, float], interpolate: bool = False) -> Session:
         """This session on one clock: camera c's own frame ``t - round(offsets[c])`` becomes frame t.
@@ -214,8 +227,10 @@ class Session:
         first one; each is applied to the nearest whole frame. Frames are those every camera then
         has; detections (as loaded) move with their frames. With ``interpolate``, the keypoints of
         a camera whose offset has a fraction are blended with those of its neighbouring frame at
-        the true instant (:func:`~.keypoints2d.blend_detections`; colour and depth stay the nearest
-        frame's). Raises InputError for an unknown camera, or when no frame is left."""
+        the true instant (:func:`~.keypoints2d.blend_detections`, left-right swaps undone), and
+        :attr:`sub_frames` says how, so that their depth can be read at that instant too
+        (:func:`mvdhpe.observations.lift_detections`); colour images stay the nearest frame's.
+        Raises InputError for an unknown camera, or when no frame is left."""
         unknown = sorted(set(offsets) - {c.name for c in self.cameras})
         if unknown:
             raise InputError(f"time offsets name cameras {unknown} that {self.root} does not have")
@@ -239,7 +254,9 @@ class Session:
             if interpolate:
                 fraction = {c.name: float(offsets.get(c.name, 0.0)) - round(float(offsets.get(c.name, 0.0)))
                             for c in self.cameras}  # fmt: skip
-                kps, boxes = _at_true_instants(kps, boxes, fraction)
+                sub = SubFrames(Detections2D(det.skeleton, kps, boxes), fraction)
+                kps, boxes = sub.blended()
+                out = replace(out, sub_frames=sub)
             object.__setattr__(out, "_keypoints", Detections2D(det.skeleton, kps, boxes))
         return out
 
@@ -255,7 +272,7 @@ class Session:
 
     def with_detections(self, det: Detections2D) -> Session:
         """This session with ``det`` as its 2D detections (instead of its keypoint files)."""
-        out = replace(self)
+        out = replace(self, sub_frames=None)  # these detections are the frames' own
         object.__setattr__(out, "_keypoints", det)
         return out
 
@@ -274,20 +291,51 @@ class Session:
         return out
 
 
-def _at_true_instants(kps: dict, boxes: dict, fraction: dict[str, float]) -> tuple[dict, dict]:
-    """Keypoints of session frame t of a camera whose offset has ``fraction`` f: its own nearest frame's
-    blended by |f| with the frame before (f > 0) or after; the boxes of blended frames are recomputed."""
-    kps, boxes = dict(kps), dict(boxes)
-    blended = {}
-    for (view, frame), kp in kps.items():
-        f = fraction.get(view, 0.0)
-        other = kps.get((view, frame - int(np.sign(f))))
-        if abs(f) > 1e-6 and other is not None and len(kp) and len(other):
-            blended[(view, frame)] = blend_detections(kp, other, abs(f))
-    for key, kp in blended.items():
-        kps[key] = kp
-        boxes.pop(key, None)
-    return kps, boxes
+@dataclass(frozen=True)
+class SubFrames:
+    """Keypoints of cameras whose time offset has a fraction, before they are moved to the true instant.
+
+    Attributes:
+        nearest: each camera's detections of its nearest own frame, keyed by session frame.
+        fraction: per camera, its offset minus the nearest whole frame (in [-0.5, 0.5]).
+    """
+
+    nearest: Detections2D
+    fraction: dict[str, float]
+
+    @property
+    def mirror(self) -> tuple[int, ...]:
+        return mirror_indices(self.nearest.skeleton)
+
+    def _other(self, view: str, frame: int) -> tuple[int, float] | None:
+        f = self.fraction.get(view, 0.0)
+        return (frame - int(np.sign(f)), abs(f)) if abs(f) > 1e-6 else None
+
+    def blended(self) -> tuple[dict, dict]:
+        """Keypoints and boxes at the true instants: session frame t of a camera whose offset has
+        fraction f is its nearest own frame blended by |f| with the frame before (f > 0) or after; the
+        boxes of blended frames are recomputed."""
+        kps, boxes = dict(self.nearest.keypoints), dict(self.nearest.boxes)
+        for (view, frame), kp in self.nearest.keypoints.items():
+            other = self._other(view, frame)
+            partner = self.nearest.keypoints.get((view, other[0])) if other else None
+            if partner is not None and len(kp) and len(partner):
+                kps[(view, frame)] = blend_detections(kp, partner, other[1], mirror=self.mirror)
+                boxes.pop((view, frame), None)
+        return kps, boxes
+
+    def between(self, view: str, frame: int, skeleton: str) -> tuple[np.ndarray, int, np.ndarray, float] | None:
+        """How keypoints of ``(view, frame)`` were blended: the nearest frame's own (N, J, 3), the other
+        frame, its persons in the same order (N, J, 3; NaN where not blended) and the other's weight;
+        None when they were not. Keypoints in ``skeleton``."""
+        other = self._other(view, frame)
+        own = self.nearest.get(view, frame)
+        partner = self.nearest.get(view, other[0]) if other else own[:0]
+        if not (len(own) and len(partner)):
+            return None
+        joints = self.nearest.skeleton
+        partner = paired_keypoints(own, partner, mirror=self.mirror)
+        return keypoints_in(own, joints, skeleton), other[0], keypoints_in(partner, joints, skeleton), other[1]
 
 
 def save_session_keypoints(root: str | Path, det: Detections2D) -> list[Path]:

@@ -24,7 +24,7 @@ from ..camera import Camera
 from ..io.keypoints2d import Detections2D
 from ..io.labels import Labels
 from ..observations import observations_from_detections
-from ..skeleton import COCO17, HALPE26
+from ..skeleton import COCO17, HALPE26, mirror_indices
 from ..stats import nanmedian
 from .depth_constrained import ReconstructionConfig, triangulate_with_depth
 
@@ -45,9 +45,8 @@ ANCHORS = {
 
 def _mirror() -> np.ndarray:
     """Per marker, the index (into MARKERS) of its other side's marker."""
-    names = [HALPE26[j] for j in MARKERS]
-    other = [n.replace("left", "RIGHT").replace("right", "left").replace("RIGHT", "right") for n in names]
-    return np.array([names.index(n) for n in other])
+    mirror = mirror_indices("halpe26")
+    return np.array([list(MARKERS).index(mirror[j]) for j in MARKERS])
 
 
 def triangulate_markers(

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..camera import Camera
-from ..skeleton import COCO17_MIRROR, FOOT_JOINTS, HALPE26
+from ..skeleton import COCO17_MIRROR, FOOT_JOINTS, HALPE26, mirror_indices
 from .render import Layer
 
 
@@ -124,12 +124,8 @@ DETECTOR_LEVELS = {
 }
 
 
-def _swap_sides(name: str) -> str:
-    return name.replace("left", "RIGHT").replace("right", "left").replace("RIGHT", "right")
-
-
 #: ``x[..., HALPE26_MIRROR, :]`` swaps left and right joints of HALPE_26 arrays (COCO17_MIRROR, then the feet).
-HALPE26_MIRROR = COCO17_MIRROR + tuple(HALPE26.index(_swap_sides(n)) for n in HALPE26[17:])
+HALPE26_MIRROR = mirror_indices("halpe26")
 _MIRROR = {17: np.array(COCO17_MIRROR), 26: np.array(HALPE26_MIRROR)}
 _BODY = len(COCO17_MIRROR)  # joints that decide who is found
 _FEET = HALPE26.index(FOOT_JOINTS[0])  # HALPE_26: head top, neck and pelvis, then the feet

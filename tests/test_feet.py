@@ -9,14 +9,13 @@ from mvdhpe.io.keypoints2d import Detections2D
 from mvdhpe.poses import Poses3D
 from mvdhpe.reconstruction.depth_constrained import ReconstructionConfig
 from mvdhpe.reconstruction.session import reconstruct_detections
-from mvdhpe.skeleton import COCO17_MIRROR, HALPE26, convert
+from mvdhpe.skeleton import HALPE26, convert, mirror_indices
 from mvdhpe.synth.procedural import walking_people
 
 FEET = {"left_big_toe": [0.2, 0, -0.05], "right_big_toe": [0.2, 0, -0.05], "left_small_toe": [0.18, 0.05, -0.05],
         "right_small_toe": [0.18, -0.05, -0.05], "left_heel": [-0.06, 0, -0.07],
         "right_heel": [-0.06, 0, -0.07]}  # fmt: skip
-#: HALPE_26's left-right mirror (COCO-17's, then the feet's pairs).
-MIRROR = np.array(list(COCO17_MIRROR) + [17, 18, 19, 21, 20, 23, 22, 25, 24])
+MIRROR = np.array(mirror_indices("halpe26"))
 
 
 @pytest.fixture
@@ -102,3 +101,13 @@ def test_a_simulated_halpe26_session_runs_end_to_end_with_the_core_of_coco17(off
     assert with_feet["markers.mpjpe_mm"]["pelvis"] < 50.0
     markers = (tmp_path / "r_feet" / "trc" / "person_0.trc").read_text().splitlines()[3].split("\t")
     assert {"LBigToe", "RHeel", "Head", "Hip"} <= set(markers)
+    assert _most_segments(tmp_path / "r_feet" / "report.html") > _most_segments(tmp_path / "r_coco" / "report.html")
+
+
+def _most_segments(report) -> int:
+    """The most skeleton segments any person has in any frame of a report page's 3D view."""
+    import json
+    import re
+
+    frames = json.loads(re.search(r"const frames = (\[.*?\]), shown = ", report.read_text()).group(1))
+    return max(len(xs) // 3 for frame in frames for xs in frame["x"])

@@ -28,6 +28,11 @@ PALETTE = [(230, 25, 75), (60, 180, 75), (255, 225, 25), (0, 130, 200), (245, 13
            (70, 240, 240), (240, 50, 230), (210, 245, 60), (250, 190, 190)]  # fmt: skip
 
 
+def skeleton_edges(n_joints: int) -> list[tuple[int, int]]:
+    """The joint pairs drawn for a skeleton of ``n_joints``: COCO-17's, and HALPE_26's feet for 26."""
+    return EDGES + (FOOT_EDGES if n_joints == len(HALPE26) else [])
+
+
 def person_color(index: int) -> tuple[int, int, int]:
     """RGB colour of person ``index`` (negative: grey, for people without an identity)."""
     return (160, 160, 160) if index < 0 else PALETTE[index % len(PALETTE)]
@@ -51,7 +56,7 @@ def draw_skeletons(
         color = person_color(int(ids[n]) if ids is not None else n)
         ok = np.isfinite(kp[:, :2]).all(axis=1) & (kp[:, 2] > min_score)
         pts = np.where(ok[:, None], kp[:, :2] * scale, 0).astype(int)
-        for a, b in EDGES + (FOOT_EDGES if len(kp) == len(HALPE26) else []):
+        for a, b in skeleton_edges(len(kp)):
             if ok[a] and ok[b]:
                 cv2.line(img, tuple(pts[a]), tuple(pts[b]), color, thickness, cv2.LINE_AA)
         for j in np.nonzero(ok)[0]:
@@ -87,14 +92,14 @@ def draw_reprojection(
     """2D detections (thin, with joints) under reprojected 3D skeletons (thick, no joints), coloured by person.
 
     Args:
-        detected: (N, 17, 3) keypoints; detected_ids: (N,) person of each (negative: none).
-        projected: (K, 17, 2) pixels of the 3D skeletons; projected_ids: (K,) their persons.
+        detected: (N, J, 3) keypoints (COCO-17 or HALPE_26); detected_ids: (N,) person of each (negative: none).
+        projected: (K, J', 2) pixels of the 3D skeletons (COCO-17 or HALPE_26); projected_ids: (K,) their persons.
     """
     draw_skeletons(img, detected, scale, ids=detected_ids, thickness=1)
     for kp, pid in zip(projected, projected_ids, strict=True):
         ok = np.isfinite(kp).all(axis=1)
         pts = np.where(ok[:, None], kp * scale, 0).astype(int)
-        for a, b in EDGES:
+        for a, b in skeleton_edges(len(kp)):
             if ok[a] and ok[b]:
                 cv2.line(img, tuple(pts[a]), tuple(pts[b]), person_color(int(pid)), 4, cv2.LINE_AA)
     return img
@@ -106,7 +111,8 @@ def reprojection_picture(session, camera, frame_index: int, poses, labels: dict,
 
     Args:
         session: the :class:`~mvdhpe.io.session.Session` (colour frames and detections).
-        camera: the calibrated camera; poses: COCO-17 :class:`~mvdhpe.poses.Poses3D`.
+        camera: the calibrated camera; poses: COCO-17 or HALPE_26 :class:`~mvdhpe.poses.Poses3D`
+            (the feet are drawn for HALPE_26 poses and detections).
         labels: ``{(camera, frame): (N,)}`` person of each detection.
     """
     frame = int(poses.frames[frame_index])
@@ -117,8 +123,9 @@ def reprojection_picture(session, camera, frame_index: int, poses, labels: dict,
     scale = width / img.shape[1]
     small = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
     seen = poses.ids[frame_index] >= 0
-    uv = camera.project(poses.joints[frame_index, seen, :17].reshape(-1, 3)).reshape(-1, 17, 2)
+    J = poses.joints.shape[2]
+    uv = camera.project(poses.joints[frame_index, seen].reshape(-1, 3)).reshape(-1, J, 2)
     det = session.load_keypoints_cached()
-    kps = det.get(camera.name, frame, "coco17") if det is not None else np.zeros((0, 17, 3))
+    kps = det.get(camera.name, frame, poses.skeleton) if det is not None else np.zeros((0, J, 3))
     ids = labels.get((camera.name, frame), np.full(len(kps), -1))
     return draw_reprojection(small, kps, ids, uv, poses.ids[frame_index, seen], scale)

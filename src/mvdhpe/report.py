@@ -21,8 +21,9 @@ from .camera import Camera
 from .errors import DataError
 from .io.atomic import write_text
 from .io.session import Session
-from .overlay import EDGES, person_color, reprojection_picture
+from .overlay import person_color, reprojection_picture, skeleton_edges
 from .poses import Poses3D
+from .skeleton import richest_skeleton
 
 log = logging.getLogger(__name__)
 
@@ -33,9 +34,10 @@ PLOT_ID = "view3d"
 
 
 def _segments(joints: np.ndarray) -> list[float | None]:
-    """x, y or z of a (17,) coordinate row as line segments separated by None (plotly's gaps)."""
+    """x, y or z of a (17,) COCO-17 or (26,) HALPE_26 coordinate row (the feet too) as line segments
+    separated by None (plotly's gaps)."""
     out: list[float | None] = []
-    for a, b in EDGES:
+    for a, b in skeleton_edges(len(joints)):
         if np.isfinite(joints[[a, b]]).all():
             out += [round(float(joints[a]), 4), round(float(joints[b]), 4), None]
     return out
@@ -48,7 +50,7 @@ def _frame_data(poses: Poses3D, persons: np.ndarray, frames: np.ndarray) -> list
         per = {"x": [], "y": [], "z": []}
         for pid in persons:
             k = np.nonzero(poses.ids[t] == pid)[0]
-            joints = poses.joints[t, k[0]] if len(k) else np.full((17, 3), np.nan)
+            joints = poses.joints[t, k[0]] if len(k) else np.full(poses.joints.shape[2:], np.nan)
             for axis, name in enumerate("xyz"):
                 per[name].append(_segments(joints[:, axis]))
         out.append(per)
@@ -185,8 +187,9 @@ def build_report(
         from plotly.offline import get_plotlyjs
     except ImportError:
         raise DataError("the report needs plotly: pip install plotly") from None
-    if poses.skeleton != "coco17":
-        poses = poses.to_skeleton("coco17")
+    shown_skeleton = richest_skeleton(poses.skeleton)  # HALPE_26 when the poses have feet
+    if poses.skeleton != shown_skeleton:
+        poses = poses.to_skeleton(shown_skeleton)
     floor = calibration_report.get("world", {}).get("frame", "").startswith("floor")
     fig, frames, shown = _figure(cameras, poses, floor)
     div = pio.to_html(fig, include_plotlyjs=False, full_html=False, div_id=PLOT_ID, config={"responsive": True})

@@ -4,6 +4,7 @@ the simulator's offsets, and ``mvdhpe run`` on a session recorded without a sync
 from __future__ import annotations
 
 import json
+import logging
 import shutil
 
 import numpy as np
@@ -16,7 +17,7 @@ from mvdhpe.io.session import load_session
 from mvdhpe.synth.generate import _at_times
 from mvdhpe.synth.motion import load_clips, place_people
 from mvdhpe.synth.procedural import ring_rig
-from mvdhpe.time_offsets import PairLag, estimate_time_offsets, solve_offsets
+from mvdhpe.time_offsets import PairLag, estimate_time_offsets, second_window, solve_offsets, with_drift
 
 FPS = 30.0
 
@@ -27,12 +28,14 @@ def _walkers(n_frames: int, people: int = 4, seed: int = 3) -> np.ndarray:
     return place_people(load_clips(None), np.full(people, 1.75), n_frames, FPS, (-2.0, 2.0, -2.0, 2.0), rng)
 
 
-def _observed(tracks: np.ndarray, cams, offsets, n_frames: int, first: int, noise_px: float, seed: int = 0):
-    """Detections and true labels of ``cams`` whose frame k is taken at time k + offset (tracks start at ``first``)."""
+def _observed(tracks: np.ndarray, cams, offsets, n_frames: int, first: int, noise_px: float, seed: int = 0,
+              drift=None):  # fmt: skip
+    """Detections and true labels of ``cams`` whose frame k is taken at time k + offset + drift * k (tracks
+    start at ``first``)."""
     rng = np.random.default_rng(seed)
     kps, labels = {}, {}
-    for cam, off in zip(cams, offsets, strict=True):
-        poses = _at_times(tracks, np.arange(n_frames) + off - first)
+    for cam, off, rate in zip(cams, offsets, drift or [0.0] * len(cams), strict=True):
+        poses = _at_times(tracks, np.arange(n_frames) * (1 + rate) + off - first)
         for k, joints in enumerate(poses):
             px = cam.project(joints.reshape(-1, 3)).reshape(len(joints), 17, 2) + rng.normal(0, noise_px, (1, 17, 2))
             kps[(cam.name, k)] = np.concatenate([px, np.ones((len(joints), 17, 1))], axis=-1)
@@ -51,6 +54,27 @@ def test_offsets_of_walking_people_are_found_within_a_fifth_of_a_frame():
     doc = res.to_json()
     assert doc["applied_frames"] == {"kinect_0": 0, "kinect_1": -7, "kinect_2": 3, "kinect_3": 12}
     assert doc["offsets_s"]["kinect_3"] == pytest.approx(est[3] / FPS)
+
+
+def test_clocks_that_drift_apart_are_measured_in_a_second_window(caplog):
+    """Camera kinect_2's clock gains 4 frames per 1000 (exaggerated, so that 400 frames show it): the
+    offsets of two windows on either side give the drift and the offsets of the recording's middle."""
+    cams = ring_rig(3, rng=np.random.default_rng(7))
+    names, n = [c.name for c in cams], 400
+    det, labels = _observed(_walkers(n + 40), cams, [0.0, -4.0, 6.0], n, -20, noise_px=1.0, drift=[0, 0, 0.004])
+    first = list(range(120))
+    later = second_window(det, names, range(n), 120, first)
+    assert later[0] >= 260 and len(later) == 120  # in the outer half of the frames after the first window
+    assert second_window(det, names, range(300), 120, first) is None  # shorter than three windows
+    a, b = (estimate_time_offsets(det, labels, cams, w, FPS, max_lag=12) for w in (first, later))
+    with caplog.at_level(logging.WARNING, logger="mvdhpe.time_offsets"):
+        res = with_drift(a, b, range(n))
+    assert res.offsets["kinect_2"] == pytest.approx(6.0 + 0.004 * 199.5, abs=0.2)
+    assert res.offsets["kinect_1"] == pytest.approx(-4.0, abs=0.2)
+    assert res.drift["kinect_2"] == pytest.approx(0.004, abs=0.001) and abs(res.drift["kinect_1"]) < 0.001
+    assert "kinect_2 drifts" in caplog.text and "kinect_1 drifts" not in caplog.text  # 0.8 frames off at the ends
+    doc = res.to_json()
+    assert doc["second_window"] == [later[0], later[-1]] and doc["drift_frames_per_1000"]["kinect_2"] > 3.0
 
 
 def test_people_standing_still_give_a_clear_error_naming_the_camera():

@@ -44,6 +44,7 @@ class SynchroniseSettings:
     max_offset_s: float = 2.0  # the largest offset searched for, seconds either way
     window_frames: int = 240  # consecutive frames the offsets are measured on (the busiest stretch)
     interpolate: bool = True  # keypoints and depth at a fractional offset's true instant (false: nearest frame)
+    drift: bool = True  # recordings of 3 windows or more: offsets measured in a second window too (clock drift)
 
     def __post_init__(self) -> None:
         _validate("synchronise", self)

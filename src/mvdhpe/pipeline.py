@@ -187,7 +187,7 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
     from .reconstruction.session import mode_config, reconstruct, with_calibration
     from .reconstruction.smoothing import smooth_poses
     from .report import write_report
-    from .time_offsets import best_window, estimate_time_offsets
+    from .time_offsets import best_window, estimate_time_offsets, second_window, with_drift
 
     def s() -> Session:
         return ctx["session"]
@@ -206,10 +206,20 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
 
     def do_synchronise():
         c, det, names = cfg.synchronise, s().load_keypoints_cached(), [cam.name for cam in s().cameras]
+
+        def measured(window: list[int]):
+            log.info("time offsets from frames %d-%d", window[0], window[-1])
+            labels = associate(s().subset(window), auto_method(s()), seed=cfg.seed, workers=cfg.workers).labels
+            return estimate_time_offsets(det, labels, s().cameras, window, s().fps, round(c.max_offset_s * s().fps))
+
         window = best_window(det, names, s().frames, c.window_frames)
-        log.info("time offsets from frames %d-%d", window[0], window[-1])
-        labels = associate(s().subset(window), auto_method(s()), seed=cfg.seed, workers=cfg.workers).labels
-        res = estimate_time_offsets(det, labels, s().cameras, window, s().fps, round(c.max_offset_s * s().fps))
+        res = measured(window)
+        later = second_window(det, names, s().frames, c.window_frames, window) if c.drift else None
+        if later is not None:  # a long recording: the clocks' drift too
+            try:
+                res = with_drift(res, measured(later), s().frames)
+            except DataError as exc:
+                log.warning("clock drift not measured (%s); the offsets are those of frames %d-%d", exc, *res.window)
         write_json(out / OFFSETS, {**res.to_json(), "keypoints": "interpolated" if c.interpolate else "nearest frame"})
 
     def do_associate():

@@ -25,15 +25,22 @@ come from the people before any calibration:
   the others is down-weighted (Cauchy, half a frame), and a camera no reliable pair reaches
   gets a DataError.
 
+- **Clocks that drift apart.** Two cameras' clocks run at slightly different rates (tens of parts per
+  million), so over a long recording their offset changes. A recording at least
+  ``DRIFT_FROM_WINDOWS`` windows long is measured in a second window too, on its far side
+  (:func:`second_window`); :func:`with_drift` takes the offsets of the recording's middle frame on the
+  line through both measurements, and warns where the recording's ends are then more than
+  ``DRIFT_FRAMES`` off.
+
 The session is then read on one clock (:meth:`mvdhpe.io.session.Session.shifted`), each
-offset applied to the nearest whole frame.
+offset applied to the nearest whole frame (keypoints interpolated to the true instant).
 """
 
 from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -63,6 +70,8 @@ MATCH_PX = 10.0  # median Sampson distance (pixels) under which two cameras' det
 PAIR_SCALE = 0.5  # frames: Cauchy scale of a pair lag's disagreement with the offsets
 PAIR_ITERATIONS = 10
 DOUBTFUL_FRAMES = 1.0  # a camera whose pairs disagree with its offset by more (median) gets a warning
+DRIFT_FROM_WINDOWS = 3  # recordings this many windows long are measured in a second window too
+DRIFT_FRAMES = 0.5  # a camera whose offset at the recording's ends departs more from the one applied: a warning
 MIN_SHARPNESS = 0.15  # a pair counts when its cost REFINE_SPAN frames from the best lag is this much higher
 REFINE_MOVES = 4  # times the refinement window may move towards a least cost at its edge
 
@@ -94,7 +103,9 @@ class TimeOffsets:
 
     ``disagreement``: per camera, the median gap between its pairs' lags and the offsets (frames;
     under half a frame when its pairs agree); ``pairs``: every pair that was measured;
-    ``window``: first and last frame used.
+    ``window``: first and last frame used; ``second_window`` and ``drift`` (per camera, frames gained per
+    frame) when a second window was measured (:func:`with_drift`), the offsets then being those of the
+    recording's middle frame.
     """
 
     offsets: dict[str, float]
@@ -102,19 +113,23 @@ class TimeOffsets:
     pairs: list[PairLag]
     disagreement: dict[str, float]
     window: tuple[int, int]
+    second_window: tuple[int, int] | None = None
+    drift: dict[str, float] = field(default_factory=dict)
 
     def to_json(self) -> dict:
-        return {
+        out = {
             "offsets_frames": self.offsets,
             "offsets_s": {k: v / self.fps for k, v in self.offsets.items()},
             "applied_frames": {k: round(v) for k, v in self.offsets.items()},
             "disagreement_frames": self.disagreement,
             "window": list(self.window),
-            "pairs": [
-                {"a": p.a, "b": p.b, "lag": p.lag, "points": p.points, "sharpness": p.sharpness, "weight": p.weight}
-                for p in self.pairs
-            ],  # fmt: skip
         }
+        if self.second_window is not None:
+            out["second_window"] = list(self.second_window)
+            out["drift_frames_per_1000"] = {k: 1000.0 * v for k, v in self.drift.items()}
+        pairs = [{"a": p.a, "b": p.b, "lag": p.lag, "points": p.points, "sharpness": p.sharpness, "weight": p.weight}
+                 for p in self.pairs]  # fmt: skip
+        return out | {"pairs": pairs}
 
 
 def person_tracks(
@@ -402,3 +417,38 @@ def estimate_time_offsets(
         log.warning("time offset of camera %s: its camera pairs disagree by %.1f frames (median); check that people "
                     "walk through its view in the frames used", name, gap[name])  # fmt: skip
     return TimeOffsets(offsets, fps, pairs, gap, (int(frames[0]), int(frames[-1])))
+
+
+def second_window(det: Detections2D, cameras: Sequence[str], frames: Sequence[int], length: int,
+                  first: Sequence[int]) -> list[int] | None:  # fmt: skip
+    """The busiest ``length`` consecutive frames in the outer half of the longer side of window ``first``
+    (far from it, for the clocks' drift), or None for a recording shorter than ``DRIFT_FROM_WINDOWS``
+    windows."""
+    frames = [int(f) for f in frames]
+    if len(frames) < DRIFT_FROM_WINDOWS * length:
+        return None
+    before, after = frames[: frames.index(int(first[0]))], frames[frames.index(int(first[-1])) + 1 :]
+    if len(after) >= len(before):
+        outer = after[min(len(after) // 2, len(after) - length) :]
+    else:
+        outer = before[: max(len(before) - len(before) // 2, length)]
+    return best_window(det, cameras, outer, length) if len(outer) >= length else None
+
+
+def with_drift(first: TimeOffsets, second: TimeOffsets, frames: Sequence[int]) -> TimeOffsets:
+    """Offsets measured in two windows of a recording over ``frames``, as its clocks drift at constant
+    rates: those of the middle frame on the line through both (which halves the worst error at the
+    ends), with the rates. A camera whose offset at the ends is still more than ``DRIFT_FRAMES`` off
+    the one applied is named in a warning."""
+    c1, c2 = float(np.mean(first.window)), float(np.mean(second.window))
+    middle, half = (frames[0] + frames[-1]) / 2, (frames[-1] - frames[0]) / 2
+    rate = {n: (second.offsets[n] - first.offsets[n]) / (c2 - c1) for n in first.offsets}
+    offsets = {n: first.offsets[n] + rate[n] * (middle - c1) for n in first.offsets}
+    for name in (n for n in rate if abs(rate[n]) * half > DRIFT_FRAMES):
+        log.warning("time offsets: camera %s drifts %.2f frames per 1000 against the first camera, so the "
+                    "recording's ends are %.1f frames off the offset applied at its middle; record with a sync "
+                    "cable, or run parts of at most %d frames", name, 1000 * rate[name], abs(rate[name]) * half,
+                    int(2 * DRIFT_FRAMES / abs(rate[name])))  # fmt: skip
+    gap = {n: max(first.disagreement[n], second.disagreement[n]) for n in first.disagreement}
+    return replace(first, offsets=offsets, pairs=first.pairs + second.pairs, disagreement=gap,
+                   second_window=second.window, drift=rate)  # fmt: skip

@@ -81,3 +81,51 @@ def test_openpose_layouts_a_camera_without_people_and_merging_keep_the_feet(tmp_
     assert coco.merged(halpe).skeleton == "halpe26" and halpe.merged(coco).get("b", 3).shape == (1, 26, 3)
     with pytest.raises(DataError, match="78 values per person, but body25b has 75"):
         load_openpose_folder(tmp_path / "halpe", "a", skeleton="body25b")
+
+
+def _coco_doc(rng, n_images=5):
+    """A COCO document with categories after the annotations and an image without people."""
+    images = [{"id": i, "file_name": f"cam{i % 2}/color/{i:06d}.jpg"} for i in range(n_images)]
+    anns = []
+    for i in range(n_images - 1):
+        for _ in range(i % 3 + 1):
+            kp = np.column_stack([rng.uniform(0, 300, (17, 2)), rng.integers(0, 3, 17)]).reshape(-1).tolist()
+            anns.append({"id": len(anns), "image_id": i, "keypoints": kp, "bbox": [1, 2, 30, 40], "score": 0.5})
+    return {"images": images, "annotations": anns, "categories": [{"id": 1, "name": "person"}]}
+
+
+def test_streamed_reading_equals_the_whole_document(tmp_path, rng, monkeypatch):
+    import mvdhpe.io.keypoints2d as k2d
+
+    doc = _coco_doc(rng)
+    (tmp_path / "k.json").write_text(json.dumps(doc, indent=1))
+    monkeypatch.setattr(k2d, "ANNOTATION_BATCH", 2)  # several batches
+    assert k2d._streamed_rows((tmp_path / "k.json").read_text(), tmp_path / "k.json", None) is not None
+    streamed = load_coco_keypoints(tmp_path / "k.json")
+    whole = k2d.Detections2D._of_rows(*k2d._document_rows(doc, tmp_path / "k.json", None))
+    assert list(streamed.keypoints) == list(whole.keypoints) and ("cam0", 4) in streamed.keypoints
+    for key in whole.keypoints:
+        np.testing.assert_array_equal(streamed.keypoints[key], whole.keypoints[key])
+        np.testing.assert_array_equal(streamed.boxes[key], whole.boxes[key])
+    (tmp_path / "bad.json").write_text(json.dumps(doc)[:-2])  # cut short: the whole-document reader names it
+    with pytest.raises(DataError, match="not valid JSON"):
+        load_coco_keypoints(tmp_path / "bad.json")
+
+
+def test_detections_are_packed_per_camera_and_behave_as_a_mapping(rng):
+    import pickle
+
+    kp = rng.uniform(1, 100, (3, 17, 3))
+    det = Detections2D("coco17", {("b", 2): kp[:2], ("a", 7): kp[2:], ("a", 1): np.zeros((0, 17, 3))})
+    assert list(det.keypoints) == [("a", 1), ("a", 7), ("b", 2)] and len(det.boxes) == 3
+    assert det.views == ["a", "b"] and det.frames == [1, 2, 7] and ("a", 3) not in det.keypoints
+    np.testing.assert_array_equal(det.get("b", 2), kp[:2])
+    assert det.get("c", 2).shape == (0, 17, 3) and det.keypoints.get(("a", 9)) is None
+    det.keypoints[("b", 2)][1, 0, 2] = 0.25  # the arrays are views of the stored rows
+    assert det.get("b", 2)[1, 0, 2] == 0.25
+    back = pickle.loads(pickle.dumps(det))
+    np.testing.assert_array_equal(back.get("b", 2), det.get("b", 2))
+    merged = det.merged(Detections2D("coco17", {("b", 2): kp[:1], ("b", 3): kp[1:2]}))
+    assert [len(merged.get("b", f)) for f in (2, 3)] == [1, 1] and len(merged.get("a", 7)) == 1
+    with pytest.raises(AttributeError):
+        det.skeleton = "halpe26"

@@ -16,9 +16,9 @@ import json
 import logging
 import re
 import warnings
-from collections.abc import Iterator
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -42,43 +42,167 @@ def boxes_from_keypoints(kps: np.ndarray, min_score: float = 0.0) -> np.ndarray:
     return out
 
 
-@dataclass(frozen=True)
+class _ViewRows(NamedTuple):
+    """One camera's detections, packed: frames (F,) increasing, row offsets (F + 1,) into keypoints
+    (M, J, 3) and boxes (M, 5); frame ``frames[i]`` holds rows ``starts[i]:starts[i + 1]``."""
+
+    frames: np.ndarray
+    starts: np.ndarray
+    keypoints: np.ndarray
+    boxes: np.ndarray
+
+    def span(self, frame) -> slice | None:
+        """The rows of ``frame``, None when the camera has no entry for it."""
+        i = int(np.searchsorted(self.frames, frame))
+        if i < len(self.frames) and self.frames[i] == frame:
+            return slice(int(self.starts[i]), int(self.starts[i + 1]))
+        return None
+
+
+class KeyedRows(Mapping):
+    """Read-only ``{(view, frame): rows}`` over a :class:`Detections2D`'s packed cameras: each value is a
+    view into one array per camera (keypoints (N, J, 3) or boxes (N, 5)); keys in (view, frame) order."""
+
+    def __init__(self, rows: dict[str, _ViewRows], part: str):
+        self._rows, self._part = rows, part
+
+    def __getitem__(self, key) -> np.ndarray:
+        try:
+            view, frame = key
+            found = self._rows[view]
+            span = found.span(frame)
+        except (KeyError, TypeError, ValueError):
+            raise KeyError(key) from None
+        if span is None:
+            raise KeyError(key)
+        return getattr(found, self._part)[span]
+
+    def __iter__(self) -> Iterator[tuple[str, int]]:
+        for view in sorted(self._rows):
+            yield from ((view, f) for f in self._rows[view].frames.tolist())
+
+    def __len__(self) -> int:
+        return sum(len(r.frames) for r in self._rows.values())
+
+
+def _stacked(parts: list[np.ndarray], empty: tuple[int, ...]) -> np.ndarray:
+    """``parts`` concatenated in the dtype of the non-empty ones (float64 when all are empty)."""
+    filled = [p for p in parts if len(p)]
+    return np.concatenate(parts, dtype=np.result_type(*filled)) if filled else np.zeros(empty)
+
+
+def _packed_view(items: list[tuple[int, np.ndarray, np.ndarray]], J: int) -> _ViewRows:
+    """``[(frame, keypoints (N, J, 3), boxes (N, 5)), ...]`` of one camera (distinct frames) -> its packed rows."""
+    items = sorted(items, key=lambda item: item[0])
+    starts = np.concatenate([[0], np.cumsum([len(kp) for _, kp, _ in items], dtype=np.int64)])
+    kps, boxes = _stacked([kp for _, kp, _ in items], (0, J, 3)), _stacked([b for _, _, b in items], (0, 5))
+    return _ViewRows(np.array([f for f, _, _ in items], dtype=np.int64), starts, kps, boxes)
+
+
+def _packed_rows(keys: list[tuple[str, int]], kps: np.ndarray, boxes: np.ndarray,
+                 empty: Iterable[tuple[str, int]]) -> dict[str, _ViewRows]:  # fmt: skip
+    """Packed cameras of rows keyed ``keys`` (N,) with keypoints (N, J, 3) and boxes (N, 5), plus the
+    ``empty`` keys (images without people); rows of one key keep their order."""
+    index: dict[str, list[int]] = {}
+    for i, (view, _) in enumerate(keys):
+        index.setdefault(view, []).append(i)
+    none: dict[str, list[int]] = {}
+    for view, frame in empty:
+        none.setdefault(view, []).append(frame)
+        index.setdefault(view, [])
+    out = {}
+    for view, idx in index.items():
+        idx = np.array(idx, dtype=np.int64)
+        own = np.array([keys[i][1] for i in idx], dtype=np.int64)
+        order = idx[np.argsort(own, kind="stable")]
+        frames = np.union1d(own, np.array(none.get(view, []), dtype=np.int64))
+        counts = np.bincount(np.searchsorted(frames, own), minlength=len(frames))
+        starts = np.concatenate([[0], np.cumsum(counts, dtype=np.int64)])
+        out[view] = _ViewRows(frames, starts, kps[order], boxes[order])
+    return out
+
+
+def _box_rows(key, kp: np.ndarray, boxes: Mapping) -> np.ndarray:
+    """The (N, 5) boxes of one key: the given ones, else derived from its (N, J, 3) keypoints."""
+    if key not in boxes:
+        return boxes_from_keypoints(kp)
+    box = np.asarray(boxes[key]).reshape(-1, 5)
+    if len(box) != len(kp):
+        raise InputError(f"boxes of {key} must be ({len(kp)}, 5), got {np.shape(boxes[key])}")
+    return box
+
+
 class Detections2D:
-    """2D persons per (view, frame).
+    """2D persons per (view, frame), stored as one array per camera (a long recording holds few objects).
 
     Attributes:
         skeleton: joint set of the keypoints.
-        keypoints: ``{(view, frame): (N, J, 3)}`` pixel x, y and score in [0, 1].
-        boxes: ``{(view, frame): (N, 5)}`` x0, y0, x1, y1, score; derived from the
-            keypoints where a detector gave none.
+        keypoints: ``{(view, frame): (N, J, 3)}`` pixel x, y and score in [0, 1] (a read-only mapping whose
+            arrays are views of the stored rows).
+        boxes: ``{(view, frame): (N, 5)}`` x0, y0, x1, y1, score; derived from the keypoints where a
+            detector gave none.
     """
 
-    skeleton: str
-    keypoints: dict[tuple[str, int], np.ndarray]
-    boxes: dict[tuple[str, int], np.ndarray] = field(default_factory=dict)
+    __slots__ = ("_skeleton", "_rows")
 
-    def __post_init__(self) -> None:
-        J = len(joint_set(self.skeleton))
-        object.__setattr__(self, "boxes", dict(self.boxes))  # never alias the caller's dict
-        for key, kp in self.keypoints.items():
+    def __init__(self, skeleton: str, keypoints: Mapping, boxes: Mapping | None = None):
+        """``keypoints`` ``{(view, frame): (N, J, 3)}`` and optional ``boxes`` ``{(view, frame): (N, 5)}`` (copied)."""
+        J, boxes = len(joint_set(skeleton)), boxes if boxes is not None else {}
+        per_view: dict[str, list] = {}
+        for key, kp in keypoints.items():
             if kp.ndim != 3 or kp.shape[1:] != (J, 3):
                 raise InputError(f"keypoints of {key} must be (N, {J}, 3), got {kp.shape}")
-            if key not in self.boxes:
-                self.boxes[key] = boxes_from_keypoints(kp)
+            per_view.setdefault(key[0], []).append((int(key[1]), kp, _box_rows(key, kp, boxes)))
+        self._set(skeleton, {view: _packed_view(items, J) for view, items in per_view.items()})
+
+    def _set(self, skeleton: str, rows: dict[str, _ViewRows]) -> None:
+        object.__setattr__(self, "_skeleton", skeleton)
+        object.__setattr__(self, "_rows", rows)
+
+    def __setattr__(self, name, value) -> None:
+        raise AttributeError(f"Detections2D is read-only (cannot set {name!r})")
+
+    @classmethod
+    def _of_rows(cls, skeleton: str, rows: dict[str, _ViewRows]) -> Detections2D:
+        out = cls.__new__(cls)
+        out._set(skeleton, rows)
+        return out
+
+    def __getstate__(self) -> tuple[str, dict]:
+        return self._skeleton, self._rows
+
+    def __setstate__(self, state: tuple[str, dict]) -> None:
+        self._set(*state)
+
+    def __repr__(self) -> str:
+        return f"Detections2D({self._skeleton!r}, {len(self.keypoints)} images of cameras {self.views})"
+
+    @property
+    def skeleton(self) -> str:
+        return self._skeleton
+
+    @property
+    def keypoints(self) -> KeyedRows:
+        return KeyedRows(self._rows, "keypoints")
+
+    @property
+    def boxes(self) -> KeyedRows:
+        return KeyedRows(self._rows, "boxes")
 
     @property
     def views(self) -> list[str]:
-        return sorted({v for v, _ in self.keypoints})
+        return sorted(self._rows)
 
     @property
     def frames(self) -> list[int]:
-        return sorted({f for _, f in self.keypoints})
+        return np.unique(np.concatenate([r.frames for r in self._rows.values()] or [[]])).astype(int).tolist()
 
     def get(self, view: str, frame: int, skeleton: str | None = None) -> np.ndarray:
         """(N, J, 3) keypoints of one view and frame, (0, J, 3) when none; in ``skeleton`` when given
         (converted as :meth:`to_skeleton` does)."""
-        empty = np.zeros((0, len(joint_set(self.skeleton)), 3))
-        kp = self.keypoints.get((view, frame), empty)
+        rows = self._rows.get(view)
+        span = rows.span(frame) if rows is not None else None
+        kp = rows.keypoints[span] if span is not None else np.zeros((0, len(joint_set(self.skeleton)), 3))
         if skeleton is None or skeleton == self.skeleton:
             return kp
         if skeleton == "coco17" and self.skeleton in COCO17_FIRST:
@@ -88,27 +212,40 @@ class Detections2D:
         return out
 
     def to_skeleton(self, skeleton: str) -> Detections2D:
-        """Convert keypoints to another joint set (confidence combined like positions)."""
+        """Convert keypoints to another joint set (confidence combined like positions; image by image)."""
         if skeleton == self.skeleton:
             return self
-        kps = {k: convert(v, self.skeleton, skeleton) for k, v in self.keypoints.items()}
-        for v in kps.values():
-            v[..., 2] = np.nan_to_num(v[..., 2], nan=0.0)
-        return Detections2D(skeleton, kps, dict(self.boxes))
+        rows = {}
+        for view, r in self._rows.items():
+            parts = [convert(kp, self.skeleton, skeleton) for _, kp, _ in _unpacked(r).values()]
+            kps = np.concatenate(parts) if parts else np.zeros((0, len(joint_set(skeleton)), 3))
+            kps[..., 2] = np.nan_to_num(kps[..., 2], nan=0.0)
+            rows[view] = r._replace(keypoints=kps)
+        return Detections2D._of_rows(skeleton, rows)
 
     def merged(self, other: Detections2D) -> Detections2D:
         """Union of two detection sets (other wins on a shared key), in one joint set: the one with
         people when the other has none, else HALPE_26 when either has feet, else this one's."""
         if other.skeleton != self.skeleton:
-            if not any(len(v) for v in self.keypoints.values()):
+            if not any(len(r.keypoints) for r in self._rows.values()):
                 target = other.skeleton
-            elif not any(len(v) for v in other.keypoints.values()):
+            elif not any(len(r.keypoints) for r in other._rows.values()):
                 target = self.skeleton
             else:
                 wide = "halpe26" in {richest_skeleton(self.skeleton), richest_skeleton(other.skeleton)}
                 target = "halpe26" if wide else self.skeleton
             self, other = self.to_skeleton(target), other.to_skeleton(target)
-        return Detections2D(self.skeleton, {**self.keypoints, **other.keypoints}, {**self.boxes, **other.boxes})
+        rows = {**self._rows, **other._rows}
+        for view in set(self._rows) & set(other._rows):
+            mine, theirs = _unpacked(self._rows[view]), _unpacked(other._rows[view])
+            rows[view] = _packed_view(list({**mine, **theirs}.values()), len(joint_set(self.skeleton)))
+        return Detections2D._of_rows(self.skeleton, rows)
+
+
+def _unpacked(rows: _ViewRows) -> dict[int, tuple[int, np.ndarray, np.ndarray]]:
+    """``{frame: (frame, keypoints (N, J, 3), boxes (N, 5))}`` of one packed camera."""
+    spans = zip(rows.frames.tolist(), rows.starts[:-1].tolist(), rows.starts[1:].tolist(), strict=True)
+    return {f: (f, rows.keypoints[a:b], rows.boxes[a:b]) for f, a, b in spans}
 
 
 LINK_GATE = 0.3  # a person in the neighbouring frame is the same within this fraction of its size
@@ -208,13 +345,24 @@ def _image_key(img: dict, view: str | None) -> tuple[str, int]:
     return cam, frame
 
 
-def _read_json(path: Path):
+def _read_text(path: Path) -> str:
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
+        return path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise DataError(f"keypoint file not found: {path}") from None
-    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:
+    except UnicodeDecodeError as exc:
         raise DataError(f"{path} is not valid JSON: {exc}") from None
+
+
+def _json_of(text: str, path: Path):
+    try:
+        return json.loads(text)
+    except (json.JSONDecodeError, RecursionError) as exc:
+        raise DataError(f"{path} is not valid JSON: {exc}") from None
+
+
+def _read_json(path: Path):
+    return _json_of(_read_text(path), path)
 
 
 def _coco_parts(doc, path: Path) -> tuple[list, list]:
@@ -253,40 +401,183 @@ def load_coco_keypoints(path: str | Path, view: str | None = None) -> Detections
     Keypoints with a score that is not a positive finite number, or with coordinates that are
     not finite or farther than 1e6 px, are read as missing; a file whose every score is not a
     number is an error. The joint set is the one the category names, else it follows from
-    the number of keypoints (see the module docstring).
+    the number of keypoints (see the module docstring). The annotations are read
+    :data:`ANNOTATION_BATCH` at a time, so that a long recording's file is never held as
+    Python objects whole.
 
     Args:
         view: camera name for files that do not say it (bare results lists and files
             whose image names carry no camera folder).
     """
     path = Path(path)
-    doc = _read_json(path)
+    text = _read_text(path)
+    found = _streamed_rows(text, path, view)
+    if found is None:  # not of the plain form: read whole, each annotation alone where needed
+        found = _document_rows(_json_of(text, path), path, view)
+    return Detections2D._of_rows(*found)
+
+
+ANNOTATION_BATCH = 1000  # annotations turned into arrays at a time by the streaming reader
+_WHITESPACE = re.compile(r"[ \t\n\r]*")
+_DECODER = json.JSONDecoder()
+
+
+class _NotPlain(Exception):
+    """A keypoint file that the streaming reader leaves to the whole-document one."""
+
+
+def _skip(text: str, i: int) -> int:
+    return _WHITESPACE.match(text, i).end()
+
+
+def _scan_array(text: str, i: int, on_items: Callable[[list], None]) -> int:
+    """Decode the JSON array at ``text[i]`` an item at a time, handing them to ``on_items`` in batches;
+    returns the index after it."""
+    batch, i = [], _skip(text, i + 1)
+    if text.startswith("]", i):
+        return i + 1
+    while True:
+        item, i = _DECODER.raw_decode(text, i)
+        batch.append(item)
+        if len(batch) == ANNOTATION_BATCH:
+            on_items(batch)
+            batch = []
+        i = _skip(text, i)
+        if text.startswith("]", i):
+            break
+        if not text.startswith(",", i):
+            raise _NotPlain
+        i = _skip(text, i + 1)
+    if batch:
+        on_items(batch)
+    return i + 1
+
+
+def _scan_object(text: str, i: int, on_annotations: Callable[[list], None]) -> tuple[dict, int]:
+    """The JSON object at ``text[i]`` with its ``annotations`` array handed to ``on_annotations`` in
+    batches (left empty in the object), and the index after it."""
+    doc, i = {}, _skip(text, i + 1)
+    if text.startswith("}", i):
+        return doc, i + 1
+    while True:
+        if not text.startswith('"', i):
+            raise _NotPlain
+        key, i = json.decoder.scanstring(text, i + 1)
+        i = _skip(text, i)
+        if key in doc or not text.startswith(":", i):
+            raise _NotPlain
+        i = _skip(text, i + 1)
+        if key == "annotations" and text.startswith("[", i):
+            doc[key], i = [], _scan_array(text, i, on_annotations)
+        else:
+            doc[key], i = _DECODER.raw_decode(text, i)
+        i = _skip(text, i)
+        if text.startswith("}", i):
+            return doc, i + 1
+        if not text.startswith(",", i):
+            raise _NotPlain
+        i = _skip(text, i + 1)
+
+
+def _scan_coco(text: str, on_annotations: Callable[[list], None]) -> dict | list:
+    """The top level of a COCO document, its annotations (all of a bare results list) handed to
+    ``on_annotations`` in batches; raises _NotPlain (or ValueError) where it is not of that form."""
+    i = _skip(text, 0)
+    if text.startswith("[", i):
+        doc, i = [], _scan_array(text, i, on_annotations)
+    elif text.startswith("{", i):
+        doc, i = _scan_object(text, i, on_annotations)
+    else:
+        raise _NotPlain
+    if _skip(text, i) != len(text):
+        raise _NotPlain
+    return doc
+
+
+class _Batches:
+    """Annotations turned into arrays a batch at a time (:func:`_parse_all`), with the joint count of the
+    first one; raises _NotPlain on a batch that is not of the plain form."""
+
+    def __init__(self) -> None:
+        self.first: list[dict] = []
+        self.J: int | None = None
+        self.parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self.image_ids: list = []
+
+    def add(self, anns: list) -> None:
+        if self.J is None:
+            first = anns[0].get("keypoints") if isinstance(anns[0], dict) else None
+            if not isinstance(first, list) or not first or len(first) % 3:
+                raise _NotPlain
+            self.first, self.J = [anns[0]], len(first) // 3
+        parsed = _parse_all(anns, self.J)
+        if parsed is None:
+            raise _NotPlain
+        self.parts.append(parsed)
+        self.image_ids += [a["image_id"] for a in anns]
+
+    def joined(self, J: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Keypoints (N, J, 3), boxes (N, 5) and the summed counts (3,) of every batch."""
+        kps = np.concatenate([p[0] for p in self.parts]) if self.parts else np.zeros((0, J, 3))
+        boxes = np.concatenate([p[1] for p in self.parts]) if self.parts else np.zeros((0, 5))
+        return kps, boxes, sum((p[2].sum(axis=0) for p in self.parts), np.zeros(3, dtype=int))
+
+
+def _streamed_rows(text: str, path: Path, view: str | None) -> tuple[str, dict[str, _ViewRows]] | None:
+    """The joint set and packed cameras of a COCO document of the plain form, read a batch of annotations at
+    a time; None for any other document (invalid JSON included: the whole-document reader names the problem)."""
+    batches = _Batches()
+    try:
+        doc = _scan_coco(text, batches.add)
+    except (_NotPlain, ValueError, RecursionError):
+        return None
+    _, images = _coco_parts(doc, path)
+    skeleton, J = _file_skeleton(doc, batches.first, path)
+    if batches.J not in (None, J):
+        return None
+    keys = _keys(images, view, path)
+    try:
+        found = [keys[i] if i in keys else _image_key({"id": i}, view) for i in batches.image_ids]
+    except (KeyError, ValueError, TypeError, OverflowError):
+        return None
+    return _finished_rows(path, skeleton, found, *batches.joined(J), keys)
+
+
+def _document_rows(doc, path: Path, view: str | None) -> tuple[str, dict[str, _ViewRows]]:
+    """The joint set and packed cameras of a whole COCO document (each annotation read alone when they are
+    not all of the plain form, the first bad one named)."""
     anns, images = _coco_parts(doc, path)
     skeleton, J = _file_skeleton(doc, anns, path)
     keys = _keys(images, view, path)
-    kps: dict[tuple[str, int], list] = {}
-    boxes: dict[tuple[str, int], list] = {}
+    found_keys, kps, boxes = [], [], []
     parsed = _parse_all(anns, J)
     counts = np.zeros(3, dtype=int)  # NaN scores, absurd coordinates, usable keypoints
     for i, ann in enumerate(anns):
         try:
             key = keys[ann["image_id"]] if ann["image_id"] in keys else _image_key({"id": ann["image_id"]}, view)
-            kp, box, found = (parsed[0][i], parsed[1][i], parsed[2][i]) if parsed else _parse_annotation(ann, J)
+            kp, box, found = (None, None, parsed[2][i]) if parsed else _parse_annotation(ann, J)
         except (KeyError, ValueError, TypeError, OverflowError) as exc:
             raise DataError(f"{path}: bad annotation {ann.get('id', '?')!r}: {exc!r}") from None
         counts += found
-        kps.setdefault(key, []).append(kp)
-        boxes.setdefault(key, []).append(box)
-    for key in keys.values():
-        kps.setdefault(key, [])
-        boxes.setdefault(key, [])
+        found_keys.append(key)
+        kps.append(kp)
+        boxes.append(box)
+    if parsed:
+        kps, boxes = parsed[0], parsed[1]
+    kps = np.array(kps, dtype=np.float64).reshape(-1, J, 3)
+    return _finished_rows(path, skeleton, found_keys, kps, np.array(boxes, dtype=np.float64).reshape(-1, 5),
+                          counts, keys)  # fmt: skip
+
+
+def _finished_rows(
+    path: Path, skeleton: str, found: list, kps: np.ndarray, boxes: np.ndarray, counts: np.ndarray, keys: dict
+) -> tuple[str, dict[str, _ViewRows]]:
+    """Checked (:func:`_check_broken`) and packed rows keyed ``found`` (N,): keypoints (N, J, 3) of the file's
+    ``skeleton`` (COCO-WholeBody's kept as HALPE_26), boxes (N, 5); the images ``keys`` without people too."""
     _check_broken(path, *counts)
     keep = _WHOLEBODY_TO_HALPE if skeleton == WHOLEBODY else slice(None)
-    return Detections2D(
-        "halpe26" if skeleton == WHOLEBODY else skeleton,
-        {k: _kept(np.array(v).reshape(-1, J, 3), keep) for k, v in kps.items()},
-        {k: np.array(v).reshape(-1, 5) for k, v in boxes.items()},
-    )
+    rows = _packed_rows(found, _kept(kps, keep), boxes, keys.values())
+    return ("halpe26" if skeleton == WHOLEBODY else skeleton), rows
 
 
 WHOLEBODY = "coco_wholebody"  # 133 keypoints: body 0-16, feet 17-22, face, hands

@@ -27,7 +27,7 @@ come from the people before any calibration:
 
 - **Clocks that drift apart.** Two cameras' clocks run at slightly different rates (tens of parts per
   million), so over a long recording their offset changes. A recording at least
-  ``DRIFT_FROM_WINDOWS`` windows long is measured in a second window too, on its far side
+  ``DRIFT_FROM_WINDOWS`` windows long is measured in a second window too, far from the first
   (:func:`second_window`); :func:`with_drift` takes the offsets of the recording's middle frame on the
   line through both measurements, and warns where the recording's ends are then more than
   ``DRIFT_FRAMES`` off.

@@ -142,6 +142,28 @@ def test_a_negative_seed_is_refused_before_any_stage(work, capsys, monkeypatch, 
     assert _contents(out) == before
 
 
+def test_an_output_folder_that_is_a_file_or_the_session_is_refused(work, capsys):
+    s, out, before = work
+    (s.parent / "fake.mkv").write_bytes(b"x")
+    _fails(["run", str(s), "--out", str(s.parent / "fake.mkv")], capsys, "fake.mkv is a file", "give a folder")
+    _fails(["run", str(s), "--out", str(s)], capsys, "is the session folder")
+    assert not (s / "calibration.toml").exists() and (s.parent / "fake.mkv").read_bytes() == b"x"
+
+
+def test_ctrl_c_is_one_line_and_exit_130(work, capsys, monkeypatch):
+    import mvdhpe.pipeline
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    s, out, before = work
+    monkeypatch.setattr(mvdhpe.pipeline, "_run_stages", interrupted)
+    assert _exit(["run", str(s), "--out", str(out)]) == 130
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and "interrupted; run the same command again" in err
+    assert _contents(out) == before
+
+
 def test_a_garbage_npz_given_to_eval(session, tmp_path, capsys):
     (tmp_path / "poses3d.npz").write_bytes(b"PK\x03\x04 not a zip archive at all")
     _fails(["eval", str(tmp_path / "poses3d.npz"), str(session)], capsys, "poses3d.npz", "not a valid poses file")
@@ -245,6 +267,10 @@ NONSENSE = {
     "depth in metres": (_depth_in_metres, ["kinect_2/depth", "'kinect_2'", "metres"]),
     "float depth": (_float_depth, ["kinect_2/depth/000000.png", "float32", "metres x 1000"]),
     "fps nan": (lambda s: _set_metadata(s, "fps = nan"), ["cameras.toml [metadata] fps", "nan"]),
+    "synchronised misspelt": (  # read as one clock, the cameras came out 12 degrees off with every check ok
+        lambda s: _set_metadata(s, "fps = 30.0\nsynchronized = false"),
+        ["cameras.toml", "unknown key 'synchronized' in [metadata]", "did you mean 'synchronised'?"],
+    ),
     "tolerance_scale tiny": (
         lambda s: _config(s, "[calibrate]\ntolerance_scale = 1e-9\n"),
         ["mvdhpe.toml", "[calibrate] tolerance_scale", "1e-09"],

@@ -705,6 +705,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BrokenPipeError:  # output piped into a program that stopped reading
         sys.stderr.close()
         return 0
+    except KeyboardInterrupt:  # Ctrl-C: every file is written atomically, so nothing half-written is left
+        print("mvdhpe: interrupted; run the same command again to go on (run and import resume where they stopped)",
+              file=sys.stderr)  # fmt: skip
+        return 130
     except (MvdhpeError, OSError) as exc:  # OSError: permissions, full disk, ...
         print(f"mvdhpe: error: {exc}", file=sys.stderr)
         return getattr(exc, "exit_status", 2)

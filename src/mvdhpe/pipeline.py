@@ -401,6 +401,15 @@ def _remove_leftovers(out: Path) -> None:
             remove(tmp)
 
 
+def _check_out_dir(out: Path, session: Session) -> None:
+    """InputError for an output folder that is a file, or the session folder itself."""
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out} is a file; give a folder for the results (it is made when missing)")
+    if out.resolve() == session.root.resolve():
+        raise InputError(f"--out {out} is the session folder; give another folder (a subfolder will do), so that "
+                         "the results do not mix with the recording's files")  # fmt: skip
+
+
 def run(
     session_path: str | Path, out_dir: str | Path, from_stage: str | None = None, seed: int | None = None,
     config: RunConfig | str | Path | None = None, accept_doubtful: bool | None = None, workers: int | None = None,
@@ -441,6 +450,7 @@ def run(
     else:
         check_color(session)  # before any stage: the appearance association needs the people's colours
     out = Path(out_dir)
+    _check_out_dir(out, session)
     with using_engine(engine) if engine is not None else nullcontext():  # an unreachable cluster: nothing written
         out.mkdir(parents=True, exist_ok=True)
         with folder_lock(out, "wait for that run to finish, or choose another output folder (--out)"):

@@ -401,6 +401,7 @@ def load_session(root: str | Path, sync: str = "strict") -> Session:
         raise DataError(f"{root} is not a session folder: {CAMERAS_FILE} is missing")
     cameras = load_calibration(root / CAMERAS_FILE, with_pose=False)
     meta = load_metadata(root / CAMERAS_FILE)
+    _check_metadata_keys(root / CAMERAS_FILE, meta)
     fps = check_fps(meta.get("fps", 30.0), f"{root / CAMERAS_FILE} [metadata] fps")
     synchronised = meta.get("synchronised", True)
     if not isinstance(synchronised, bool):
@@ -429,6 +430,22 @@ def load_session(root: str | Path, sync: str = "strict") -> Session:
     check_depth(session)
     given = _given_offsets(root, meta, [c.name for c in cameras])
     return replace(session.shifted(given), synchronised=True) if given is not None else session
+
+
+#: The keys ``[metadata]`` of a session's ``cameras.toml`` may have (``adjusted`` and ``error``: Pose2Sim's
+#: calibration keys, which the calibration layout carries and a session ignores).
+METADATA_KEYS = ("fps", "synchronised", "time_offsets", "stature_m", "adjusted", "error")
+
+
+def _check_metadata_keys(path: Path, meta: dict) -> None:
+    """DataError naming a ``[metadata]`` key the session does not know (a misspelt ``synchronised``
+    would otherwise read unsynchronised cameras as one clock), with the nearest known key."""
+    import difflib
+
+    for key in sorted(set(meta) - set(METADATA_KEYS)):
+        near = difflib.get_close_matches(key, METADATA_KEYS, n=1, cutoff=0.6)
+        hint = f"did you mean {near[0]!r}? " if near else ""
+        raise DataError(f"{path}: unknown key {key!r} in [metadata]; {hint}known keys: {', '.join(METADATA_KEYS)}")
 
 
 def _keypoint_frames(path: Path, view: str) -> list[int]:

@@ -117,6 +117,22 @@ def test_hardware_clocks_are_paired_at_the_first_frame_and_left_to_synchronise(o
     assert not load_session(tmp_path / "s").synchronised  # mvdhpe run finds the offsets
 
 
+def test_an_azure_kinect_and_a_realsense_never_share_a_clock(office_small, tmp_path, caplog):
+    """A wired-sync Azure Kinect counts device time, a RealSense on Global Time its host's: mixed, the
+    recordings are paired from their first frames and left to the synchronise stage."""
+    pytest.importorskip("av")
+    from mvdhpe.synth.k4a_recording import K4ASettings, write_k4a_recording
+
+    src = load_session(office_small)
+    kinect, bag = tmp_path / "k.mkv", tmp_path / "r.bag"
+    write_k4a_recording(kinect, src, "kinect_0", K4ASettings("000111", sync_mode="MASTER"), frames=range(4))
+    write_realsense_bag(bag, src, "kinect_1", BagSettings("222333", start_ns=1_700_000_000 * 10**9), frames=range(4))
+    with caplog.at_level(logging.WARNING):
+        report = import_recordings(tmp_path / "s", [kinect, bag])
+    assert report.frames == 4 and "a clock of another device family" in caplog.text
+    assert not load_session(tmp_path / "s").synchronised
+
+
 def test_inverse_brown_conrady_is_fitted_and_other_models_named():
     K = np.array([[615.0, 0, 320.0], [0, 615.0, 240.0], [0, 0, 1]])
     inverse = np.array([0.05, -0.02, 0.001, -0.0005, 0.003])

@@ -138,13 +138,15 @@ def _shared_times(recs: Sequence[Recording]) -> tuple[list[list[tuple[int, bool]
     for r, ts in zip(recs, times, strict=True):
         if not ts:
             raise DataError(f"{r.path} holds no frames")
-    if len(recs) > 1 and not all(r.shares_clock for r in recs):
-        alone = [f"{r.path} ({r.clock})" for r in recs if not r.shares_clock]
+    mixed = len({type(r) for r in recs}) > 1  # an Azure Kinect's device clock is no RealSense's host clock
+    if len(recs) > 1 and (mixed or not all(r.shares_clock for r in recs)):
+        alone = [f"{r.path} ({r.clock})" for r in recs if mixed or not r.shares_clock]
         log.warning(
-            "%s recorded on a clock of its own: frames are paired from each recording's first capture, and "
+            "%s recorded on a clock of %s: frames are paired from each recording's first capture, and "
             "mvdhpe run finds the cameras' time offsets from the people's motion (the session is marked "
             "synchronised = false)",
             ", ".join(alone),
+            "another device family" if mixed else "its own",
         )
         return [[(t - ts[0][0], ok) for t, ok in ts] for ts in times], False
     return times, True

@@ -85,6 +85,12 @@ def test_people_standing_still_give_a_clear_error_naming_the_camera():
         estimate_time_offsets(det, labels, cams, range(60), FPS, max_lag=10)
 
 
+def test_a_camera_without_enough_matches_is_told_from_one_where_nobody_moves():
+    flat = PairLag("a", "b", 1.0, 2000, 0.01, {})  # measured, but its cost does not change with the lag
+    with pytest.raises(DataError, match=r"with b shows people moving.*c matched too few keypoints"):
+        solve_offsets(["a", "b", "c"], [flat])
+
+
 def test_a_pair_that_disagrees_with_the_others_counts_little():
     names = ["a", "b", "c"]
     pairs = [PairLag("a", "b", 4.0, 2000, 1.0, {}), PairLag("b", "c", -2.0, 2000, 1.0, {}),

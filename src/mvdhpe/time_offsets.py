@@ -355,11 +355,22 @@ def solve_offsets(names: Sequence[str], pairs: Sequence[PairLag]) -> tuple[dict[
                 grow = True
     lost = [n for n in names if n not in reached]
     if lost:
-        raise DataError(
-            f"cannot tell when camera(s) {', '.join(lost)} started: no camera pair with them shows people moving "
-            "in both views. Record a stretch where people walk through the shared views, or give the offsets "
-            "in cameras.toml ([metadata] time_offsets = {camera = frames, ...})"
+        still = [n for n in lost if any(n in (p.a, p.b) for p in pairs)]  # pairs measured, their cost flat
+        few = [n for n in lost if n not in still]
+        why = [f"no camera pair with {', '.join(still)} shows people moving in both views"] if still else []
+        why += (
+            [
+                f"{', '.join(few)} matched too few keypoints with any other camera (under {MIN_POINTS} at every "
+                "lag: few people detected in both views in the frames used; a longer recording helps)"
+            ]
+            if few
+            else []
         )
+        raise DataError(
+            f"cannot tell when camera(s) {', '.join(lost)} started: {'; '.join(why)}. Record a stretch where "
+            "people walk through the shared views, or give the offsets in cameras.toml ([metadata] time_offsets "
+            "= {camera = frames, ...})"
+        )  # fmt: skip
     rows = np.zeros((len(used) + 1, len(names)))
     rhs, w = np.zeros(len(used) + 1), np.ones(len(used) + 1)
     for r, p in enumerate(used):  # lag = offset[a] - offset[b]

@@ -177,6 +177,13 @@ def test_run_finds_the_offsets_and_reconstructs_on_the_first_cameras_clock(unsyn
     assert poses["frames"].min() >= 6 and poses["frames"].max() <= 89 - 4  # frames every camera saw
 
 
+def test_info_says_which_clock_and_that_results_are_estimates(unsynchronised_run, capsys):
+    session, out = unsynchronised_run
+    assert main(["info", str(session)]) == 0 and main(["info", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "clock: unsynchronised" in text and "estimated: cameras yes, 3D poses yes" in text
+
+
 def test_a_synchronised_session_has_no_synchronise_stage(office_small, tmp_path):
     shutil.copytree(office_small, tmp_path / "s")
     assert load_session(tmp_path / "s").synchronised

@@ -23,8 +23,9 @@ def _print_info(info) -> None:
     print(f"{info.path}  ({info.kind})")
     print(f"  cameras: {len(info.cameras)} ({types})")
     print(f"  frames:  {info.frames}")
+    what = "estimated" if info.kind == "results" else "ground truth"
     print(
-        f"  ground truth: cameras {'yes' if info.gt_cameras else 'no'}, "
+        f"  {what}: cameras {'yes' if info.gt_cameras else 'no'}, "
         f"3D poses {'yes' if info.gt_poses else 'no'}" + (f" ({info.persons} persons)" if info.persons else "")
     )
     for note in info.notes:

@@ -91,6 +91,10 @@ def describe(path: str | Path) -> DatasetInfo:
         s = session.load_session(root)
         gt = s.load_gt_poses()
         only = [f"keypoints only (no colour frames): {', '.join(s.keypoints_only)}"] if s.keypoints_only else []
+        if not s.synchronised:
+            only.append("clock: unsynchronised (mvdhpe run finds the cameras' time offsets from the people)")
+        elif s.frame_shifts:
+            only.append("clock: one, from the time offsets given in cameras.toml ([metadata] time_offsets)")
         return DatasetInfo(
             kind,
             root,

@@ -5,12 +5,14 @@ OpenCV's FFmpeg reads) instead of a folder of images: frame i of the session is 
 i-th decoded frame. :class:`VideoFrame` names one frame; :func:`read_video_frame` decodes it,
 keeping each file open and reading on from the last frame, so frames read in order cost one
 decode each (a frame out of order is reached by seeking, then checked against the position
-the decoder reports).
+the decoder reports). FFmpeg's own messages are silenced (a bad file gets one error naming it);
+set ``OPENCV_FFMPEG_LOGLEVEL`` (e.g. 24, warnings) to see them.
 """
 
 from __future__ import annotations
 
 import logging
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -42,6 +44,7 @@ def is_video(path: str | Path) -> bool:
 
 
 def _capture(path: Path) -> cv2.VideoCapture:
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")  # read when FFmpeg first opens a file
     cap = cv2.VideoCapture(str(path))
     if not cap.isOpened():
         raise DataError(f"{path} is not a video OpenCV can read (missing, corrupt, or a codec its FFmpeg lacks)")

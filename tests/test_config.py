@@ -48,7 +48,8 @@ def test_a_file_changes_only_its_keys(tmp_path):
     ("text", "message"),
     [
         ("[calibrate]\ntolerance_scal = 2\n", "unknown key [calibrate] tolerance_scal"),
-        ("[reconstrct]\nmode = 'naive'\n", "unknown table [reconstrct]"),
+        ("[reconstrct]\nmode = 'naive'\n", "unknown table [reconstrct]; did you mean 'reconstruct'?"),
+        ("Seed = 3\n", "unknown key 'Seed'; did you mean 'seed'?"),
         ("[reconstruct]\nmode = 'fast'\n", "[reconstruct] mode must be one of selected, all_depth, naive"),
         ("[calibrate]\nicp = 'yes'\n", "[calibrate] icp must be bool"),
         ("[detect]\ninput_size = 512\n", "[detect] input_size must be list"),

@@ -8,6 +8,7 @@ a file is read or a settings object constructed, before any stage runs.
 
 from __future__ import annotations
 
+import difflib
 import math
 from dataclasses import MISSING, asdict, dataclass, field, fields
 from pathlib import Path
@@ -270,7 +271,10 @@ def parse_config(doc: dict) -> RunConfig:
         if name in ("seed", "workers"):
             continue
         if name not in SECTIONS:
-            raise InputError(f"unknown table [{name}]; tables are {', '.join(SECTIONS)} (and the keys seed, workers)")
+            what = f"table [{name}]" if isinstance(table, dict) else f"key {name!r}"
+            near = difflib.get_close_matches(name, [*SECTIONS, "seed", "workers"], n=1, cutoff=0.6)
+            hint = f"did you mean {near[0]!r}? " if near else ""
+            raise InputError(f"unknown {what}; {hint}tables are {', '.join(SECTIONS)} (and the keys seed, workers)")
         if not isinstance(table, dict):
             raise InputError(f"[{name}] must be a table")
         sections[name] = _section(name, table)

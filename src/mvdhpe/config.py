@@ -72,7 +72,7 @@ class CalibrateSettings:
     floor: bool = True  # floor-aligned world, z up (depth only)
     reassociate: str = "auto"  # second round with geometric labels: auto (for real detections) | yes | no
     accept_doubtful: bool = False  # go on with a calibration whose self-checks are doubtful (never failed)
-    stature_m: float = 0.0  # the people's height (m), for the metric scale without depth; 0 = assume 1.70
+    stature_m: float = 0.0  # people's height (m), the metric scale without depth; 0: the session's stature_m, else 1.70
     baseline: str = ""  # "CAM_A CAM_B METRES": distance of two camera centres, for the scale without depth
     file: str = ""  # a calibration file (ours, Pose2Sim's Calib.toml, aniposelib's) used instead of calibrating
 

@@ -82,3 +82,5 @@ def test_cameras_match_by_name_else_by_order_and_intrinsics_must_agree(office_sm
         given_cameras(save_calibration(tmp_path / "d.toml", lens), session.cameras)
     with pytest.raises(DataError, match="is a folder; give one of its files.*calib.toml"):
         given_cameras(tmp_path, session.cameras)
+    with pytest.raises(DataError, match="has intrinsics only .* like a session's cameras.toml"):
+        given_cameras(office_small / "cameras.toml", session.cameras)

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..camera import Camera
 from ..errors import DataError
-from ..io.calibration import load_calibration
+from ..io.calibration import load_calibration, read_toml
 
 log = logging.getLogger(__name__)
 
@@ -42,6 +42,12 @@ def given_cameras(path: str | Path, session_cameras: Sequence[Camera], warn: boo
     if not path.is_file():
         raise DataError(f"the given calibration {path} does not exist (--calibration FILE, [calibrate] file; a "
                         "relative path is read from the working folder)")  # fmt: skip
+    tables = [t for k, t in read_toml(path).items() if k != "metadata" and isinstance(t, dict)]
+    if tables and not any("rotation" in t or "translation" in t for t in tables):
+        raise DataError(
+            f"the given calibration {path} has intrinsics only (no rotation, translation), like a "
+            "session's cameras.toml: give a file with the cameras' poses, e.g. a run's calibration.toml"
+        )
     given = load_calibration(path)
     names = [c.name for c in session_cameras]
     by_name = {c.name: c for c in given}

@@ -243,18 +243,19 @@ def _labels_for(session, args: argparse.Namespace, cameras=None):
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
-    from .calibration.calibrate import CalibrationConfig, auto_method, calibrate, real_keypoints
+    from .calibration.calibrate import CalibrationConfig, auto_method, real_keypoints
     from .calibration.checks import save_if_accepted
     from .io.atomic import write_json
     from .io.session import load_session
+    from .rounds import calibrate_rounds
 
     session = load_session(args.session)
     method = auto_method(session.cameras) if args.method == "auto" else args.method
     reassociate = args.reassociate or real_keypoints(session.cameras)  # as mvdhpe run
     tolerance = _tolerance(args.tolerance_scale, session)
     cfg = CalibrationConfig(method=method, icp=not args.no_icp, floor=not args.no_floor, seed=args.seed,
-                            reassociate=reassociate, tolerance_scale=tolerance, **_scale_settings(args))  # fmt: skip
-    res = calibrate(session, _labels_for(session, args), cfg)
+                            tolerance_scale=tolerance, **_scale_settings(args))  # fmt: skip
+    res = calibrate_rounds(session, _labels_for(session, args), cfg, reassociate)
     out = Path(args.out)
     report = {**res.report, "timings_s": res.timings}
     gt = session.load_gt_cameras()

@@ -24,6 +24,7 @@ from ..evaluation import evaluate_cameras
 from ..io.labels import load_labels
 from ..io.session import Session
 from ..observations import gather_observations, lift_detections
+from ..rounds import geometric_relabel
 from .common import open_session, shelf_calibration_config, shelf_labels
 
 log = logging.getLogger(__name__)
@@ -32,7 +33,8 @@ log = logging.getLogger(__name__)
 TABLE1_PRESETS = ("office", "garage", "classroom")
 
 
-# Rows of the paper's Table 1: (name, labels "assoc"/"gt"/None for SIFT, config changes, compared after similarity).
+# Rows of the paper's Table 1: (name, labels "assoc"/"gt"/None for SIFT, config changes, compared after similarity);
+# the change "reassociate" adds the geometric second round.
 CALIBRATION_ROWS: tuple[tuple[str, str | None, dict, bool], ...] = (
     ("SIFT + BFM", None, {"icp": False}, False),
     ("SIFT + BFM + ICP", None, {"icp": True}, False),
@@ -61,13 +63,15 @@ def _row_metrics(res: CalibrationResult, session: Session, similarity: bool, sec
 
 
 def _run_row(session, obs, clouds, lifted, changes: dict, seed: int) -> CalibrationResult:
+    changes = dict(changes)
+    reassociate = changes.pop("reassociate", False)
     cfg = replace(CalibrationConfig(seed=seed, floor=False), **changes)
     if obs is None:
         res = calibrate_sift(session, seed=seed)
     else:
         res = calibrate_observations(obs if cfg.method != "rgb" else obs.without_depth(), cfg)
-        if cfg.reassociate:
-            res, obs = second_round(session, res, obs, lifted, cfg)
+        if reassociate:
+            res, obs = second_round(session, res, obs, lifted, cfg, geometric_relabel(session))
     refine_with_scene(res, clouds, cfg, obs)
     return res
 

@@ -10,12 +10,11 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..association.geometric import label_frames
 from ..camera import Camera, Pose
 from ..errors import CalibrationError
 from ..io.labels import Labels
@@ -52,6 +51,9 @@ log = logging.getLogger(__name__)
 MIN_WINDOW_FRAMES = 50  # recovery tries halves of the frames only when each has this many
 ROUND_TWO_GAIN = 0.02  # the second round must lower the keypoint error by this fraction to be kept
 
+Relabel = Callable[[Sequence[Camera]], Labels]
+"""Labels of the second round from the first round's cameras: ``relabel(cameras) -> {(camera, frame): (N,)}``."""
+
 
 @dataclass(frozen=True)
 class CalibrationConfig:
@@ -73,7 +75,6 @@ class CalibrationConfig:
     bundle: bool = True
     icp: bool = True
     floor: bool = True
-    reassociate: bool = False  # second round: labels from geometry with the first cameras, kept if it fits better
     reference: int = 0
     seed: int = 0
     tolerance_scale: float = 1.0  # multiplies every pixel threshold (see real_detector_tolerance)
@@ -217,8 +218,13 @@ def _pair_report(graph, obs: Observations) -> dict:
     }  # fmt: skip
 
 
-def calibrate(session: Session, labels: Labels, config: CalibrationConfig | None = None) -> CalibrationResult:
+def calibrate(
+    session: Session, labels: Labels, config: CalibrationConfig | None = None, relabel: Relabel | None = None
+) -> CalibrationResult:
     """Estimate every camera's pose from people seen across views, checked by :mod:`.checks`.
+
+    With ``relabel``, each calibration has a :func:`second_round` on the labels it gives for the
+    first round's cameras (``mvdhpe.rounds`` passes the geometric association).
 
     When a self-check is not ok, the alternatives of :func:`recovery_variants` are tried and the
     first that passes every check is kept (else the best one); ``report["checks"]`` holds the
@@ -228,6 +234,7 @@ def calibrate(session: Session, labels: Labels, config: CalibrationConfig | None
     Args:
         session: the recording (intrinsics, colour, depth, 2D detections).
         labels: person label of every detection, ``{(camera, frame): (N,)}`` (association output).
+        relabel: the second round's labels from the first round's cameras; None: one round.
     Raises:
         CalibrationError: too few matches, or cameras that share no person with the others.
     """
@@ -245,18 +252,20 @@ def calibrate(session: Session, labels: Labels, config: CalibrationConfig | None
         t0 = time.perf_counter()
         clouds = scene_clouds(session)
         t_obs += time.perf_counter() - t0
-    res = _attempt(session, obs, lifted, clouds, cfg)
+    res = _attempt(session, obs, lifted, clouds, cfg, relabel)
     if res.report["checks"]["verdict"] != "ok" and cfg.recover:
-        res = _recover(session, obs, lifted, clouds, cfg, res)
+        res = _recover(session, obs, lifted, clouds, cfg, res, relabel)
     res.timings = {"observations": t_obs, **res.timings}
     return res
 
 
-def _attempt(session: Session, obs: Observations, lifted, clouds, cfg: CalibrationConfig) -> CalibrationResult:
-    """One calibration (both rounds, scene refinement) with its self-checks in ``report["checks"]``."""
+def _attempt(
+    session: Session, obs: Observations, lifted, clouds, cfg: CalibrationConfig, relabel: Relabel | None
+) -> CalibrationResult:
+    """One calibration (both rounds with ``relabel``, scene refinement) with its self-checks in ``report["checks"]``."""
     res = calibrate_observations(obs, cfg)
-    if cfg.reassociate:
-        res, obs = second_round(session, res, obs, lifted, cfg)
+    if relabel is not None:
+        res, obs = second_round(session, res, obs, lifted, cfg, relabel)
     if clouds is not None:
         refine_with_scene(res, clouds, cfg, obs)
     t0 = time.perf_counter()
@@ -309,7 +318,9 @@ def _rank(res: CalibrationResult) -> tuple[int, int, int]:
     return VERDICTS.index(checks["verdict"]), count["failed"], count["doubtful"]
 
 
-def _recover(session, obs, lifted, clouds, cfg: CalibrationConfig, first: CalibrationResult) -> CalibrationResult:
+def _recover(
+    session, obs, lifted, clouds, cfg: CalibrationConfig, first: CalibrationResult, relabel: Relabel | None
+) -> CalibrationResult:
     """Try :func:`recovery_variants` until one passes every check; keep it, or the best of all."""
     tried = [{"variant": "as configured", "verdict": first.report["checks"]["verdict"],
               "failed": failures(first.report["checks"], "doubtful")}]  # fmt: skip
@@ -317,7 +328,7 @@ def _recover(session, obs, lifted, clouds, cfg: CalibrationConfig, first: Calibr
     for name, vcfg, vobs in recovery_variants(cfg, obs, first):
         log.warning("calibration self-checks: %s; trying %s", tried[-1]["verdict"], name)
         try:
-            res = _attempt(session, vobs, lifted, clouds, vcfg)
+            res = _attempt(session, vobs, lifted, clouds, vcfg, relabel)
         except CalibrationError as exc:
             tried.append({"variant": name, "verdict": "failed", "failed": [str(exc)]})
             continue
@@ -332,15 +343,17 @@ def _recover(session, obs, lifted, clouds, cfg: CalibrationConfig, first: Calibr
     return best
 
 
-def second_round(session: Session, first: CalibrationResult, obs: Observations, lifted, cfg: CalibrationConfig):
-    """Re-associate every frame geometrically with the first cameras and calibrate again.
+def second_round(
+    session: Session, first: CalibrationResult, obs: Observations, lifted, cfg: CalibrationConfig, relabel: Relabel
+) -> tuple[CalibrationResult, Observations]:
+    """Relabel the detections with the first cameras (``relabel(first.cameras)``) and calibrate again.
 
-    Both rounds are scored by the median keypoint reprojection error on the re-associated
-    (geometrically consistent) observations; the second round, which was fitted to them, is
-    kept only when it lowers that error by ``ROUND_TWO_GAIN``.
+    Both rounds are scored by the median keypoint reprojection error on the relabelled
+    observations; the second round, which was fitted to them, is kept only when it lowers that
+    error by ``ROUND_TWO_GAIN``. Returns the kept result and the observations it goes on with.
     """
     t0 = time.perf_counter()
-    labels = label_frames(session.load_keypoints_cached(), first.cameras, session.frames)
+    labels = relabel(first.cameras)
     obs2 = gather_observations(session, labels, lifted is not None, cfg.surface_correction, lifted)
     second = calibrate_observations(obs2, cfg)
     err = [float(np.nanmean(keypoint_error_px(obs2, r.cameras))) for r in (first, second)]

@@ -5,8 +5,9 @@ Its cameras are matched to the session's by name; when no name matches and both 
 cameras, by order (as Pose2Sim pairs its calibration with its camera folders). The extrinsics
 are only valid with the intrinsics they were fitted with, so each camera's colour matrix and
 image size must agree with the session's ``cameras.toml`` (within :data:`INTRINSICS_TOLERANCE`).
-:func:`check_given` runs the self-checks on it, so that a calibration of another rig, or of the
-rig before a camera was moved, is caught as one of ours would be.
+:func:`check_given` runs the self-checks on it (on people associated with it, :mod:`mvdhpe.rounds`),
+so that a calibration of another rig, or of the rig before a camera was moved, is caught as one
+of ours would be.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import numpy as np
 from ..camera import Camera
 from ..errors import DataError
 from ..io.calibration import load_calibration
+from ..io.labels import Labels
 
 log = logging.getLogger(__name__)
 
@@ -80,29 +82,12 @@ def _check_intrinsics(path: str | Path, cam: Camera, other: Camera) -> None:
                         "extrinsics hold only with their own lens model; put the file's in cameras.toml")  # fmt: skip
 
 
-def check_given(session, cameras: Sequence[Camera], frames: Sequence[int], tolerance_scale: float = 1.0) -> dict:
-    """The self-checks of :mod:`.checks` on a given calibration: the people of ``frames`` associated by
-    geometry with ``cameras`` (the session's, with the given extrinsics), their keypoints scored
-    against it (image and pose checks; the depth ones need a calibration of ours)."""
-    from ..association.session import associate_with_cameras
+def check_given(sample, cameras: Sequence[Camera], labels: Labels, tolerance_scale: float = 1.0) -> dict:
+    """The self-checks of :mod:`.checks` on a given calibration: the people of the session ``sample``
+    (its ``labels``, associated by geometry with ``cameras``: the session's, with the given
+    extrinsics) scored against it (image and pose checks; the depth ones need a calibration of ours)."""
     from ..observations import observations_from_detections
     from .checks import check_calibration
 
-    sample = session.subset(frames)
-    labels = associate_with_cameras(sample, cameras).labels
     obs = observations_from_detections(list(cameras), np.asarray(sample.frames), sample.load_keypoints_cached(), labels)
     return check_calibration(obs, cameras, {}, tolerance_scale, use_depth=False)
-
-
-def calibrate_given(session, path: str | Path, sample_frames: int, tolerance_scale: float = 1.0) -> tuple[list, dict]:
-    """The session's cameras with the extrinsics of the file ``path`` and a calibration report holding the
-    match (``given``) and the self-checks (``checks``) on at most ``sample_frames`` frame-sets chosen as
-    for calibrating (:func:`.sample.calibration_frames`)."""
-    from .sample import calibration_frames
-
-    cams, given = given_cameras(path, session.cameras)
-    names = [c.name for c in session.cameras]
-    frames = calibration_frames(session.load_keypoints_cached(), names, session.frames, sample_frames)
-    checks = check_given(session, cams, frames, tolerance_scale)
-    return cams, {"given": given, "scale": {"source": "given calibration"}, "world": {"frame": "the given one's"},
-                  "checks": checks}  # fmt: skip

@@ -1,0 +1,54 @@
+"""Calibration sequenced with association: what combines the two independent stages.
+
+:mod:`.calibration` knows nothing of :mod:`.association`; the steps that need both are here:
+
+- the geometric second round: every detection re-associated with the first round's cameras
+  (:func:`.association.geometric.label_frames`), then calibrated again and kept when it fits
+  better (:func:`.calibration.calibrate.second_round`);
+- a given calibration checked on the people associated by geometry with it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+from .association.geometric import label_frames
+from .association.session import associate_with_cameras
+from .calibration.calibrate import CalibrationConfig, CalibrationResult, Relabel, calibrate
+from .calibration.given import check_given, given_cameras
+from .calibration.sample import calibration_frames
+from .camera import Camera
+from .io.labels import Labels
+from .io.session import Session
+
+
+def geometric_relabel(session: Session) -> Relabel:
+    """``relabel(cameras)``: every frame of ``session`` associated by geometry with ``cameras``,
+    ``{(camera, frame): (N,)}`` labels unique per frame."""
+
+    def relabel(cameras: Sequence[Camera]) -> Labels:
+        return label_frames(session.load_keypoints_cached(), cameras, session.frames)
+
+    return relabel
+
+
+def calibrate_rounds(
+    session: Session, labels: Labels, config: CalibrationConfig | None = None, reassociate: bool = False
+) -> CalibrationResult:
+    """:func:`.calibration.calibrate.calibrate` on ``labels``; with ``reassociate``, then a geometric second round."""
+    return calibrate(session, labels, config, geometric_relabel(session) if reassociate else None)
+
+
+def calibrate_given(
+    session: Session, path: str | Path, sample_frames: int, tolerance_scale: float = 1.0
+) -> tuple[list[Camera], dict]:
+    """The session's cameras with the extrinsics of the file ``path`` and a calibration report holding the
+    match (``given``) and the self-checks (``checks``) on at most ``sample_frames`` frame-sets chosen as
+    for calibrating (:func:`.calibration.sample.calibration_frames`), associated by geometry with them."""
+    cams, given = given_cameras(path, session.cameras)
+    names = [c.name for c in session.cameras]
+    sample = session.subset(calibration_frames(session.load_keypoints_cached(), names, session.frames, sample_frames))
+    checks = check_given(sample, cams, associate_with_cameras(sample, cams).labels, tolerance_scale)
+    return cams, {"given": given, "scale": {"source": "given calibration"}, "world": {"frame": "the given one's"},
+                  "checks": checks}  # fmt: skip

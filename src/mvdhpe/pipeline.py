@@ -168,11 +168,9 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
     """Stage functions; ``ctx["session"]`` is the session they read (with the detect stage's
     detections once it has run), ``ctx["detected"]`` whether those came from the detect stage."""
     from .association.session import associate, associate_with_cameras, auto_method
-    from .calibration.calibrate import CalibrationConfig, auto_tolerance, real_keypoints
-    from .calibration.calibrate import auto_method as auto_pairwise
+    from .calibration.calibrate import auto_tolerance
     from .calibration.checks import save_if_accepted
     from .calibration.sample import calibration_frames
-    from .config import scale_settings
     from .detection import RefineConfig, TopDownRefiner, detect_images
     from .detection.feet import BlazePoseFeet
     from .detection.run import build_detector
@@ -186,7 +184,7 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
     from .reconstruction.session import mode_config, reconstruct, with_calibration
     from .reconstruction.smoothing import smooth_poses
     from .report import write_report
-    from .rounds import calibrate_given, calibrate_rounds
+    from .rounds import calibrate_given, calibrate_with_settings
     from .time_offsets import best_window, estimate_time_offsets
 
     def s() -> Session:
@@ -230,17 +228,9 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
             write_json(out / "calibration_report.json", report)
             save_if_accepted(out, cams, report["checks"], c.accept_doubtful, {"source": f"given: {c.file}"})
             return
-        real = real_keypoints(s().cameras, ctx["detected"])  # a real network's keypoints (not simulated ones)
-        tolerance = c.tolerance_scale or auto_tolerance(s().cameras, ctx["detected"])
-        reassociate = real if c.reassociate == "auto" else c.reassociate == "yes"
-        method = c.method if c.method != "auto" else auto_pairwise(s().cameras)
-        if not c.stature_m and s().stature_m:  # the session's [metadata] stature_m
-            c = replace(c, stature_m=s().stature_m)
-        config = CalibrationConfig(method=method, icp=c.icp, floor=c.floor, tolerance_scale=tolerance, seed=cfg.seed,
-                                   **scale_settings(c))  # fmt: skip
         labels = load_labels(out / "associations_appearance.json")
         sample = s().subset(sorted({f for _, f in labels} & set(s().frames)))
-        res = calibrate_rounds(sample, labels, config, reassociate)
+        res = calibrate_with_settings(sample, labels, c, cfg.seed, ctx["detected"])  # and the second round
         offsets = json.loads((out / OFFSETS).read_text()) if (out / OFFSETS).is_file() else None
         write_json(out / "calibration_report.json", {**res.report, "timings_s": res.timings, "time_offsets": offsets})
         save_if_accepted(out, res.cameras, res.report["checks"], c.accept_doubtful, {"source": "mvdhpe run"})

@@ -19,15 +19,14 @@ from pathlib import Path
 import numpy as np
 
 from ..association.session import associate
-from ..calibration.calibrate import CalibrationConfig, auto_tolerance, real_keypoints
 from ..calibration.sample import calibration_frames
 from ..calibration.scale import ASSUMED_STATURE_M
-from ..config import AssociateSettings
+from ..config import AssociateSettings, CalibrateSettings
 from ..evaluation import evaluate_cameras
 from ..io.atomic import write_json, write_text
 from ..io.calibration import dumps_calibration, load_calibration, load_metadata
 from ..io.session import CAMERAS_FILE, Session, is_session, load_session
-from ..rounds import calibrate_rounds
+from ..rounds import calibrate_with_settings
 from ..synth.generate import synthesize
 from ..synth.presets import get_preset
 
@@ -58,9 +57,7 @@ def scale_error(session: Session, seed: int, stature_m: float) -> float:
     det, names = session.load_keypoints_cached(), [c.name for c in session.cameras]
     sample = session.subset(calibration_frames(det, names, session.frames, AssociateSettings().sample_frames))
     labels = associate(sample, "rgb", seed=seed).labels
-    cams = session.cameras
-    config = CalibrationConfig(method="rgb", seed=seed, stature_m=stature_m, tolerance_scale=auto_tolerance(cams))
-    res = calibrate_rounds(sample, labels, config, real_keypoints(cams))
+    res = calibrate_with_settings(sample, labels, CalibrateSettings(method="rgb", stature_m=stature_m), seed)
     m = evaluate_cameras(res.cameras, session.load_gt_cameras()).summary()
     return 1.0 / m["camera.similarity.scale"] - 1.0
 

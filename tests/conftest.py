@@ -1,4 +1,5 @@
-"""Shared fixtures: a small RGBD rig, a small simulated session and the location of the real data sets."""
+"""Shared fixtures: a small RGBD rig, a small simulated session, one run of it and the location of the real
+data sets."""
 
 from __future__ import annotations
 
@@ -40,6 +41,15 @@ def office_small(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("cal") / "office"
     assert main(["-q", "synth", "--preset", "office", "--frames", "24", "--size", "small", "--out", str(root)]) == 0
     return root
+
+
+@pytest.fixture(scope="session")
+def office_run(office_small, tmp_path_factory) -> Path:
+    """The output folder of one complete ``mvdhpe run`` of ``office_small`` (default settings); read-only: copy it
+    to change it (a copy of it is up to date)."""
+    out = tmp_path_factory.mktemp("run") / "out"
+    assert main(["-q", "run", str(office_small), "--out", str(out)]) == 0
+    return out
 
 
 def without_depth(src: Path, dest: Path, cameras: tuple[str, ...] | None = None) -> Path:

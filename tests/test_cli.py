@@ -1,4 +1,5 @@
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -191,9 +192,8 @@ def test_run_resumes_and_reruns_what_changed(office_small, tmp_path, capsys):
     assert "unknown stage" in capsys.readouterr().err
 
 
-def test_a_changed_setting_reruns_its_stage_and_the_later_ones(office_small, tmp_path, capsys):
-    out = tmp_path / "run"
-    assert main(["-q", "run", str(office_small), "--out", str(out)]) == 0
+def test_a_changed_setting_reruns_its_stage_and_the_later_ones(office_small, office_run, tmp_path, capsys):
+    out = shutil.copytree(office_run, tmp_path / "run")
     config = tmp_path / "mvdhpe.toml"
     config.write_text('[reconstruct]\nmode = "naive"\n')
     capsys.readouterr()

@@ -7,19 +7,12 @@ from pathlib import Path
 
 import pytest
 
-from mvdhpe.cli import main
-
 CHROMEDRIVER = shutil.which("chromedriver") or "/usr/bin/chromedriver"
 
 
 @pytest.fixture(scope="module")
-def report(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("report")
-    assert (
-        main(["-q", "synth", "--preset", "office", "--frames", "12", "--size", "small", "--out", str(root / "s")]) == 0
-    )
-    assert main(["-q", "run", str(root / "s"), "--out", str(root / "run")]) == 0
-    return root / "run" / "report.html"
+def report(office_run) -> Path:
+    return office_run / "report.html"
 
 
 def test_report_is_one_self_contained_file(report):

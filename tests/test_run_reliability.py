@@ -46,16 +46,8 @@ def assert_same_poses(a, b):
             np.testing.assert_array_equal(x[key], y[key])
 
 
-@pytest.fixture(scope="module")
-def done(office_small, tmp_path_factory):
-    """The output folder of one complete run of ``office_small`` (copy it before changing it)."""
-    out = tmp_path_factory.mktemp("done") / "out"
-    assert main(["-q", "run", str(office_small), "--out", str(out)]) == 0
-    return out
-
-
-def test_a_changed_depth_or_colour_frame_reruns_the_stages(office_small, done, tmp_path, capsys):
-    session, out = copy(office_small, tmp_path / "s"), copy(done, tmp_path / "r")
+def test_a_changed_depth_or_colour_frame_reruns_the_stages(office_small, office_run, tmp_path, capsys):
+    session, out = copy(office_small, tmp_path / "s"), copy(office_run, tmp_path / "r")
     assert run(session, out, capsys)[0] == set()  # a copy with the same files is up to date
     depth = session / "kinect_1" / "depth" / "000003.png"
     cv2.imwrite(str(depth), np.zeros_like(cv2.imread(str(depth), cv2.IMREAD_UNCHANGED)))
@@ -66,18 +58,18 @@ def test_a_changed_depth_or_colour_frame_reruns_the_stages(office_small, done, t
     assert run(session, out, capsys)[0] == RUN_STAGES
 
 
-def test_another_mvdhpe_version_reruns_every_stage(office_small, done, tmp_path, capsys, monkeypatch):
+def test_another_mvdhpe_version_reruns_every_stage(office_small, office_run, tmp_path, capsys, monkeypatch):
     import mvdhpe.pipeline
 
-    out = copy(done, tmp_path / "r")
+    out = copy(office_run, tmp_path / "r")
     assert run(office_small, out, capsys)[0] == set()
     monkeypatch.setattr(mvdhpe.pipeline, "__version__", "99.0")
     assert run(office_small, out, capsys)[0] == RUN_STAGES  # results of another version are not trusted
     assert run(office_small, out, capsys)[0] == set()
 
 
-def test_the_ground_truth_is_an_input_of_evaluate_only(office_small, done, tmp_path, capsys):
-    session, out = copy(office_small, tmp_path / "s"), copy(done, tmp_path / "r")
+def test_the_ground_truth_is_an_input_of_evaluate_only(office_small, office_run, tmp_path, capsys):
+    session, out = copy(office_small, tmp_path / "s"), copy(office_run, tmp_path / "r")
     with open(session / "gt" / "calibration.toml", "a") as f:
         f.write("# edited\n")
     assert run(session, out, capsys)[0] == {"evaluate"}  # the same scores: the report stays
@@ -98,8 +90,8 @@ def keep_persons(root, persons):
     shutil.rmtree(root / "gt")
 
 
-def test_a_session_with_fewer_persons_leaves_only_its_trc_files(office_small, done, tmp_path, capsys):
-    out = copy(done, tmp_path / "r")
+def test_a_session_with_fewer_persons_leaves_only_its_trc_files(office_small, office_run, tmp_path, capsys):
+    out = copy(office_run, tmp_path / "r")
     before = trc_files(out)
     two = copy(office_small, tmp_path / "two")
     keep_persons(two, [0, 1])
@@ -121,15 +113,15 @@ DAMAGE = {  # what is done to a result, and the stages that must rerun (at least
 
 
 @pytest.mark.parametrize("damage", DAMAGE)
-def test_a_damaged_result_is_recomputed(office_small, done, damage, tmp_path, capsys):
-    out = copy(done, tmp_path / "r")
+def test_a_damaged_result_is_recomputed(office_small, office_run, damage, tmp_path, capsys):
+    out = copy(office_run, tmp_path / "r")
     harm, reruns = DAMAGE[damage]
     harm(out)
     ran, _ = run(office_small, out, capsys)
     assert reruns <= ran and (damage != "deleted TRC" or ran == reruns)
-    assert (out / "trc" / "person_1.trc").read_bytes() == (done / "trc" / "person_1.trc").read_bytes()
+    assert (out / "trc" / "person_1.trc").read_bytes() == (office_run / "trc" / "person_1.trc").read_bytes()
     assert (out / "report.html").read_text().endswith("</html>\n")
-    assert_same_poses(out / "poses3d.npz", done / "poses3d.npz")
+    assert_same_poses(out / "poses3d.npz", office_run / "poses3d.npz")
     assert set(json.loads((out / "stages.json").read_text())) == RUN_STAGES
 
 

@@ -110,6 +110,19 @@ def test_calibrate_command_recovers_the_simulated_cameras(office_small, tmp_path
     np.testing.assert_allclose(cams[0].center[:2], 0.0, atol=1e-9)  # origin under camera 0
 
 
+def test_calibrate_command_takes_the_sessions_stature_as_run_does(office_rgb, tmp_path):
+    import shutil
+
+    session = shutil.copytree(office_rgb, tmp_path / "s")
+    text = (session / "cameras.toml").read_text()
+    (session / "cameras.toml").write_text(text.replace("[metadata]\n", "[metadata]\nstature_m = 1.9\n"))
+    labels = office_rgb / "gt" / "detection_ids.json"
+    assert main(["-q", "calibrate", str(session), "--out", str(tmp_path / "c"), "--labels", str(labels),
+                 "--accept-doubtful"]) == 0  # fmt: skip
+    report = json.loads((tmp_path / "c" / "calibration_report.json").read_text())
+    assert report["scale"]["source"] == "given stature 1.9 m"
+
+
 def test_calibrate_command_errors(office_small, tmp_path, capsys):
     out = str(tmp_path / "c")
     assert main(["calibrate", str(office_small), "--out", out, "--labels", str(tmp_path / "none.json")]) == 2

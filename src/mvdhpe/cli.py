@@ -254,8 +254,11 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     method = auto_method(session.cameras) if args.method == "auto" else args.method
     reassociate = args.reassociate or real_keypoints(session.cameras)  # as mvdhpe run
     tolerance = _tolerance(args.tolerance_scale, session)
+    scale = _scale_settings(args)
+    if "stature_m" not in scale and not scale["baseline"] and session.stature_m:
+        scale["stature_m"] = session.stature_m  # the session's [metadata] stature_m, as mvdhpe run takes it
     cfg = CalibrationConfig(method=method, icp=not args.no_icp, floor=not args.no_floor, seed=args.seed,
-                            tolerance_scale=tolerance, **_scale_settings(args))  # fmt: skip
+                            tolerance_scale=tolerance, **scale)  # fmt: skip
     res = calibrate_rounds(session, _labels_for(session, args), cfg, reassociate)
     out = Path(args.out)
     report = {**res.report, "timings_s": res.timings}

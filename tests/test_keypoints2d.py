@@ -1,3 +1,4 @@
+import io
 import json
 
 import numpy as np
@@ -127,13 +128,19 @@ def test_streamed_reading_equals_the_whole_document(tmp_path, rng, monkeypatch):
     doc = _coco_doc(rng)
     (tmp_path / "k.json").write_text(json.dumps(doc, indent=1))
     monkeypatch.setattr(k2d, "ANNOTATION_BATCH", 2)  # several batches
-    assert k2d._streamed_rows((tmp_path / "k.json").read_text(), tmp_path / "k.json", None) is not None
-    streamed = load_coco_keypoints(tmp_path / "k.json")
     whole = k2d.Detections2D._of_rows(*k2d._document_rows(doc, tmp_path / "k.json", None))
-    assert list(streamed.keypoints) == list(whole.keypoints) and ("cam0", 4) in streamed.keypoints
-    for key in whole.keypoints:
-        np.testing.assert_array_equal(streamed.keypoints[key], whole.keypoints[key])
-        np.testing.assert_array_equal(streamed.boxes[key], whole.boxes[key])
+    for block in (1, 7, 64, 1 << 20):  # values and numbers cut by the blocks' ends, or the file in one block
+        monkeypatch.setattr(k2d, "TEXT_BLOCK", block)
+        assert k2d._streamed_rows(tmp_path / "k.json", None) is not None
+        streamed = load_coco_keypoints(tmp_path / "k.json")
+        assert list(streamed.keypoints) == list(whole.keypoints) and ("cam0", 4) in streamed.keypoints
+        for key in whole.keypoints:
+            np.testing.assert_array_equal(streamed.keypoints[key], whole.keypoints[key])
+            np.testing.assert_array_equal(streamed.boxes[key], whole.boxes[key])
+        anns: list = []
+        text = json.dumps({**doc, "version": 123456, "note": "x y"}, indent=1)
+        scanned = k2d._scan_coco(k2d._Text(io.StringIO(text)), anns.extend)  # numbers cut by a block's end
+        assert anns == doc["annotations"] and scanned == {**doc, "annotations": [], "version": 123456, "note": "x y"}
     (tmp_path / "bad.json").write_text(json.dumps(doc)[:-2])  # cut short: the whole-document reader names it
     with pytest.raises(DataError, match="not valid JSON"):
         load_coco_keypoints(tmp_path / "bad.json")

@@ -463,23 +463,23 @@ def load_coco_keypoints(path: str | Path, view: str | None = None) -> Detections
     Keypoints with a score that is not a positive finite number, or with coordinates that are
     not finite or farther than 1e6 px, are read as missing; a file whose every score is not a
     number is an error. The joint set is the one the category names, else it follows from
-    the number of keypoints (see the module docstring). The annotations are read
-    :data:`ANNOTATION_BATCH` at a time, so that a long recording's file is never held as
-    Python objects whole.
+    the number of keypoints (see the module docstring). The file is read :data:`TEXT_BLOCK`
+    characters at a time and the annotations turned into arrays :data:`ANNOTATION_BATCH` at a
+    time, so that a long recording's file is never held whole, as text or as Python objects.
 
     Args:
         view: camera name for files that do not say it (bare results lists and files
             whose image names carry no camera folder).
     """
     path = Path(path)
-    text = _read_text(path)
-    found = _streamed_rows(text, path, view)
+    found = _streamed_rows(path, view)
     if found is None:  # not of the plain form: read whole, each annotation alone where needed
-        found = _document_rows(_json_of(text, path), path, view)
+        found = _document_rows(_read_json(path), path, view)
     return Detections2D._of_rows(*found)
 
 
 ANNOTATION_BATCH = 1000  # annotations turned into arrays at a time by the streaming reader
+TEXT_BLOCK = 1 << 20  # characters of a keypoint file read at a time by the streaming reader
 _WHITESPACE = re.compile(r"[ \t\n\r]*")
 _DECODER = json.JSONDecoder()
 
@@ -488,70 +488,103 @@ class _NotPlain(Exception):
     """A keypoint file that the streaming reader leaves to the whole-document one."""
 
 
-def _skip(text: str, i: int) -> int:
-    return _WHITESPACE.match(text, i).end()
+class _Text:
+    """A text file read a block at a time: the window ``text``, of which ``text[i:]`` is still to be decoded."""
+
+    def __init__(self, file) -> None:
+        self._file, self.text, self.i = file, "", 0
+
+    def _more(self) -> bool:
+        """Append the next block to what is left of the window; False at the end of the file. A value longer
+        than a block doubles the read, so that decoding it again costs linear time."""
+        block = self._file.read(max(TEXT_BLOCK, len(self.text) - self.i))
+        if not block:
+            return False
+        self.text, self.i = self.text[self.i :] + block, 0
+        return True
+
+    def peek(self) -> str:
+        """The next character after whitespace ('' at the end of the file)."""
+        while True:
+            self.i = _WHITESPACE.match(self.text, self.i).end()
+            if self.i < len(self.text) or not self._more():
+                return self.text[self.i : self.i + 1]
+
+    def take(self, char: str) -> bool:
+        """Move past ``char`` when it is the next character after whitespace."""
+        if self.peek() != char:
+            return False
+        self.i += 1
+        return True
+
+    def value(self):
+        """The JSON value at the position (after whitespace), moved past; ValueError where there is none."""
+        self.peek()
+        while True:
+            try:
+                value, end = _DECODER.raw_decode(self.text, self.i)
+            except json.JSONDecodeError:
+                if not self._more():
+                    raise
+                continue
+            if end < len(self.text) or not self._more():  # a number may go on in the next block
+                self.i = end
+                return value
 
 
-def _scan_array(text: str, i: int, on_items: Callable[[list], None]) -> int:
-    """Decode the JSON array at ``text[i]`` an item at a time, handing them to ``on_items`` in batches;
-    returns the index after it."""
-    batch, i = [], _skip(text, i + 1)
-    if text.startswith("]", i):
-        return i + 1
+def _scan_array(src: _Text, on_items: Callable[[list], None]) -> None:
+    """Decode the JSON array whose '[' was just taken an item at a time, handing them to ``on_items``
+    in batches."""
+    batch: list = []
+    if src.take("]"):
+        return
     while True:
-        item, i = _DECODER.raw_decode(text, i)
-        batch.append(item)
+        batch.append(src.value())
         if len(batch) == ANNOTATION_BATCH:
             on_items(batch)
             batch = []
-        i = _skip(text, i)
-        if text.startswith("]", i):
+        if src.take("]"):
             break
-        if not text.startswith(",", i):
+        if not src.take(","):
             raise _NotPlain
-        i = _skip(text, i + 1)
     if batch:
         on_items(batch)
-    return i + 1
 
 
-def _scan_object(text: str, i: int, on_annotations: Callable[[list], None]) -> tuple[dict, int]:
-    """The JSON object at ``text[i]`` with its ``annotations`` array handed to ``on_annotations`` in
-    batches (left empty in the object), and the index after it."""
-    doc, i = {}, _skip(text, i + 1)
-    if text.startswith("}", i):
-        return doc, i + 1
+def _scan_object(src: _Text, on_annotations: Callable[[list], None]) -> dict:
+    """The JSON object whose '{' was just taken, its ``annotations`` array handed to ``on_annotations`` in
+    batches (left empty in the object)."""
+    doc: dict = {}
+    if src.take("}"):
+        return doc
     while True:
-        if not text.startswith('"', i):
+        if src.peek() != '"':
             raise _NotPlain
-        key, i = json.decoder.scanstring(text, i + 1)
-        i = _skip(text, i)
-        if key in doc or not text.startswith(":", i):
+        key = src.value()
+        if key in doc or not src.take(":"):
             raise _NotPlain
-        i = _skip(text, i + 1)
-        if key == "annotations" and text.startswith("[", i):
-            doc[key], i = [], _scan_array(text, i, on_annotations)
+        if key == "annotations" and src.take("["):
+            doc[key] = []
+            _scan_array(src, on_annotations)
         else:
-            doc[key], i = _DECODER.raw_decode(text, i)
-        i = _skip(text, i)
-        if text.startswith("}", i):
-            return doc, i + 1
-        if not text.startswith(",", i):
+            doc[key] = src.value()
+        if src.take("}"):
+            return doc
+        if not src.take(","):
             raise _NotPlain
-        i = _skip(text, i + 1)
 
 
-def _scan_coco(text: str, on_annotations: Callable[[list], None]) -> dict | list:
+def _scan_coco(src: _Text, on_annotations: Callable[[list], None]) -> dict | list:
     """The top level of a COCO document, its annotations (all of a bare results list) handed to
     ``on_annotations`` in batches; raises _NotPlain (or ValueError) where it is not of that form."""
-    i = _skip(text, 0)
-    if text.startswith("[", i):
-        doc, i = [], _scan_array(text, i, on_annotations)
-    elif text.startswith("{", i):
-        doc, i = _scan_object(text, i, on_annotations)
+    if src.take("["):
+        doc: dict | list = []
+        _scan_array(src, on_annotations)
+    elif src.take("{"):
+        doc = _scan_object(src, on_annotations)
     else:
         raise _NotPlain
-    if _skip(text, i) != len(text):
+    if src.peek():
         raise _NotPlain
     return doc
 
@@ -585,13 +618,17 @@ class _Batches:
         return kps, boxes, sum((p[2].sum(axis=0) for p in self.parts), np.zeros(3, dtype=int))
 
 
-def _streamed_rows(text: str, path: Path, view: str | None) -> tuple[str, dict[str, _ViewRows]] | None:
-    """The joint set and packed cameras of a COCO document of the plain form, read a batch of annotations at
-    a time; None for any other document (invalid JSON included: the whole-document reader names the problem)."""
+def _streamed_rows(path: Path, view: str | None) -> tuple[str, dict[str, _ViewRows]] | None:
+    """The joint set and packed cameras of a COCO file of the plain form, read a block of text and a batch of
+    annotations at a time; None for any other file (invalid JSON or UTF-8 included: the whole-document reader
+    names the problem)."""
     batches = _Batches()
     try:
-        doc = _scan_coco(text, batches.add)
-    except (_NotPlain, ValueError, RecursionError):
+        with open(path, encoding="utf-8", newline="") as file:
+            doc = _scan_coco(_Text(file), batches.add)
+    except FileNotFoundError:
+        raise DataError(f"keypoint file not found: {path}") from None
+    except (_NotPlain, ValueError, RecursionError):  # UnicodeDecodeError is a ValueError
         return None
     _, images = _coco_parts(doc, path)
     skeleton, J = _file_skeleton(doc, batches.first, path)

@@ -24,7 +24,9 @@ Protocol, as computed here:
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -167,52 +169,93 @@ def _prepare(pred: Poses3D, gt: Poses3D) -> tuple[Poses3D, Poses3D, PCPProtocol,
     return pred.to_skeleton("coco17"), gt.to_skeleton("coco17"), COCO13_PCP, COCO13_INDICES
 
 
-def evaluate_poses(pred: Poses3D, gt: Poses3D, actors: list[int] | None = None, alpha: float = 0.5) -> PoseScores:
-    """PCP per actor and MPJPE of ``pred`` against ``gt`` (see the module docstring).
+CHUNK_FRAMES = 256  # ground-truth frames scored at a time (a long recording's person-frames are never all copied)
+
+
+def evaluate_poses(
+    pred: Poses3D, gt: Poses3D, actors: list[int] | None = None, alpha: float = 0.5,
+    moved: Callable[[Poses3D], Poses3D] | None = None,
+) -> PoseScores:  # fmt: skip
+    """PCP per actor and MPJPE of ``pred`` against ``gt`` (see the module docstring), scored
+    :data:`CHUNK_FRAMES` frames at a time.
 
     Args:
         actors: true person ids to score (default: all of them).
+        moved: maps each chunk of the estimates before it is scored (for instance into the true world's
+            gauge), so that the whole recording is never copied.
     """
+    wanted = set(actors) if actors is not None else None
+    protocol = SHELF_PCP if gt.skeleton == "shelf15" else COCO13_PCP
+    chunks = []
+    for lo in range(0, len(gt.frames), CHUNK_FRAMES):
+        truth = gt.at_frames(gt.frames[lo : lo + CHUNK_FRAMES])
+        estimate = pred.at_frames(truth.frames)
+        chunks.append(_chunk_scores(moved(estimate) if moved else estimate, truth, wanted, alpha))
+    return _scores(protocol, chunks)
+
+
+class _Chunk(NamedTuple):
+    """Scores of a chunk of frames: per true person-frame (N,) its parts' correctness (N, P) and owner;
+    the joint errors of the matched ones (flat), their marker errors (M, 9) when both are HALPE_26."""
+
+    parts: np.ndarray
+    owners: np.ndarray
+    errors: np.ndarray
+    markers: np.ndarray | None
+    matched: int
+
+
+def _chunk_scores(pred: Poses3D, gt: Poses3D, wanted: set | None, alpha: float) -> _Chunk:
+    """:class:`_Chunk` of ``pred`` against ``gt``, the true persons of each frame paired by :func:`match_persons`."""
     wide = (pred, gt) if pred.skeleton == gt.skeleton == "halpe26" else None
     pred, gt, protocol, scored = _prepare(pred, gt)
-    joints = np.array(scored)
-    marker_errors: list[np.ndarray] = []  # per matched person-frame: (9,) marker errors
-    wanted = set(actors) if actors is not None else None
-    estimates, truths, owners = [], [], []  # per true person-frame: estimate (J, 3) (NaN: missed), truth, id
-    errors: list[np.ndarray] = []
-    n_gt = n_matched = 0
-    for frame in gt.frames:
-        g_ids, g_joints = gt.frame(frame)
-        keep = [i for i, pid in enumerate(g_ids) if wanted is None or pid in wanted]
-        g_ids, g_joints = g_ids[keep], g_joints[keep]
-        _, p_joints = pred.frame(frame)
-        pairs = dict(match_persons(p_joints[:, joints], g_joints[:, joints]))
-        for gi, pid in enumerate(g_ids):
-            n_gt += 1
-            if gi in pairs:
-                n_matched += 1
-                est = p_joints[pairs[gi]]
-                errors.append(per_joint_error(est[joints], g_joints[gi][joints]))
-                if wide is not None:
-                    p_wide, g_wide = wide[0].frame(frame)[1][pairs[gi]], wide[1].frame(frame)[1][keep][gi]
-                    marker_errors.append(per_joint_error(p_wide[17:], g_wide[17:]))
-            else:
-                est = np.full_like(g_joints[gi], np.nan)
-            estimates.append(est)
-            truths.append(g_joints[gi])
-            owners.append(int(pid))
-    all_parts = pcp_correct(np.stack(estimates), np.stack(truths), protocol, alpha) if owners else None  # (N, P)
-    owners = np.array(owners)
+    rows = [_frame_rows(pred, gt, frame, wanted, np.array(scored), wide) for frame in gt.frames]
+    owners = np.concatenate([r[0] for r in rows] or [np.zeros(0, np.int64)]).astype(np.int64)
+    if len(owners):
+        parts = pcp_correct(np.concatenate([r[2] for r in rows]), np.concatenate([r[1] for r in rows]), protocol, alpha)
+    else:
+        parts = np.zeros((0, len(protocol.part_names)))
+    markers = np.concatenate([r[4] for r in rows]) if wide is not None and rows else None
+    return _Chunk(parts, owners, np.concatenate([r[3] for r in rows] or [np.zeros(0)]), markers,
+                  sum(r[5] for r in rows))  # fmt: skip
+
+
+def _frame_rows(pred: Poses3D, gt: Poses3D, frame: int, wanted: set | None, joints: np.ndarray, wide) -> tuple:
+    """One frame's true persons (those ``wanted``): ids (K,), truth (K, J, 3), paired estimate (K, J, 3) (NaN:
+    missed); of the M matched ones the errors of the scored ``joints`` (M * len(joints),), the errors of the
+    markers past COCO-17 (M, 9) when ``wide`` holds both HALPE_26 originals, and M."""
+    g_ids, g_joints = gt.frame(frame)
+    keep = [i for i, pid in enumerate(g_ids) if wanted is None or pid in wanted]
+    g_ids, g_joints = g_ids[keep], g_joints[keep]
+    _, p_joints = pred.frame(frame)
+    pairs = dict(match_persons(p_joints[:, joints], g_joints[:, joints]))
+    gi = np.array(sorted(pairs), dtype=np.int64)
+    pi = np.array([pairs[i] for i in gi.tolist()], dtype=np.int64)
+    est = np.full_like(g_joints, np.nan)
+    est[gi] = p_joints[pi]
+    errors = per_joint_error(p_joints[pi][:, joints], g_joints[gi][:, joints]).reshape(-1)
+    markers = None
+    if wide is not None:
+        p_wide, g_wide = wide[0].frame(frame)[1][pi], wide[1].frame(frame)[1][keep][gi]
+        markers = per_joint_error(p_wide[:, 17:], g_wide[:, 17:])
+    return g_ids, g_joints, est, errors, markers, len(gi)
+
+
+def _scores(protocol: PCPProtocol, chunks: list[_Chunk]) -> PoseScores:
+    """The :class:`PoseScores` of every chunk together."""
+    owners = np.concatenate([c.owners for c in chunks] or [np.zeros(0, np.int64)])
+    all_parts = np.concatenate([c.parts for c in chunks]) if len(owners) else None  # (N, P)
     per_actor = {int(pid): 100.0 * float(_nanmean(all_parts[owners == pid])) for pid in np.unique(owners)}
     per_part = {
         name: 100.0 * float(_nanmean(all_parts[:, p])) if all_parts is not None else float("nan")
         for p, name in enumerate(protocol.part_names)
     }
-    err = np.concatenate(errors) if errors else np.zeros(0)
-    mpjpe = 1000.0 * float(_nanmean(err))
-    if not marker_errors:
+    mpjpe = 1000.0 * float(_nanmean(np.concatenate([c.errors for c in chunks] or [np.zeros(0)])))
+    n_gt, n_matched = len(owners), sum(c.matched for c in chunks)
+    found = [c.markers for c in chunks if c.markers is not None and len(c.markers)]
+    if not found:
         return PoseScores(protocol.name, per_actor, per_part, mpjpe, n_gt, n_matched)
-    m = np.stack(marker_errors)  # (N, 9)
+    m = np.concatenate(found)  # (N, 9)
     markers = {name: 1000.0 * float(_nanmean(m[:, i])) for i, name in enumerate(HALPE26[17:])}
-    found = float(np.isfinite(m[:, 3:]).mean())
-    return PoseScores(protocol.name, per_actor, per_part, mpjpe, n_gt, n_matched, markers, found)
+    return PoseScores(protocol.name, per_actor, per_part, mpjpe, n_gt, n_matched, markers,
+                      float(np.isfinite(m[:, 3:]).mean()))  # fmt: skip

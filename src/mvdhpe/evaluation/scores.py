@@ -9,7 +9,7 @@ are worth up to the unknown scale.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -26,6 +26,12 @@ ALIGNED = "similarity."  # prefix of the pose scores after similarity alignment
 def aligned_poses(poses: Poses3D, pred: Sequence[Camera], gt: Sequence[Camera]) -> Poses3D | None:
     """``poses`` mapped by the similarity of the estimated onto the true camera centres (None with fewer
     than 3 cameras in common or collinear ones)."""
+    align = _aligner(pred, gt)
+    return align(poses) if align is not None else None
+
+
+def _aligner(pred: Sequence[Camera], gt: Sequence[Camera]) -> Callable[[Poses3D], Poses3D] | None:
+    """The map of poses by the similarity of the estimated onto the true camera centres (see :func:`aligned_poses`)."""
     pairs = _pair(pred, gt)
     if len(pairs) < 3:
         return None
@@ -34,8 +40,12 @@ def aligned_poses(poses: Poses3D, pred: Sequence[Camera], gt: Sequence[Camera]) 
         scale, sim = similarity_transform(*centres)
     except InputError:
         return None
-    joints = scale * poses.joints @ sim.R.T + sim.t
-    return Poses3D(poses.frames, poses.ids, joints, poses.skeleton, poses.confidence, poses.views)
+
+    def align(poses: Poses3D) -> Poses3D:
+        joints = scale * poses.joints @ sim.R.T + sim.t
+        return Poses3D(poses.frames, poses.ids, joints, poses.skeleton, poses.confidence, poses.views)
+
+    return align
 
 
 def evaluate(
@@ -44,18 +54,20 @@ def evaluate(
     alpha: float = 0.5,
 ) -> dict:  # fmt: skip
     """Camera errors and pose scores, the poses in the reference camera's gauge and (with cameras)
-    after similarity alignment too (keys prefixed ``similarity.``); empty when nothing compares."""
+    after similarity alignment too (keys prefixed ``similarity.``); empty when nothing compares. The poses
+    are moved a chunk of frames at a time as they are scored (:func:`evaluate_poses`)."""
     out: dict = {}
     cams = bool(pred_cams) and bool(gt_cams)
     if cams:
         out.update(evaluate_cameras(pred_cams, gt_cams, reference).summary())
     if pred_poses is None or gt_poses is None:
         return out
-    gauged = pred_poses.transformed(gauge_transform(pred_cams, gt_cams, reference)) if cams else pred_poses
-    out.update(evaluate_poses(gauged, gt_poses, actors, alpha).summary())
-    aligned = aligned_poses(pred_poses, pred_cams, gt_cams) if cams else None
-    if aligned is not None:
-        scores = evaluate_poses(aligned, gt_poses, actors, alpha).summary()
+    gauge = gauge_transform(pred_cams, gt_cams, reference) if cams else None
+    gauged = (lambda poses: poses.transformed(gauge)) if cams else None
+    out.update(evaluate_poses(pred_poses, gt_poses, actors, alpha, gauged).summary())
+    align = _aligner(pred_cams, gt_cams) if cams else None
+    if align is not None:
+        scores = evaluate_poses(pred_poses, gt_poses, actors, alpha, align).summary()
         out.update({ALIGNED + k: v for k, v in scores.items() if k.startswith("pcp.") or k == "mpjpe_mm"})
     return out
 

@@ -56,3 +56,24 @@ def test_every_core_means_at_most_one_worker_per_gib_of_memory(monkeypatch):
     monkeypatch.setattr(parallel.os, "sysconf", lambda name: pages[name])
     assert parallel.worker_count(0) == 3 and parallel.worker_count(None) == 3
     assert parallel.worker_count(5) == 5  # a count given is taken as it is
+
+
+def test_ordered_map_keeps_the_order_with_few_chunks_in_flight(monkeypatch):
+    import mvdhpe.parallel as parallel
+
+    submitted, taken = [], []
+
+    def submit(part):
+        assert len(submitted) - len(taken) < 3  # never more than `ahead` tasks waiting to be yielded
+        submitted.append(part)
+        return part
+
+    def result(part):
+        taken.append(part)
+        return [2 * x for x in part]
+
+    chunks = [list(range(i, i + 4)) for i in range(0, 40, 4)]
+    assert list(parallel._windowed(submit, result, iter(chunks), 3)) == [2 * x for x in range(40)]
+    monkeypatch.setattr(parallel, "CHUNKS_AHEAD", 1)
+    items = list(range(-10, 50))
+    assert list(parallel.ordered_map(max, items, 2, int)) == [max(0, x) for x in items]  # max(int(), x) in workers

@@ -19,8 +19,9 @@ import signal
 import socket
 import sys
 import uuid
+from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
@@ -33,6 +34,7 @@ _context: Any = None  # a worker's shared context (set by _init)
 PR_SET_PDEATHSIG = 1  # prctl option (linux/prctl.h): signal this process when its parent ends
 ENGINES = ("local", "ray")
 RAY_CHUNKS_PER_CPU = 4  # tasks per cluster CPU of one ordered_map (balance against per-task overhead)
+CHUNKS_AHEAD = 2  # chunks per worker (or cluster CPU) submitted ahead of the results being yielded
 
 
 @dataclass(frozen=True)
@@ -104,11 +106,6 @@ def _init(parent_pid: int, make_context: Callable[..., Any], args: tuple) -> Non
     _context = make_context(*args)
 
 
-def _call(job: tuple[Callable[[Any, Any], Any], Any]) -> Any:
-    fn, item = job
-    return fn(_context, item)
-
-
 @contextmanager
 def using_engine(engine: Engine) -> Iterator[Engine]:
     """Run every :func:`ordered_map` inside on ``engine`` (a Ray engine joins or starts Ray here,
@@ -167,7 +164,9 @@ def ordered_map(
     fn: Callable[[Any, Any], Any], items: Sequence[Any], workers: int, make_context: Callable[..., Any],
     context_args: tuple = (), min_items_per_worker: int = 4,
 ) -> Iterator[Any]:  # fmt: skip
-    """``fn(context, item)`` for every item, yielded in the items' order.
+    """``fn(context, item)`` for every item, yielded in the items' order; the items go out in chunks, at
+    most :data:`CHUNKS_AHEAD` per worker ahead of the one being yielded, so that a long recording's
+    results do not pile up here while the caller consumes them.
 
     Args:
         fn, make_context: module-level functions (a worker imports them by name).
@@ -189,11 +188,30 @@ def ordered_map(
     with ProcessPoolExecutor(
         n, mp_context=ctx, initializer=_init, initargs=(os.getpid(), make_context, context_args)
     ) as pool:
-        yield from pool.map(_call, _jobs(fn, items), chunksize=chunk)
+        yield from _windowed(lambda part: pool.submit(_call, fn, part), Future.result, _chunks(items, chunk),
+                             CHUNKS_AHEAD * n)  # fmt: skip
 
 
-def _jobs(fn, items: Iterable[Any]) -> Iterator[tuple]:
-    return ((fn, item) for item in items)
+def _call(fn: Callable[[Any, Any], Any], part: list) -> list:
+    """In a worker: ``fn(context, item)`` for each item of a chunk."""
+    return [fn(_context, item) for item in part]
+
+
+def _chunks(items: Sequence[Any], size: int) -> Iterator[list]:
+    return (list(items[i : i + size]) for i in range(0, len(items), size))
+
+
+def _windowed(submit: Callable[[list], Any], result: Callable[[Any], list], chunks: Iterable[list],
+              ahead: int) -> Iterator[Any]:  # fmt: skip
+    """The results of every chunk's ``submit``-ted task, item by item in the chunks' order, with at most
+    ``ahead`` tasks submitted and not yet yielded (so that results never pile up here)."""
+    pending: deque = deque()
+    for part in chunks:
+        if len(pending) >= ahead:
+            yield from result(pending.popleft())
+        pending.append(submit(part))
+    while pending:
+        yield from result(pending.popleft())
 
 
 _ray_contexts: dict[str, Any] = {}  # in a Ray worker: the context of the map it last served
@@ -208,10 +226,9 @@ def _ray_map(fn, items: Sequence[Any], make_context, context_args: tuple) -> Ite
     spec = ray.put((make_context, context_args))
     task = ray.remote(_ray_task)
     key = uuid.uuid4().hex
-    refs = [task.remote(fn, key, spec, list(items[i : i + size])) for i in range(0, len(items), size)]
-    log.debug("%d items in %d Ray tasks over %d CPUs", len(items), len(refs), cpus)
-    for ref in refs:
-        yield from ray.get(ref)
+    log.debug("%d items in %d Ray tasks over %d CPUs", len(items), -(-len(items) // size), cpus)
+    yield from _windowed(lambda part: task.remote(fn, key, spec, part), ray.get, _chunks(items, size),
+                         CHUNKS_AHEAD * cpus)  # fmt: skip
 
 
 def _ray_task(fn, key: str, spec: tuple, chunk: list) -> list:

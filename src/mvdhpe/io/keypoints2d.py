@@ -101,8 +101,9 @@ def _packed_view(items: list[tuple[int, np.ndarray, np.ndarray]], J: int) -> _Vi
 
 def _packed_rows(keys: list[tuple[str, int]], kps: np.ndarray, boxes: np.ndarray,
                  empty: Iterable[tuple[str, int]]) -> dict[str, _ViewRows]:  # fmt: skip
-    """Packed cameras of rows keyed ``keys`` (N,) with keypoints (N, J, 3) and boxes (N, 5), plus the
-    ``empty`` keys (images without people); rows of one key keep their order."""
+    """Packed cameras of rows keyed ``keys`` (N,) with keypoints (N, J, 3) and boxes (N, 5) (taken as they are
+    when they hold one camera in frame order), plus the ``empty`` keys (images without people); rows of one
+    key keep their order."""
     index: dict[str, list[int]] = {}
     for i, (view, _) in enumerate(keys):
         index.setdefault(view, []).append(i)
@@ -118,7 +119,8 @@ def _packed_rows(keys: list[tuple[str, int]], kps: np.ndarray, boxes: np.ndarray
         frames = np.union1d(own, np.array(none.get(view, []), dtype=np.int64))
         counts = np.bincount(np.searchsorted(frames, own), minlength=len(frames))
         starts = np.concatenate([[0], np.cumsum(counts, dtype=np.int64)])
-        out[view] = _ViewRows(frames, starts, kps[order], boxes[order])
+        whole = len(order) == len(kps) and bool(np.all(order == np.arange(len(kps))))  # one camera, in order
+        out[view] = _ViewRows(frames, starts, kps if whole else kps[order], boxes if whole else boxes[order])
     return out
 
 

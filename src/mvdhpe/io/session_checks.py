@@ -9,6 +9,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Iterable
+from itertools import islice
 from pathlib import Path
 
 import numpy as np
@@ -144,13 +145,20 @@ def _check_frames(session, path: Path, det) -> None:
     log.warning("%s are not in the session (%s); they are ignored", what, where)
 
 
+CHECK_IMAGES = 1000  # images whose keypoints are checked at a time (a long recording's are never copied whole)
+
+
 def _check_inside(cam, path: Path, det) -> None:
-    kps = [k.reshape(-1, 3) for k in det.keypoints.values()]
-    xy = np.concatenate(kps)[:, :2] if kps else np.zeros((0, 2))
-    ok = np.isfinite(xy).all(axis=1)
-    if not ok.any():
+    found = inside = 0  # keypoints with finite coordinates, and those of them inside the image
+    images = iter(det.keypoints.values())
+    while block := list(islice(images, CHECK_IMAGES)):
+        xy = np.concatenate([k.reshape(-1, 3) for k in block])[:, :2]
+        ok = np.isfinite(xy).all(axis=1)
+        found += int(ok.sum())
+        inside += int(cam.color.contains(xy[ok], margin=-OUTSIDE_MARGIN * max(cam.color.size)).sum())
+    if not found:
         return
-    share = 1.0 - cam.color.contains(xy[ok], margin=-OUTSIDE_MARGIN * max(cam.color.size)).mean()
+    share = 1.0 - inside / found
     what = (
         f"{path}: {100 * share:.0f} % of the keypoints lie outside the {cam.color.width}x{cam.color.height} image "
         f"of camera {cam.name!r}"

@@ -66,7 +66,7 @@ class Poses3D:
                 val = np.asarray(val, dtype=dtype) if dtype is np.float64 else _whole(name, val)
                 if val.shape != joints.shape[:3]:
                     raise InputError(f"{name} must be {joints.shape[:3]}, got {val.shape}")
-                object.__setattr__(self, name, np.where(empty[..., None], blank, val).astype(dtype))
+                object.__setattr__(self, name, np.where(empty[..., None], blank, val).astype(dtype, copy=False))
 
     @classmethod
     def from_dict(cls, per_frame: dict[int, dict[int, np.ndarray]], skeleton: str = "coco17") -> Poses3D:

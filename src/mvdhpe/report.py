@@ -70,10 +70,22 @@ def _camera_traces(cameras: list[Camera], size: float) -> list[dict]:
     ]  # fmt: skip
 
 
+def _extent(joints: np.ndarray, chunk: int = 256) -> tuple[np.ndarray, np.ndarray] | None:
+    """Least and greatest x, y (2,) of the joints (T, K, J, 3) with both finite, ``chunk`` frames at a time
+    (None when there are none)."""
+    lows, highs = [], []
+    for lo in range(0, len(joints), chunk):
+        pts = joints[lo : lo + chunk, ..., :2].reshape(-1, 2)
+        pts = pts[np.isfinite(pts).all(axis=1)]
+        if len(pts):
+            lows.append(pts.min(axis=0))
+            highs.append(pts.max(axis=0))
+    return (np.min(lows, axis=0), np.max(highs, axis=0)) if lows else None
+
+
 def _floor_trace(poses: Poses3D) -> dict:
-    pts = poses.joints[..., :2].reshape(-1, 2)
-    pts = pts[np.isfinite(pts).all(axis=1)]
-    lo, hi = (pts.min(axis=0) - 0.5, pts.max(axis=0) + 0.5) if len(pts) else (np.full(2, -2.0), np.full(2, 2.0))
+    extent = _extent(poses.joints)
+    lo, hi = (extent[0] - 0.5, extent[1] + 0.5) if extent is not None else (np.full(2, -2.0), np.full(2, 2.0))
     xs, ys = np.meshgrid(np.linspace(lo[0], hi[0], 2), np.linspace(lo[1], hi[1], 2))
     return {"type": "surface", "name": "floor", "x": xs.tolist(), "y": ys.tolist(), "z": np.zeros_like(xs).tolist(),
             "showscale": False, "opacity": 0.3, "colorscale": [[0, "#b0b0b0"], [1, "#b0b0b0"]]}  # fmt: skip

@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import json
 import logging
-from collections.abc import Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -74,12 +74,43 @@ def is_session(root: Path) -> bool:
     return (root / CAMERAS_FILE).is_file()
 
 
-def _frame_files(folder: Path, suffixes: tuple[str, ...]) -> dict[int, Path]:
-    out = {}
+class FrameFiles(Mapping):
+    """Read-only ``{frame: path}`` of one folder's frame files, held as the folder and each file's name (a long
+    recording's paths are made when asked for, not kept as path objects)."""
+
+    def __init__(self, folder: Path, names: dict[int, str]):
+        self._folder, self._names = folder, names
+
+    def __getitem__(self, frame: int) -> Path:
+        return self._folder / self._names[frame]
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(self._names)
+
+    def __len__(self) -> int:
+        return len(self._names)
+
+    def __repr__(self) -> str:
+        return f"FrameFiles({str(self._folder)!r}, {len(self)} frames)"
+
+    def renumbered(self, move: int) -> FrameFiles:
+        """The same files with frame ``f`` as ``f - move``."""
+        return FrameFiles(self._folder, {f - move: name for f, name in self._names.items()})
+
+
+def _renumbered(files: Mapping, move: int) -> Mapping:
+    """``{frame: file}`` with frame ``f`` as ``f - move``."""
+    if isinstance(files, FrameFiles):
+        return files.renumbered(move)
+    return {f - move: p for f, p in files.items()}
+
+
+def _frame_files(folder: Path, suffixes: tuple[str, ...]) -> FrameFiles:
+    names = {}
     for f in sorted(folder.iterdir()) if folder.is_dir() else []:
         if f.suffix.lower() in suffixes and f.stem.isdigit():
-            out[int(f.stem)] = f
-    return out
+            names[int(f.stem)] = f.name
+    return FrameFiles(folder, names)
 
 
 @dataclass(frozen=True, eq=False)
@@ -103,8 +134,8 @@ class Session:
     cameras: tuple[Camera, ...]
     frames: tuple[int, ...]
     fps: float
-    color_files: dict[str, dict[int, Path | VideoFrame]] = field(repr=False)
-    depth_files: dict[str, dict[int, Path]] = field(repr=False)
+    color_files: dict[str, Mapping[int, Path | VideoFrame]] = field(repr=False)
+    depth_files: dict[str, Mapping[int, Path]] = field(repr=False)
     synchronised: bool = True
     frame_shifts: dict[str, int] = field(default_factory=dict)
     stature_m: float = 0.0
@@ -238,8 +269,8 @@ class Session:
                   for c in self.cameras}  # fmt: skip
         move = {name: shifts[name] - self.frame_shifts.get(name, 0) for name in shifts}
 
-        def rekey(files: dict[str, dict[int, Path]]) -> dict[str, dict[int, Path]]:
-            return {v: {f - move[v]: p for f, p in per.items()} for v, per in files.items()}
+        def rekey(files: dict[str, Mapping]) -> dict[str, Mapping]:
+            return {v: _renumbered(per, move[v]) for v, per in files.items()}
 
         color, depth = rekey(self.color_files), rekey(self.depth_files)
         own = {c.name: {f - move[c.name] for f in self.frames} for c in self.cameras}

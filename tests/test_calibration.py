@@ -232,24 +232,29 @@ def test_the_scale_without_depth_or_ankles_comes_from_the_limbs_or_what_the_user
         calibrate_observations(obs, CalibrationConfig(method="rgb", baseline=("nope", rig[0].name, 1.0), **NO_SCENE))
 
 
-def test_scale_from_stature_counts_each_person_once_and_not_a_label_that_joins_two(rig, people):
-    """Three walking people seen for different lengths; in two cameras two of them carry each other's
-    label for half the frames (a cross-view mix-up): their joints triangulate to no body any view agrees
-    with and are left out, and every person counts once."""
-    from mvdhpe.calibration.scale import NOSE_TO_ANKLE_PER_STATURE, _nose_to_ankle, scale_from_stature
+def test_scale_from_stature_measures_the_straightened_body_and_not_a_label_that_joins_two(rig, people):
+    """Three walking people seen for different lengths: the straightened nose-to-ankle length stays put
+    as knees bend and legs stride, where the nose-to-ankle distance shrinks; every (frame, person) seen
+    counts. In two cameras two of them carry each other's label for half the frames (a cross-view
+    mix-up): their joints triangulate to no body any view agrees with and are left out."""
+    from mvdhpe.calibration.scale import NOSE_TO_ANKLE_PER_STATURE, scale_from_stature, straightened_lengths
     from mvdhpe.skeleton import COCO17
 
     T, P = people.shape[:2]
+    straight = straightened_lengths(people, list(COCO17))  # (T, P)
+    ankles = 0.5 * (people[:, :, COCO17.index("left_ankle")] + people[:, :, COCO17.index("right_ankle")])
+    nose_to_ankle = np.linalg.norm(people[:, :, COCO17.index("nose")] - ankles, axis=-1)
+    spread = [(np.ptp(h, axis=0) / h.mean(axis=0)).max() for h in (straight, nose_to_ankle)]
+    assert spread[0] < 1e-6 and spread[1] > 0.015, spread  # walking: constant against 1.9 % up and down
     see = np.ones((T, P, len(rig)), bool)
     see[10:, 2] = False  # person 2 seen for a third of the frames only
     obs = observe(rig, people, see=see)
     obs = Observations(rig, obs.frames, obs.persons, obs.joints, obs.pixels, obs.normalized, obs.weights, obs.points)
-    heights = np.where(see.any(axis=2), _nose_to_ankle(people, list(COCO17)), np.nan)  # (T, P) as seen
-    truth = np.nanmedian(heights, axis=0).mean() / NOSE_TO_ANKLE_PER_STATURE  # their mean stature
+    truth = straight[see.any(axis=2)].mean() / NOSE_TO_ANKLE_PER_STATURE  # their mean stature, as seen
     s, source = scale_from_stature(obs, rig, truth)
-    assert source == "nose to ankle" and s == pytest.approx(1.0, abs=1e-9)
+    assert source == "nose to ankle, straightened" and s == pytest.approx(1.0, abs=1e-9)
     mixed = [a.copy() for a in (obs.pixels, obs.normalized)]
     for a in mixed:
         a[: T // 2, :2, 2:] = a[: T // 2, 1::-1, 2:]  # cameras 2 and 3 swap persons 0 and 1
     obs = Observations(rig, obs.frames, obs.persons, obs.joints, mixed[0], mixed[1], obs.weights, obs.points)
-    assert scale_from_stature(obs, rig, truth)[0] == pytest.approx(1.0, abs=0.01)  # 0.998; with the mixed joints 0.978
+    assert scale_from_stature(obs, rig, truth)[0] == pytest.approx(1.0, abs=0.01)

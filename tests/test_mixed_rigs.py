@@ -104,3 +104,26 @@ def test_a_known_baseline_makes_a_colour_only_calibration_metric(office_rgb, tmp
     (tmp_path / "bad.toml").write_text('[calibrate]\nbaseline = "kinect_0 2.5"\n')
     assert main(["config", "--check", str(tmp_path / "bad.toml")]) == 2
     assert main(["calibrate", str(office_rgb), "--out", str(out), "--stature", "7"]) == 2
+
+
+def test_the_peoples_stature_given_makes_a_colour_only_calibration_metric(office_rgb):
+    """Persons of a camera mixed up in half the frames (as appearance does with people who look alike): the
+    scale still comes from the persons of the geometric second round and matches the bodies' own."""
+    from mvdhpe.calibration.calibrate import CalibrationConfig, real_detector_tolerance
+    from mvdhpe.calibration.scale import NOSE_TO_ANKLE_PER_STATURE, straightened_lengths
+    from mvdhpe.evaluation import evaluate_cameras
+    from mvdhpe.rounds import calibrate_rounds
+    from mvdhpe.skeleton import COCO17
+
+    session = load_session(office_rgb)
+    stature = np.nanmean(straightened_lengths(session.load_gt_poses().joints, list(COCO17))) / NOSE_TO_ANKLE_PER_STATURE
+    labels = load_labels(office_rgb / "gt" / "detection_ids.json")
+    for (cam, frame), ids in labels.items():
+        if cam == "kinect_1" and frame % 2 == 0:
+            labels[cam, frame] = np.select([ids == 0, ids == 1], [1, 0], ids)
+    cfg = CalibrationConfig(method="rgb", stature_m=float(stature), icp=False, floor=False,
+                            tolerance_scale=real_detector_tolerance(session.cameras))  # fmt: skip
+    res = calibrate_rounds(session, labels, cfg, reassociate=True)
+    assert res.report["scale"]["lengths"] == "nose to ankle, straightened"
+    scale = evaluate_cameras(res.cameras, session.load_gt_cameras()).summary()["camera.similarity.scale"]
+    assert scale == pytest.approx(1.0, abs=0.006)  # measured 1.0003; 0.981 from the nose-to-ankle distance

@@ -351,6 +351,8 @@ def second_round(
     Both rounds are scored by the median keypoint reprojection error on the relabelled
     observations; the second round, which was fitted to them, is kept only when it lowers that
     error by ``ROUND_TWO_GAIN``. Returns the kept result and the observations it goes on with.
+    A scale from the people's stature comes from the relabelled observations either way: their
+    labels join each person's detections across views far more reliably than appearance does.
     """
     t0 = time.perf_counter()
     labels = relabel(first.cameras)
@@ -358,11 +360,20 @@ def second_round(
     second = calibrate_observations(obs2, cfg)
     err = [float(np.nanmean(keypoint_error_px(obs2, r.cameras))) for r in (first, second)]
     keep = second if err[1] < (1 - ROUND_TWO_GAIN) * err[0] else first
+    if keep is first and " stature " in first.report["scale"]["source"]:
+        _rescale_by_stature(first, obs2, cfg)
     keep.timings = {**first.timings, "second round": time.perf_counter() - t0}
     keep.report["rounds"] = {"keypoint_error_px": err, "kept": 2 if keep is second else 1}
     log.info("second round: median keypoint error %.2f -> %.2f px, round %d kept", err[0], err[1],
              keep.report["rounds"]["kept"])  # fmt: skip
     return keep, (obs2 if keep is second else obs)
+
+
+def _rescale_by_stature(res: CalibrationResult, obs: Observations, cfg: CalibrationConfig) -> None:
+    """Scale ``res``'s cameras again from the stature of the people in ``obs`` (in place)."""
+    s, lengths = scale_from_stature(obs, res.cameras, cfg.stature_m, CONSISTENT_PX * cfg.tolerance_scale)
+    res.cameras = _scaled(res.cameras, s)
+    res.report["scale"] = {**res.report["scale"], "factor": res.report["scale"]["factor"] * s, "lengths": lengths}
 
 
 def scene_clouds(session: Session) -> list[np.ndarray]:

@@ -22,12 +22,11 @@ from ..skeleton import COCO17
 from ..triangulation import triangulate_dlt
 
 ASSUMED_STATURE_M = 1.70  # adult average used when no depth exists
-NOSE_TO_ANKLE_PER_STATURE = 0.89  # nose height minus ankle height, as a fraction of stature
+NOSE_TO_ANKLE_PER_STATURE = 0.89  # nose height minus ankle height standing, as a fraction of stature
 # limb length as a fraction of stature (Winter, Biomechanics and Motor Control of Human Movement)
 LIMB_PER_STATURE = {("shoulder", "elbow"): 0.186, ("elbow", "wrist"): 0.146, ("hip", "knee"): 0.245,
                     ("knee", "ankle"): 0.246}  # fmt: skip
-MIN_HEIGHTS = 5  # nose-to-ankle distances needed to scale from them
-MIN_PERSON_HEIGHTS = 3  # a person's distances needed for it to count
+MIN_HEIGHTS = 5  # straightened body lengths needed to scale from them
 INCONSISTENT_OVER_MEDIAN = 3.0  # a joint's worst reprojection error over the median joint's: a wrong match
 MIN_LIMBS = 10  # lengths of one limb needed for it to count in implied_stature
 CONSISTENT_PX = 10.0
@@ -142,20 +141,24 @@ def implied_stature(skel: np.ndarray, names: list[str], min_lengths: int = MIN_L
     return float(np.median(estimates)) if estimates else float("nan")
 
 
-def _nose_to_ankle(X: np.ndarray, names: list[str]) -> np.ndarray:
-    """Nose-to-mid-ankle distances (T, P) of skeletons (T, P, J, 3), NaN where unmeasured; (T, 0) without
-    those joints."""
-    if not {"nose", "left_ankle", "right_ankle"} <= set(names):
+def straightened_lengths(X: np.ndarray, names: list[str]) -> np.ndarray:
+    """Nose-to-ankle length of skeletons (T, P, J, 3) with the body straightened, (T, P): nose to mid-hip
+    plus the leg's thigh and shank (the mean of the sides measured). Unlike the nose-to-ankle distance
+    it does not shrink as knees bend and legs stride (walking people: 2 % shorter, simulated gait) or
+    people sit. NaN where unmeasured; (T, 0) without those joints."""
+    if not {"nose", "left_hip", "right_hip"} <= set(names):
         return np.zeros((len(X), 0))
-    ankle = 0.5 * (X[:, :, names.index("left_ankle")] + X[:, :, names.index("right_ankle")])
-    return np.linalg.norm(X[:, :, names.index("nose")] - ankle, axis=-1)
-
-
-def person_heights(h: np.ndarray, min_frames: int = MIN_PERSON_HEIGHTS) -> np.ndarray:
-    """Each person's median nose-to-ankle distance from its distances (T, P) over frames (NaN: unmeasured);
-    persons measured fewer than ``min_frames`` times are left out -> (P',)."""
-    keep = h[:, np.isfinite(h).sum(axis=0) >= min_frames]
-    return np.nanmedian(keep, axis=0) if keep.shape[1] else np.zeros(0)
+    i = names.index
+    top = np.linalg.norm(X[:, :, i("nose")] - 0.5 * (X[:, :, i("left_hip")] + X[:, :, i("right_hip")]), axis=-1)
+    legs = [np.linalg.norm(X[:, :, i(f"{s}_hip")] - X[:, :, i(f"{s}_knee")], axis=-1)
+            + np.linalg.norm(X[:, :, i(f"{s}_knee")] - X[:, :, i(f"{s}_ankle")], axis=-1)
+            for s in ("left", "right") if {f"{s}_knee", f"{s}_ankle"} <= set(names)]  # fmt: skip
+    if not legs:
+        return np.zeros((len(X), 0))
+    leg = np.stack(legs)
+    seen = np.isfinite(leg)
+    with np.errstate(invalid="ignore"):
+        return top + np.where(seen, leg, 0.0).sum(axis=0) / seen.sum(axis=0)
 
 
 def scale_from_stature(
@@ -163,12 +166,13 @@ def scale_from_stature(
     consistent_px: float = CONSISTENT_PX,
 ) -> tuple[float, str]:  # fmt: skip
     """Scale that gives people of mean stature ``stature_m``, and the lengths it came from: the mean over
-    persons of their median nose-to-ankle distance ("nose to ankle", :func:`person_heights`; each person
-    counts once, however long it was seen), else (no ankles: upper-body detections) the limbs ("limbs",
-    :func:`implied_stature`). Only joints that reproject in every view within ``consistent_px``, or
-    within :data:`INCONSISTENT_OVER_MEDIAN` times the median joint's worst error when that is more
-    (noisy keypoints), count: a label that joins two people in different views triangulates to a
-    body no view agrees with.
+    every (frame, person) of the straightened nose-to-ankle length ("nose to ankle, straightened",
+    :func:`straightened_lengths`), :data:`NOSE_TO_ANKLE_PER_STATURE` of the stature; else (no ankles:
+    upper-body detections) the limbs ("limbs", :func:`implied_stature`). A label need only join one
+    person's detections within a frame (a person seen longer counts more). Only joints that reproject
+    in every view within ``consistent_px``, or within :data:`INCONSISTENT_OVER_MEDIAN` times the median
+    joint's worst error when that is more (noisy keypoints), count: a label that joins two people in
+    different views triangulates to a body no view agrees with.
 
     Raises:
         CalibrationError: neither enough nose-to-ankle distances nor limbs triangulated.
@@ -180,10 +184,9 @@ def scale_from_stature(
     seen = worst[np.isfinite(X).all(axis=1) & (worst > 0)]
     limit = max(consistent_px, INCONSISTENT_OVER_MEDIAN * float(np.median(seen))) if len(seen) else consistent_px
     X = np.where((worst > limit)[:, None], np.nan, X).reshape(T, P, J, 3)
-    h = _nose_to_ankle(X, names)
-    people = person_heights(h)
-    if np.isfinite(h).sum() >= MIN_HEIGHTS and len(people):
-        return stature_m * NOSE_TO_ANKLE_PER_STATURE / float(np.mean(people)), "nose to ankle"
+    h = straightened_lengths(X, names)
+    if np.isfinite(h).sum() >= MIN_HEIGHTS:
+        return stature_m * NOSE_TO_ANKLE_PER_STATURE / float(np.nanmean(h)), "nose to ankle, straightened"
     stature = implied_stature(X, names)
     if np.isfinite(stature):
         return stature_m / stature, "limbs"

@@ -25,6 +25,8 @@ def test_rows_score_every_method_on_the_same_people(office):
         assert set(r["pcp.per_actor"]) == {str(k) for k in office.load_gt_poses().ids.ravel() if k >= 0}
     md = pcp_markdown("office", out)
     assert md.count("\n| ") == 4 and "| ours, 3 cameras | 3 |" in md
+    half = run_rows(office.subset(office.frames[:4]), office.load_gt_detection_ids(), rows[1:2])["ours"]
+    assert half["pcp.average"] > 85.0  # scored on its own frames, not on every true frame (then about half)
 
 
 def test_camera_subsets_and_ablation_rows(office):

@@ -50,6 +50,17 @@ def test_write_then_read_round_trip(tmp_path, rng):
     assert reg.shape == (48, 64) and 0.4 < np.median(reg[reg > 0]) < 3.1
 
 
+def test_a_subset_or_shifted_session_gives_the_detections_it_was_made_with(tmp_path, rng):
+    write(tmp_path / "s", rng)
+    s = load_session(tmp_path / "s")
+    part = s.subset([1, 2])
+    assert part.load_keypoints() is part.load_keypoints_cached()  # not the files, which hold frame 0 too
+    np.testing.assert_array_equal(part.load_keypoints().get("cam0", 2), s.load_keypoints().get("cam0", 2))
+    moved = s.shifted({"cam1": 1})  # cam1 started a frame later: its own frame 0 is frame 1
+    assert moved.frames == (1, 2)
+    np.testing.assert_array_equal(moved.load_keypoints().get("cam1", 1), s.load_keypoints().get("cam1", 0))
+
+
 def test_missing_frame_is_reported_and_common_sync_drops_it(tmp_path, rng):
     write(tmp_path / "s", rng)
     (tmp_path / "s" / "cam1" / "color" / "000001.png").unlink()

@@ -121,8 +121,8 @@ def with_cameras(session: Session, n: int | None, subset: tuple[int, ...] | None
 
 def run_rows(session: Session, labels: Labels, rows: tuple[Row, ...], seed: int = 0) -> dict[str, dict]:
     """PCP per actor, average PCP and MPJPE of every row on one session (a row on a camera subset
-    associates the people by appearance among its own cameras, with ``seed``)."""
-    gt_cams, truth = session.load_gt_cameras(), session.load_gt_poses()
+    associates the people by appearance among its own cameras, with ``seed``), scored on the session's frames."""
+    gt_cams, truth = session.load_gt_cameras(), session.load_gt_poses().at_frames(session.frames)
     lifted = lift_detections(session, joints=ALL_JOINTS)
     calibrations: dict[tuple, list] = {}
     out = {}

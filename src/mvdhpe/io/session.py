@@ -248,7 +248,7 @@ class Session:
         if missing:
             raise InputError(f"frames {missing[:5]} are not in the session {self.root}")
         out = replace(self, frames=tuple(int(f) for f in frames))
-        object.__setattr__(out, "_keypoints", self.load_keypoints_cached())
+        out._keep_detections(self.load_keypoints_cached())
         return out
 
     def shifted(self, offsets: dict[str, float], interpolate: bool = False) -> Session:
@@ -288,7 +288,7 @@ class Session:
                 sub = SubFrames(Detections2D(det.skeleton, kps, boxes), fraction)
                 kps, boxes = sub.blended()
                 out = replace(out, sub_frames=sub)
-            object.__setattr__(out, "_keypoints", Detections2D(det.skeleton, kps, boxes))
+            out._keep_detections(Detections2D(det.skeleton, kps, boxes))
         return out
 
     def load_gt_time_offsets(self) -> dict[str, float] | None:
@@ -304,15 +304,25 @@ class Session:
     def with_detections(self, det: Detections2D) -> Session:
         """This session with ``det`` as its 2D detections (instead of its keypoint files)."""
         out = replace(self, sub_frames=None)  # these detections are the frames' own
-        object.__setattr__(out, "_keypoints", det)
+        out._keep_detections(det)
         return out
+
+    def _keep_detections(self, det: Detections2D | None) -> None:
+        """Make ``det`` this derived session's detections: its keypoint files are the original session's."""
+        object.__setattr__(self, "_keypoints", det)
+        object.__setattr__(self, "_derived_keypoints", det)
 
     def load_keypoints(self) -> Detections2D | None:
         """Precomputed 2D detections (every camera's ``keypoints2d.json``, or None when no camera has one).
 
+        A session made by :meth:`subset`, :meth:`shifted` or :meth:`with_detections` gives the
+        detections it was made with.
+
         Raises DataError when only some cameras have the file, or a file names another camera,
         frames the session does not have, or lies mostly outside the camera's image.
         """
+        if "_derived_keypoints" in self.__dict__:  # a subset, shifted or given: not the files' frames
+            return self.__dict__["_derived_keypoints"]
         paths = {cam.name: self.root / cam.name / KEYPOINTS_FILE for cam in self.cameras}
         out = None
         for name in check_keypoint_files(paths):

@@ -175,7 +175,7 @@ def scale_from_stature(
     different views triangulates to a body no view agrees with.
 
     Raises:
-        CalibrationError: neither enough nose-to-ankle distances nor limbs triangulated.
+        CalibrationError: neither enough straightened lengths nor limbs triangulated.
     """
     names = [COCO17[j] for j in obs.joints]
     T, P, _, J = obs.weights.shape

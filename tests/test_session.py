@@ -67,6 +67,15 @@ def test_missing_frame_is_reported_and_common_sync_drops_it(tmp_path, rng):
     with pytest.raises(DataError, match=r"cam1/color lacks \[1\]"):
         load_session(tmp_path / "s")
     assert load_session(tmp_path / "s", sync="common").frames == (0, 2)
+    with pytest.raises(DataError, match='frames = "common" under \\[metadata\\]'):
+        load_session(tmp_path / "s")
+    toml = tmp_path / "s" / "cameras.toml"
+    text = toml.read_text()
+    toml.write_text(text.replace("[metadata]\n", '[metadata]\nframes = "common"\n'))
+    assert load_session(tmp_path / "s").frames == (0, 2)  # every command reads the session so
+    toml.write_text(text.replace("[metadata]\n", '[metadata]\nframes = "shared"\n'))
+    with pytest.raises(DataError, match=r'frames must be "all" .* or "common" .*, got \'shared\''):
+        load_session(tmp_path / "s")
 
 
 def test_depth_of_wrong_type_or_size(tmp_path, rng):

@@ -424,7 +424,8 @@ def _synchronise(root: Path, names: list[str], files: dict[str, dict[int, Path]]
         detail = "; ".join(f"{n} lacks {g}" for n, g in gaps.items())
         raise DataError(
             f"{root}: cameras do not have the same frames ({detail}); add the missing frames or remove the extra "
-            "ones (in Python, load_session(..., sync='common') keeps the shared frames)"
+            f'ones, or keep the frames every camera has: frames = "common" under [metadata] in {CAMERAS_FILE} '
+            "(in Python, load_session(..., sync='common'))"
         )
     log.warning("%s: keeping the %d frames all cameras share (of %d)", root, len(common), len(union))
     return tuple(sorted(common))
@@ -435,7 +436,8 @@ def load_session(root: str | Path, sync: str = "strict") -> Session:
 
     Args:
         sync: "strict" (every camera must have the same frame numbers) or "common"
-            (keep the frames that every camera has).
+            (keep the frames that every camera has); ``[metadata] frames = "common"`` in the
+            session's cameras.toml asks for "common" too.
     """
     root = Path(root)
     if not (root / CAMERAS_FILE).is_file():
@@ -461,7 +463,11 @@ def load_session(root: str | Path, sync: str = "strict") -> Session:
     if empty:
         raise DataError(f"{root}: no frames in {', '.join(k + '/' for k in empty)} (expected files like 000000.png, "
                         f"a color.mp4, or, for keypoints only, a {KEYPOINTS_FILE})")  # fmt: skip
-    frames = _synchronise(root, list(files), files, sync)
+    rule = meta.get("frames", "all")
+    if rule not in ("all", "common"):
+        raise DataError(f'{root / CAMERAS_FILE} [metadata] frames must be "all" (every camera has every frame) or '
+                        f'"common" (keep the frames every camera has), got {rule!r}')  # fmt: skip
+    frames = _synchronise(root, list(files), files, "common" if rule == "common" else sync)
     stature = meta.get("stature_m", 0.0)
     if isinstance(stature, bool) or not isinstance(stature, int | float) or not (stature == 0 or 0.5 <= stature <= 2.5):
         raise DataError(f"{root / CAMERAS_FILE} [metadata] stature_m must be the people's height in metres "
@@ -475,7 +481,7 @@ def load_session(root: str | Path, sync: str = "strict") -> Session:
 
 #: The keys ``[metadata]`` of a session's ``cameras.toml`` may have (``adjusted`` and ``error``: Pose2Sim's
 #: calibration keys, which the calibration layout carries and a session ignores).
-METADATA_KEYS = ("fps", "synchronised", "time_offsets", "stature_m", "adjusted", "error")
+METADATA_KEYS = ("fps", "synchronised", "time_offsets", "stature_m", "frames", "adjusted", "error")
 
 
 def _check_metadata_keys(path: Path, meta: dict) -> None:

@@ -81,3 +81,11 @@ def office_mixed(office_small, tmp_path_factory) -> Path:
 def office_rgb(office_small, tmp_path_factory) -> Path:
     """``office_small`` without any depth (4 colour cameras); read-only."""
     return without_depth(office_small, tmp_path_factory.mktemp("rgb") / "office")
+
+
+@pytest.fixture(scope="session")
+def rgb_run(office_rgb, tmp_path_factory) -> Path:
+    """The output folder of one complete ``mvdhpe run`` of ``office_rgb`` (read-only, as ``office_run``)."""
+    out = tmp_path_factory.mktemp("rgb_run") / "out"
+    assert main(["-q", "run", str(office_rgb), "--out", str(out)]) == 0
+    return out

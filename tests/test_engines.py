@@ -25,10 +25,9 @@ def test_an_unreachable_cluster_is_named_at_once_and_nothing_is_written(office_s
     assert not out.exists()
 
 
-def test_a_batch_on_ray_equals_local_runs_and_lists_every_session(office_small, tmp_path, capsys):
+def test_a_batch_on_ray_equals_local_runs_and_lists_every_session(office_small, office_run, tmp_path, capsys):
     pytest.importorskip("ray")
-    local = tmp_path / "local"
-    assert main(["-q", "run", str(office_small), "--out", str(local), "--workers", "2"]) == 0
+    local = office_run
     out = tmp_path / "batch"
     missing = tmp_path / "no-such-session"
     code = main(["batch", str(office_small), str(missing), str(office_small), "--out", str(out), "--engine", "ray"])

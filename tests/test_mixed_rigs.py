@@ -48,14 +48,6 @@ def _poses(path):
     return {c.name: (c.pose.R, c.pose.t) for c in load_calibration(path)}
 
 
-@pytest.fixture(scope="module")
-def rgb_run(office_rgb, tmp_path_factory):
-    """The results of ``mvdhpe run`` on the colour-only office (read-only)."""
-    out = tmp_path_factory.mktemp("rgb_run") / "out"
-    assert main(["-q", "run", str(office_rgb), "--out", str(out)]) == 0
-    return out
-
-
 def test_colour_only_results_are_scored_metric_and_up_to_scale(office_rgb, rgb_run, capsys):
     m = json.loads((rgb_run / "metrics.json").read_text())
     # measured: PCP 67.9 % metric (scale from an assumed stature, 6 % off), 99.5 % after similarity alignment

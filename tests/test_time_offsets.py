@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import logging
-import shutil
 
 import numpy as np
 import pytest
@@ -184,12 +183,10 @@ def test_info_says_which_clock_and_that_results_are_estimates(unsynchronised_run
     assert "clock: unsynchronised" in text and "estimated: cameras yes, 3D poses yes" in text
 
 
-def test_a_synchronised_session_has_no_synchronise_stage(office_small, tmp_path):
-    shutil.copytree(office_small, tmp_path / "s")
-    assert load_session(tmp_path / "s").synchronised
-    assert main(["-q", "run", str(tmp_path / "s"), "--out", str(tmp_path / "r")]) == 0
-    assert not (tmp_path / "r" / "time_offsets.json").exists()
-    assert "synchronise" not in json.loads((tmp_path / "r" / "stages.json").read_text())
+def test_a_synchronised_session_has_no_synchronise_stage(office_small, office_run):
+    assert load_session(office_small).synchronised
+    assert not (office_run / "time_offsets.json").exists()
+    assert "synchronise" not in json.loads((office_run / "stages.json").read_text())
 
 
 def test_offsets_given_in_cameras_toml_are_applied_when_the_session_is_read(tmp_path):

@@ -63,10 +63,9 @@ def test_video_frames_read_out_of_order_equal_those_read_in_order(tmp_path):
         read_video_frame(VideoFrame(path, 12))
 
 
-def test_run_takes_a_colour_only_session_of_videos(office_rgb, video_session, tmp_path):
+def test_run_takes_a_colour_only_session_of_videos(video_session, rgb_run, tmp_path):
     assert main(["-q", "run", str(video_session), "--out", str(tmp_path / "v")]) == 0
-    assert main(["-q", "run", str(office_rgb), "--out", str(tmp_path / "i")]) == 0
-    by_video, by_image = (json.loads((tmp_path / d / "metrics.json").read_text()) for d in ("v", "i"))
+    by_video, by_image = (json.loads((d / "metrics.json").read_text()) for d in (tmp_path / "v", rgb_run))
     assert by_video["similarity.pcp.average"] == pytest.approx(by_image["similarity.pcp.average"], abs=3.0)
     assert by_video["camera.similarity.rotation_deg_mean"] < 2 * by_image["camera.similarity.rotation_deg_mean"] + 0.5
     assert (tmp_path / "v" / "report.html").stat().st_size > 0

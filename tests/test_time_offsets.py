@@ -55,6 +55,14 @@ def test_offsets_of_walking_people_are_found_within_a_fifth_of_a_frame():
     assert doc["offsets_s"]["kinect_3"] == pytest.approx(est[3] / FPS)
 
 
+def test_camera_pairs_measured_in_worker_processes_give_the_offsets_of_one_process():
+    cams = ring_rig(3, rng=np.random.default_rng(7))
+    det, labels = _observed(_walkers(90), cams, [0.0, -3.0, 2.5], 70, -10, noise_px=1.0)
+    one, two = (estimate_time_offsets(det, labels, cams, range(70), FPS, max_lag=6, workers=n) for n in (1, 2))
+    assert one.to_json() == two.to_json() and len(one.pairs) == 3
+    assert one.offsets["kinect_2"] == pytest.approx(2.5, abs=0.2)
+
+
 def test_clocks_that_drift_apart_are_measured_in_a_second_window(caplog):
     """Camera kinect_2's clock gains 4 frames per 1000 (exaggerated, so that 400 frames show it): the
     offsets of two windows on either side give the drift and the offsets of the recording's middle."""

@@ -631,7 +631,8 @@ def build_parser() -> argparse.ArgumentParser:
     runp.add_argument("--config", help="mvdhpe.toml with the settings to change (mvdhpe config --print-defaults)")
     runp.add_argument("--seed", type=seed_arg, help="seed of every random choice (overrides the config's; default 0)")
     runp.add_argument("--workers", type=_workers_arg, metavar="N", help="worker processes for detection, the "
-                      "appearance description, the geometric association and reconstruction (overrides the config's; "
+                      "time offsets of camera pairs, the appearance description, the geometric association and "
+                      "reconstruction (overrides the config's; "
                       "default 0: every core); results do not depend on it")  # fmt: skip
     _add_engine_args(runp)
     _add_accept_doubtful(runp)

@@ -215,7 +215,8 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
         def measured(window: list[int]):
             log.info("time offsets from frames %d-%d", window[0], window[-1])
             labels = associate(s().subset(window), auto_method(s()), seed=cfg.seed, workers=cfg.workers).labels
-            return estimate_time_offsets(det, labels, s().cameras, window, s().fps, round(c.max_offset_s * s().fps))
+            return estimate_time_offsets(det, labels, s().cameras, window, s().fps, round(c.max_offset_s * s().fps),
+                                         cfg.workers)  # fmt: skip
 
         window = best_window(det, names, s().frames, c.window_frames)
         res = measured(window)

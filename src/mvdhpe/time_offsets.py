@@ -12,9 +12,10 @@ come from the people before any calibration:
   fitted to the matches by RANSAC; the lag with the least median Sampson distance is the
   coarse answer. As the association mixes up people who look alike, the matches are then made
   again by that geometry, frame by frame, between each camera's own 2D tracklets, and the scan
-  is repeated. Around it the essential matrix is refined by robust least squares (Cauchy
-  loss, 1 px) from one start for every lag, which makes the cost a smooth function of the
-  lag; a parabola through the three lowest whole-frame costs gives the sub-frame lag.
+  is repeated, each lag's fit starting from its pose of the scan before. Around it the
+  essential matrix is refined by robust least squares (Cauchy loss, 1 px) from one start for
+  every lag, which makes the cost a smooth function of the lag; a parabola through the three
+  lowest whole-frame costs gives the sub-frame lag. Camera pairs are measured in parallel.
   It needs no depth, so colour-only and RGBD rigs are synchronised alike (depth-lifted joint
   speeds, which need no matches, are as noisy as the motion they would measure; see
   docs/method.md).
@@ -50,6 +51,7 @@ from .camera import Camera
 from .errors import DataError
 from .io.keypoints2d import Detections2D
 from .io.labels import Labels
+from .parallel import ordered_map
 from .stats import nanmedian
 
 log = logging.getLogger(__name__)
@@ -224,12 +226,15 @@ def _refined(x0: np.ndarray, a: np.ndarray, b: np.ndarray, focal: float) -> tupl
     return sol.x, float(np.mean(np.log1p(r**2)))
 
 
-def _lag_costs(ta, tb, lags, focal: float, limit: int, start: np.ndarray | None = None) -> dict[int, tuple]:
-    """Per lag with enough matches: (pose, refined cost); each fit starts from ``start`` or its own RANSAC."""
+def _lag_costs(ta, tb, lags, focal: float, limit: int, start: np.ndarray | dict | None = None) -> dict[int, tuple]:
+    """Per lag with enough matches: (pose, refined cost); each fit starts from ``start`` (a pose (5,), or
+    per lag the pose of an earlier scan) or else from its own RANSAC."""
     out = {}
     for lag in lags:
         pa, pb = pair_points(ta, tb, lag, limit)
-        x0 = start if start is not None or len(pa) < MIN_POINTS else _ransac_pose(pa, pb, focal)
+        x0 = start.get(lag, (None,))[0] if isinstance(start, dict) else start
+        if x0 is None and len(pa) >= MIN_POINTS:
+            x0 = _ransac_pose(pa, pb, focal)
         if len(pa) >= MIN_POINTS and x0 is not None:
             out[lag] = _refined(x0, pa, pb, focal)
     return out
@@ -250,7 +255,7 @@ def pair_lag(
     for _ in range(REMATCH_ROUNDS if tracklets is not None else 0):
         best = min(coarse, key=lambda lag: coarse[lag][1])
         ta, tb = _matched_by_geometry(*tracklets, best, coarse[best][0], focal)
-        coarse = _lag_costs(ta, tb, lags, focal, COARSE_POINTS)
+        coarse = _lag_costs(ta, tb, lags, focal, COARSE_POINTS, coarse)  # each lag from its last pose
         if not coarse:
             return None
     if not coarse:
@@ -406,28 +411,39 @@ def best_window(det: Detections2D, cameras: Sequence[str], frames: Sequence[int]
 
 
 def estimate_time_offsets(
-    det: Detections2D, labels: Labels, cameras: Sequence[Camera], frames: Sequence[int], fps: float, max_lag: int
-) -> TimeOffsets:
-    """Offsets of every camera from labelled detections over consecutive ``frames`` (see the module docstring)."""
+    det: Detections2D, labels: Labels, cameras: Sequence[Camera], frames: Sequence[int], fps: float, max_lag: int,
+    workers: int = 1,
+) -> TimeOffsets:  # fmt: skip
+    """Offsets of every camera from labelled detections over consecutive ``frames`` (see the module docstring);
+    the camera pairs are measured in ``workers`` processes (0: every core), with the same results."""
     tracks = person_tracks(det, labels, cameras, frames)
     own = {c.name: view_tracklets(det, c, frames) for c in cameras}
     focal = float(np.median([np.sqrt(abs(np.linalg.det(c.color.K[:2, :2]))) for c in cameras]))
-    pairs = []
-    for i, ca in enumerate(cameras):
-        for cb in cameras[i + 1 :]:
-            p = pair_lag(
-                ca.name, tracks[ca.name], cb.name, tracks[cb.name], max_lag, focal, (own[ca.name], own[cb.name])
-            )
-            if p is not None:
-                pairs.append(p)
-                log.info("time offsets: %s-%s lag %.2f frames (%d matches, sharpness %.2f)",
-                         p.a, p.b, p.lag, p.points, p.sharpness)  # fmt: skip
     names = [c.name for c in cameras]
+    todo = [(a, b) for i, a in enumerate(names) for b in names[i + 1 :]]
+    pairs = []
+    context = (tracks, own, max_lag, focal)
+    for p in ordered_map(_measure_pair, todo, workers, _pair_context, context, min_items_per_worker=1):
+        if p is not None:
+            pairs.append(p)
+            log.info("time offsets: %s-%s lag %.2f frames (%d matches, sharpness %.2f)",
+                     p.a, p.b, p.lag, p.points, p.sharpness)  # fmt: skip
     offsets, gap = solve_offsets(names, pairs)
     for name in (n for n in names if gap[n] > DOUBTFUL_FRAMES):
         log.warning("time offset of camera %s: its camera pairs disagree by %.1f frames (median); check that people "
                     "walk through its view in the frames used", name, gap[name])  # fmt: skip
     return TimeOffsets(offsets, fps, pairs, gap, (int(frames[0]), int(frames[-1])))
+
+
+def _pair_context(*context):
+    """What every pair's measurement shares: (person tracks, own tracklets, max lag, focal length)."""
+    return context
+
+
+def _measure_pair(context, pair: tuple[str, str]) -> PairLag | None:
+    tracks, own, max_lag, focal = context
+    a, b = pair
+    return pair_lag(a, tracks[a], b, tracks[b], max_lag, focal, (own[a], own[b]))
 
 
 def second_window(det: Detections2D, cameras: Sequence[str], frames: Sequence[int], length: int,

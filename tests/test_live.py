@@ -32,6 +32,26 @@ def test_live_people_keep_their_ids_and_score_like_the_offline_chain(office_smal
     assert len(ids) <= len(gt.person_ids()) + 1  # one track per person (at most one broken)
 
 
+def test_tracks_predict_who_is_who_and_only_the_rest_is_associated_from_scratch(office_small, monkeypatch):
+    from mvdhpe.association import geometric
+
+    session = load_session(office_small)
+    cams, gt = session.load_gt_cameras(), session.load_gt_poses()
+    real, passed = geometric.associate_geometric, []
+    monkeypatch.setattr(geometric, "associate_geometric",
+                        lambda c, kps, *a, **k: passed.append(sum(map(len, kps))) or real(c, kps, *a, **k))  # fmt: skip
+    runs = {}
+    for predict in (False, True):
+        passed.clear()
+        stats = replay(session, cams, predict=predict)
+        ids = set(np.concatenate([p.ids for p in stats.people]).tolist())
+        runs[predict] = sum(passed), evaluate_poses(to_poses(stats.people), gt).summary(), ids
+    (scratch, a, ids_a), (rest, b, ids_b) = runs[False], runs[True]
+    assert rest < 0.2 * scratch, (rest, scratch)  # the first frame-set, new and lost people only
+    assert b["pcp.average"] >= a["pcp.average"] - 0.5 and b["mpjpe_mm"] <= a["mpjpe_mm"] + 1.0, (a, b)
+    assert len(ids_b) <= len(ids_a)
+
+
 def test_a_person_remembers_its_bones(office_small, live_run):
     """After a few frame-sets the priors use the person's remembered bone lengths."""
     session, _ = live_run

@@ -55,11 +55,16 @@ class LivePeople:
 
 class LiveReconstructor:
     """Online association, tracking and reconstruction for calibrated ``cameras`` (world frame of the
-    calibration; RGBD cameras need ``depth`` and ``depth_to_color`` for their depth to count)."""
+    calibration; RGBD cameras need ``depth`` and ``depth_to_color`` for their depth to count).
+
+    With ``predict`` (the default) each frame-set's detections first join the tracks whose last
+    skeleton they fit, and only the rest go through the full geometric association; without it
+    every frame-set is associated from scratch, as ``mvdhpe run`` does.
+    """
 
     def __init__(self, cameras: Sequence[Camera], config: ReconstructionConfig | None = None,
                  geometric: GeometricConfig | None = None, track: TrackConfig | None = None,
-                 history: int = HISTORY):  # fmt: skip
+                 history: int = HISTORY, predict: bool = True):  # fmt: skip
         if len(cameras) < 2:
             raise InputError(f"live reconstruction needs two or more calibrated cameras, got {len(cameras)}")
         self.cameras = list(cameras)
@@ -67,6 +72,7 @@ class LiveReconstructor:
         self._tracker = GeometricTracker(self.cameras, geometric, track)
         self._bones: dict[int, deque] = {}
         self._history = history
+        self._predict = predict
         self._frame = 0
 
     def step(
@@ -89,7 +95,7 @@ class LiveReconstructor:
                              f"{', '.join(c.name for c in self.cameras)}")  # fmt: skip
         kps = [np.asarray(keypoints.get(c.name, np.zeros((0, 17, 3))), float).reshape(-1, 17, 3)
                for c in self.cameras]  # fmt: skip
-        labels = self._tracker.step(kps)
+        labels = self._tracker.step(kps, predict=self._predict)
         det = Detections2D("coco17", {(c.name, frame): k for c, k in zip(self.cameras, kps, strict=True)})
         lab = {(c.name, frame): g for c, g in zip(self.cameras, labels, strict=True)}
         if not any((g >= 0).any() for g in labels):
@@ -156,9 +162,10 @@ def _frame_inputs(session: Session, cameras: Sequence[Camera], det: Detections2D
 
 def replay(
     session: Session, calibrated: Sequence[Camera], realtime: bool = False, fps: float | None = None,
-    config: ReconstructionConfig | None = None,
+    config: ReconstructionConfig | None = None, predict: bool = True,
 ) -> ReplayStats:  # fmt: skip
-    """Feed a session's frame-sets (its 2D detections and depth) through a :class:`LiveReconstructor`.
+    """Feed a session's frame-sets (its 2D detections and depth) through a :class:`LiveReconstructor`
+    (``predict``: as it takes).
 
     With ``realtime``, frame-set i arrives at i / fps seconds (``fps``: the session's by default);
     while the replay keeps up, its inputs are read from disk before it arrives, as a camera driver
@@ -170,7 +177,7 @@ def replay(
                          "first")  # fmt: skip
     det = det.to_skeleton("coco17")
     cams = with_calibration(session, calibrated)
-    live = LiveReconstructor(cams, config)
+    live = LiveReconstructor(cams, config, predict=predict)
     use_depth = live.config.mode != "naive" or live.config.single_view_depth
     rate = float(fps or session.fps)
     frames = [int(f) for f in session.frames]

@@ -302,6 +302,20 @@ def _fits(cameras, P, fr: _Frame, members, cfg) -> float:
     return float(_errors(cameras, np.broadcast_to(X, (len(views),) + X.shape), pixels, conf, views, cfg).max())
 
 
+def _group_errors(cameras, P, fr: _Frame, groups: list[list[int]], cfg) -> np.ndarray:
+    """:func:`_fits` of several groups of detections (G,) at once."""
+    if not groups:
+        return np.zeros(0)
+    V, J = len(cameras), fr.norm.shape[2]
+    x, w = np.full((len(groups), J, V, 2), np.nan), np.zeros((len(groups), J, V))
+    owner = np.concatenate([[g] * len(m) for g, m in enumerate(groups)])
+    norm, conf, pixels, views = fr.members(np.concatenate(groups))
+    x[owner, :, views], w[owner, :, views] = norm, conf
+    X = triangulate_linear(P, x, w)  # (G, J, 3)
+    err = _errors(cameras, X[owner], pixels, conf, views, cfg)
+    return np.array([err[owner == g].max() for g in range(len(groups))])
+
+
 def _grow(cameras, P, fr: _Frame, label, members: list[int], cfg) -> None:
     """Add, view by view, the free detection (in its better orientation) with which the person fits best."""
     while True:
@@ -426,26 +440,83 @@ class GeometricTracker:
         self._live: dict[int, tuple[np.ndarray, int]] = {}  # track -> (last skeleton (J, 3), last step)
         self._next_id = self._t = 0
 
-    def step(self, keypoints: Sequence[np.ndarray], found: tuple[list, list] | None = None) -> list[np.ndarray]:
+    def step(self, keypoints: Sequence[np.ndarray], found: tuple[list, list] | None = None,
+             predict: bool = False) -> list[np.ndarray]:  # fmt: skip
         """Track ids (N_v,) of each camera's COCO-17 detections (N_v, 17, 3) of one frame-set (-1: none).
 
         ``found``: this frame-set's :func:`associate_geometric` labels and flips, when already known.
+        ``predict``: first join each live track the detections that fit its last skeleton
+        (:meth:`_predicted`), and associate only the rest (an online stream: far fewer candidates).
         """
         cameras, cfg, tcfg, t = self.cameras, self.cfg, self.tcfg, self._t
-        labels, flips = found if found is not None else associate_geometric(cameras, keypoints, cfg, return_flips=True)
-        fr = _prepare(cameras, keypoints, cfg)
-        fr.flip = np.concatenate(flips).astype(int) if flips else fr.flip
-        label = np.concatenate(labels) if labels else np.zeros(0, int)
-        skeletons = _skeletons(cameras, self._P, fr, label)
         live = {k: v for k, v in self._live.items() if t - v[1] <= tcfg.max_gap}
-        assign = _match_tracks(skeletons, live, tcfg)
+        fr = _prepare(cameras, keypoints, cfg)
+        if found is None and predict:
+            label, assign = self._predicted(fr, live)
+            self._associate_rest(fr, keypoints, label)
+        else:
+            labels, flips = found if found is not None else associate_geometric(cameras, keypoints, cfg, True)
+            fr.flip = np.concatenate(flips).astype(int) if flips else fr.flip
+            label, assign = (np.concatenate(labels) if labels else np.zeros(0, int)), {}
+        skeletons = _skeletons(cameras, self._P, fr, label)
+        free = {k: v for k, v in live.items() if k not in assign.values()}
+        assign.update(_match_tracks({g: X for g, X in skeletons.items() if g not in assign}, free, tcfg))
         for k, X in skeletons.items():
             if k not in assign:
                 assign[k], self._next_id = self._next_id, self._next_id + 1
             live[assign[k]] = (X, t)
         assign.update(_match_lone(cameras, fr, label, skeletons, live, set(assign.values()), tcfg, cfg))
         self._live, self._t = live, t + 1
-        return [np.array([assign.get(int(g), -1) for g in lab], dtype=np.int64) for lab in labels]
+        return [np.array([assign.get(int(g), -1) for g in label[fr.views == v]], dtype=np.int64)
+                for v in range(len(cameras))]  # fmt: skip
+
+    def _predicted(self, fr: _Frame, live: dict) -> tuple[np.ndarray, dict[int, int]]:
+        """Labels (N,) joining, view by view, each live track the detection (either orientation) that fits its
+        last skeleton best (Hungarian on the median reprojection error, gated at ``max_error_px``), kept where
+        two views or more joined and they triangulate together within ``max_error_px`` (-1 elsewhere);
+        and label -> track."""
+        from scipy.optimize import linear_sum_assignment
+
+        cfg, N, tracks = self.cfg, len(fr.views), list(live)
+        label = np.full(N, -1)
+        if N == 0 or not tracks:
+            return label, {}
+        X = np.stack([live[k][0] for k in tracks])  # (K, J, 3)
+        n, k = np.repeat(np.arange(N), len(tracks)), np.tile(np.arange(len(tracks)), N)
+        err = np.stack([_errors(self.cameras, X[k], fr.pixels[o, n], fr.conf[o, n], fr.views[n], cfg)
+                        for o in (0, 1)]).reshape(2, N, len(tracks))  # fmt: skip
+        flip = (err[1] <= cfg.max_flip_error_px) & (err[1] < 0.5 * err[0])  # as associate_geometric mirrors
+        cost = np.where(flip, err[1], err[0])
+        joined: dict[int, list[int]] = {}
+        for v in np.unique(fr.views):
+            rows = np.flatnonzero(fr.views == v)
+            gated = np.where(cost[rows] <= cfg.max_error_px, cost[rows], 1e9)
+            for r, j in zip(*linear_sum_assignment(gated), strict=True):
+                if gated[r, j] < 1e9:
+                    joined.setdefault(int(j), []).append(int(rows[r]))
+                    fr.flip[rows[r]] = int(flip[rows[r], j])
+        groups = [m for m in joined.values() if len(m) >= 2]
+        worst = _group_errors(self.cameras, self._P, fr, groups, cfg)
+        assign = {}
+        for j, members in joined.items():
+            if len(members) >= 2 and worst[groups.index(members)] <= cfg.max_error_px:
+                label[members] = len(assign)
+                assign[len(assign)] = tracks[j]
+            else:
+                fr.flip[members] = 0
+        return label, assign
+
+    def _associate_rest(self, fr: _Frame, keypoints: Sequence[np.ndarray], label: np.ndarray) -> None:
+        """:func:`associate_geometric` on the detections still labelled -1 (in place: labels after the others')."""
+        rest = label < 0
+        if not rest.any():
+            return
+        views, base = fr.views, int(label.max(initial=-1)) + 1
+        sub = [np.asarray(kp, float).reshape(-1, 17, 3)[rest[views == v]] for v, kp in enumerate(keypoints)]
+        labels, flips = associate_geometric(self.cameras, sub, self.cfg, return_flips=True)
+        for v in range(len(self.cameras)):
+            idx = np.flatnonzero(rest & (views == v))
+            label[idx], fr.flip[idx] = labels[v] + base, flips[v]
 
     def state(self, labels: dict[tuple[str, int], np.ndarray] | None = None) -> dict:
         """The tracker's state as JSON-ready data (with ``labels``, the chunk they belong to)."""

@@ -101,3 +101,22 @@ def test_keypoint_depth_without_registration_matches_the_registered_image(rng):
     assert both.sum() > 100
     assert np.median(np.abs(got[both] - expected[both])) < 0.002
     assert np.isnan(depth_at_color_pixels(d, KINECT_DEPTH, KINECT_DEPTH_TO_COLOR, KINECT_COLOR, [[-50.0, 10.0]]))[0]
+
+
+def test_the_depth_search_bounded_by_the_readings_finds_what_the_whole_range_finds(rng, monkeypatch):
+    """The epipolar search covers only the depths this image's readings can have (with a tilted,
+    offset depth sensor), and finds the same depth at every pixel as a search over every depth."""
+    import mvdhpe.depth as depth
+
+    tilted = Pose.from_rvec(np.array([0.12, -0.08, 0.05]), np.array([-0.06, 0.01, 0.02]))
+    d = plane_depth(KINECT_DEPTH, 1.4, 0.2)
+    d[150:300, 250:400] = 0.9  # a person in front of a wall
+    d[rng.random(d.shape) < 0.05] = 0.0
+    px = np.c_[rng.uniform(0, 1280, 600), rng.uniform(0, 720, 600)]
+    bounded = depth.depth_at_color_pixels(d, KINECT_DEPTH, tilted, KINECT_COLOR, px)
+    assert len(depth._search_depths(d, KINECT_DEPTH, tilted)) < len(depth.SEARCH_DEPTHS)
+    assert depth._search_depths(np.zeros_like(d), KINECT_DEPTH, tilted).size == 0  # no readings
+    monkeypatch.setattr(depth, "_search_depths", lambda *a: np.asarray(depth.SEARCH_DEPTHS))
+    whole = depth.depth_at_color_pixels(d, KINECT_DEPTH, tilted, KINECT_COLOR, px)
+    assert np.isfinite(whole).sum() > 200
+    np.testing.assert_array_equal(bounded, whole)

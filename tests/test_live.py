@@ -65,6 +65,17 @@ def test_a_person_remembers_its_bones(office_small, live_run):
     assert 0.1 < np.nanmedian(lengths) < 0.6  # metres: limbs, flanks, widths
 
 
+def test_depth_in_millimetres_as_cameras_deliver_it_gives_the_people_of_depth_in_metres(office_small):
+    session = load_session(office_small)
+    det, frame = session.load_keypoints_cached().to_skeleton("coco17"), session.frames[3]
+    kps = {c.name: det.get(c.name, frame) for c in session.cameras}
+    metres = {c.name: session.depth_image(c.name, frame) for c in session.cameras}
+    mm = {k: np.rint(v * 1000).astype(np.uint16) for k, v in metres.items()}
+    a, b = (LiveReconstructor(session.load_gt_cameras()).step(kps, d, frame) for d in (metres, mm))
+    assert len(a.ids) >= 3 and np.array_equal(a.ids, b.ids)
+    np.testing.assert_allclose(a.joints, b.joints, atol=1e-3)  # millimetre rounding only
+
+
 def test_live_input_errors_say_what_to_fix(office_small):
     cams = load_session(office_small).load_gt_cameras()
     with pytest.raises(InputError, match="two or more"):

@@ -149,6 +149,25 @@ def depth_at(depth: np.ndarray, pixels: np.ndarray, radius: int = 2) -> np.ndarr
 SEARCH_DEPTHS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0)  # metres; the range a colour pixel's depth is searched over
 
 
+def _search_depths(depth: np.ndarray, depth_intr: Intrinsics, depth_to_color: Pose) -> np.ndarray:
+    """Colour-frame depths (S,) that bound where this image's readings can lie along a colour ray:
+    :data:`SEARCH_DEPTHS` within the readings' range, widened by what the extrinsic can change of a
+    point's z (its rotation's tilt of the z axis times the farthest point, and its translation);
+    empty without readings in :data:`SEARCH_DEPTHS`' range."""
+    valid = depth[np.isfinite(depth) & (depth > 0)]
+    if not len(valid):
+        return np.zeros(0)
+    corners = np.array([[0, 0], [depth_intr.width, 0], [0, depth_intr.height], [depth_intr.width, depth_intr.height]])
+    reach = float(np.linalg.norm(depth_intr.rays(corners.astype(np.float64)), axis=-1).max())  # |point| / its z
+    tilt = float(np.linalg.norm(depth_to_color.R[2] - np.array([0.0, 0.0, 1.0])))
+    margin = float(valid.max()) * reach * tilt + float(np.linalg.norm(depth_to_color.t))
+    z = np.asarray(SEARCH_DEPTHS)
+    lo, hi = max(float(valid.min()) - margin, z[0]), min(float(valid.max()) + margin, z[-1])
+    if lo > hi:
+        return np.zeros(0)
+    return np.unique(np.r_[lo, z[(z > lo) & (z < hi)], hi])
+
+
 def depth_at_color_pixels(
     depth: np.ndarray,
     depth_intr: Intrinsics,
@@ -176,7 +195,9 @@ def depth_at_color_pixels(
     if not np.any(ok):
         return out.reshape(px.shape[:-1])
     rays = color_intr.rays(flat[ok])  # (M, 3)
-    z = np.asarray(SEARCH_DEPTHS)
+    z = _search_depths(d, depth_intr, depth_to_color)
+    if not len(z):
+        return out.reshape(px.shape[:-1])
     to_depth = depth_to_color.inverse()
     seg = depth_intr.project(to_depth.apply(rays[:, None, :] * z[None, :, None]))  # (M, S, 2)
     pad = radius + 1.5

@@ -84,7 +84,9 @@ class LiveReconstructor:
         Args:
             keypoints: camera name -> COCO-17 detections (N, 17, 3) (x, y, score); a camera left
                 out saw nobody.
-            depth: camera name -> depth image (H, W) in millimetres, for RGBD cameras.
+            depth: camera name -> depth image (H, W) of RGBD cameras in the depth sensor's grid: integers
+                in millimetres (as Azure Kinect and RealSense deliver them) or floats in metres (as
+                :meth:`~mvdhpe.io.session.Session.depth_image` gives); 0 = no reading.
             frame: the frame number (default: one more than the last).
         """
         frame = self._frame if frame is None else int(frame)
@@ -113,7 +115,9 @@ class LiveReconstructor:
         out = {}
         for c, k in zip(self.cameras, kps, strict=True):
             if c.is_rgbd and c.name in depth and len(k):
-                out[(c.name, frame)] = lift_keypoints(c, np.asarray(depth[c.name]), k, ALL_JOINTS)
+                d = np.asarray(depth[c.name])
+                d = d.astype(np.float32) / 1000.0 if d.dtype.kind in "ui" else d  # millimetres
+                out[(c.name, frame)] = lift_keypoints(c, d, k, ALL_JOINTS)
         return out or None
 
     def _reference(self) -> dict[int, np.ndarray]:

@@ -445,17 +445,18 @@ class GeometricTracker:
         """Track ids (N_v,) of each camera's COCO-17 detections (N_v, 17, 3) of one frame-set (-1: none).
 
         ``found``: this frame-set's :func:`associate_geometric` labels and flips, when already known.
-        ``predict``: first join each live track the detections that fit its last skeleton
-        (:meth:`_predicted`), and associate only the rest (an online stream: far fewer candidates).
+        ``predict``: first join each track seen in the last frame-set the detections that fit its
+        skeleton there (:meth:`_predicted`), and associate only the rest (an online stream: far fewer
+        candidates).
         """
         cameras, cfg, tcfg, t = self.cameras, self.cfg, self.tcfg, self._t
         live = {k: v for k, v in self._live.items() if t - v[1] <= tcfg.max_gap}
         fr = _prepare(cameras, keypoints, cfg)
-        if found is None and predict:
-            label, assign = self._predicted(fr, live)
+        if found is None and predict:  # from the tracks seen in the last frame-set (they moved little since)
+            label, assign = self._predicted(fr, {k: v for k, v in live.items() if v[1] == t - 1})
             self._associate_rest(fr, keypoints, label)
         else:
-            labels, flips = found if found is not None else associate_geometric(cameras, keypoints, cfg, True)
+            labels, flips = found or associate_geometric(cameras, keypoints, cfg, return_flips=True)
             fr.flip = np.concatenate(flips).astype(int) if flips else fr.flip
             label, assign = (np.concatenate(labels) if labels else np.zeros(0, int)), {}
         skeletons = _skeletons(cameras, self._P, fr, label)
@@ -495,11 +496,11 @@ class GeometricTracker:
                 if gated[r, j] < 1e9:
                     joined.setdefault(int(j), []).append(int(rows[r]))
                     fr.flip[rows[r]] = int(flip[rows[r], j])
-        groups = [m for m in joined.values() if len(m) >= 2]
-        worst = _group_errors(self.cameras, self._P, fr, groups, cfg)
+        multi = {j: m for j, m in joined.items() if len(m) >= 2}
+        worst = dict(zip(multi, _group_errors(self.cameras, self._P, fr, list(multi.values()), cfg), strict=True))
         assign = {}
         for j, members in joined.items():
-            if len(members) >= 2 and worst[groups.index(members)] <= cfg.max_error_px:
+            if worst.get(j, np.inf) <= cfg.max_error_px:
                 label[members] = len(assign)
                 assign[len(assign)] = tracks[j]
             else:

@@ -32,6 +32,8 @@ def test_rows_score_every_method_on_the_same_people(office):
 def test_camera_subsets_and_ablation_rows(office):
     assert [c.name for c in with_cameras(office, 2).cameras] == [c.name for c in office.cameras[:2]]
     assert with_cameras(office, None) is office
+    half = office.subset(office.frames[:4])  # a camera subset of a frame subset keeps its detections
+    assert with_cameras(half, 2).load_keypoints() is half.load_keypoints()
     names = [r.name for r in table3_rows(6)]
     assert names[-6:-2] == [f"mvdhpe, {n} cameras" for n in (5, 4, 3, 2)] and len(set(names)) == len(names)
     assert names[-2:] == ["mvdhpe + pictorial structure", "mvdhpe + pictorial structure, 3 cameras"]

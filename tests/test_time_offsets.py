@@ -199,6 +199,7 @@ def test_a_synchronised_session_has_no_synchronise_stage(office_small, office_ru
 
 def test_offsets_given_in_cameras_toml_are_applied_when_the_session_is_read(tmp_path):
     root = _unsynchronised(tmp_path / "s")
+    own = load_session(root).load_keypoints()  # each camera's frames as recorded
     text = (root / "cameras.toml").read_text()
     (root / "cameras.toml").write_text(
         text.replace("[metadata]\n", "[metadata]\ntime_offsets = { kinect_1 = 2, kinect_2 = -1.2 }\n")
@@ -206,6 +207,10 @@ def test_offsets_given_in_cameras_toml_are_applied_when_the_session_is_read(tmp_
     session = load_session(root)
     assert session.synchronised and session.frame_shifts == {"kinect_0": 0, "kinect_1": -2, "kinect_2": 1}
     assert session.frames == tuple(range(2, 11))
+    det = session.load_keypoints()  # the keypoints move with their images: kinect_1's frame 3 is frame 5
+    np.testing.assert_array_equal(det.get("kinect_1", 5), own.get("kinect_1", 3))
+    np.testing.assert_array_equal(det.get("kinect_2", 5), own.get("kinect_2", 6))
+    assert session.color_files["kinect_1"][5].name == "000003.jpg"
     (root / "cameras.toml").write_text(text.replace("[metadata]\n", "[metadata]\ntime_offsets = { kinect_9 = 2 }\n"))
     with pytest.raises(DataError, match="names cameras \\['kinect_9'\\]"):
         load_session(root)

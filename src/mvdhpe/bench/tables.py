@@ -115,8 +115,8 @@ def _row_config(mode: str) -> ReconstructionConfig:
 def with_cameras(session: Session, n: int | None, subset: tuple[int, ...] | None = None) -> Session:
     """The session seen by its first ``n`` cameras only, or by the ``subset`` (all when both are None)."""
     if subset is not None:
-        return replace(session, cameras=tuple(session.cameras[i] for i in subset))
-    return session if n is None else replace(session, cameras=session.cameras[:n])
+        return session.replaced(cameras=tuple(session.cameras[i] for i in subset))
+    return session if n is None else session.replaced(cameras=session.cameras[:n])
 
 
 def run_rows(session: Session, labels: Labels, rows: tuple[Row, ...], seed: int = 0) -> dict[str, dict]:

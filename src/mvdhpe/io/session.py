@@ -307,6 +307,15 @@ class Session:
         out._keep_detections(det)
         return out
 
+    def replaced(self, **changes) -> Session:
+        """:func:`dataclasses.replace` that keeps the detections of a session made by :meth:`subset`,
+        :meth:`shifted` or :meth:`with_detections` (they are no field: a plain replace would read the
+        keypoint files again, at the frames of the recording)."""
+        out = replace(self, **changes)
+        if "_derived_keypoints" in self.__dict__:
+            out._keep_detections(self.__dict__["_derived_keypoints"])
+        return out
+
     def _keep_detections(self, det: Detections2D | None) -> None:
         """Make ``det`` this derived session's detections: its keypoint files are the original session's."""
         object.__setattr__(self, "_keypoints", det)
@@ -476,7 +485,7 @@ def load_session(root: str | Path, sync: str = "strict") -> Session:
     _check_gt_cameras(session)
     check_depth(session)
     given = _given_offsets(root, meta, [c.name for c in cameras])
-    return replace(session.shifted(given), synchronised=True) if given is not None else session
+    return session.shifted(given).replaced(synchronised=True) if given is not None else session
 
 
 #: The keys ``[metadata]`` of a session's ``cameras.toml`` may have (``adjusted`` and ``error``: Pose2Sim's

@@ -154,6 +154,7 @@ def test_run_stops_on_a_failed_calibration(office_small, tmp_path, capsys):
     assert main(["run", str(root), "--out", str(out)]) == 3
     err = capsys.readouterr().err
     assert "kinect_1" in err and "depth_scale_error" in err and err.count("\n") == 1
+    assert "without a sync cable, set synchronised = false" in err  # a synchronised session: the other cause
     assert (out / "associations_appearance.json").is_file()  # earlier results kept
     assert (out / "calibration_rejected.toml").is_file() and not (out / "calibration.toml").exists()
     assert not (out / "poses3d.npz").exists() and not (out / "report.html").exists()
@@ -161,6 +162,18 @@ def test_run_stops_on_a_failed_calibration(office_small, tmp_path, capsys):
     assert report["checks"]["verdict"] == "failed"
     tried = [t["variant"] for t in report["recovery"]["tried"]]
     assert tried[:3] == ["as configured", "camera kinect_1 registered by PnP", "seed + 1"]
+
+
+def test_the_sync_hint_is_for_sessions_said_to_be_synchronised_without_given_offsets(office_small):
+    from dataclasses import replace
+
+    from mvdhpe.calibration.checks import SYNC_HINT, sync_hint
+    from mvdhpe.io.session import load_session
+
+    session = load_session(office_small)
+    assert sync_hint(session) == SYNC_HINT
+    assert sync_hint(session.shifted({"kinect_1": 2})) == ""  # offsets given or measured
+    assert sync_hint(replace(session, synchronised=False)) == ""  # the synchronise stage measured them
 
 
 def test_report_banner_names_what_is_not_ok():

@@ -245,7 +245,7 @@ def _labels_for(session, args: argparse.Namespace, cameras=None):
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
     from .calibration.calibrate import CalibrationConfig, auto_method, real_keypoints
-    from .calibration.checks import save_if_accepted
+    from .calibration.checks import save_if_accepted, sync_hint
     from .io.atomic import write_json
     from .io.session import load_session
     from .rounds import calibrate_rounds
@@ -271,7 +271,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     _print_checks(report["checks"])
     world = report.get("world", {}).get("frame", "reference camera")
     meta = {"source": f"mvdhpe calibrate ({method})", "world": world}
-    save_if_accepted(out, res.cameras, report["checks"], args.accept_doubtful, meta)
+    save_if_accepted(out, res.cameras, report["checks"], args.accept_doubtful, meta, sync_hint(session))
     _print_calibration(report, res, out)
     return 0
 

@@ -176,7 +176,7 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
     detections once it has run), ``ctx["detected"]`` whether those came from the detect stage."""
     from .association.session import associate, associate_with_cameras, auto_method
     from .calibration.calibrate import auto_tolerance
-    from .calibration.checks import save_if_accepted
+    from .calibration.checks import save_if_accepted, sync_hint
     from .calibration.sample import calibration_frames
     from .detection import RefineConfig, TopDownRefiner, detect_images
     from .detection.feet import BlazePoseFeet
@@ -244,14 +244,16 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
             tolerance = c.tolerance_scale or auto_tolerance(s().cameras, ctx["detected"])
             cams, report = calibrate_given(s(), c.file, cfg.associate.sample_frames, tolerance)
             write_json(out / "calibration_report.json", report)
-            save_if_accepted(out, cams, report["checks"], c.accept_doubtful, {"source": f"given: {c.file}"})
+            save_if_accepted(out, cams, report["checks"], c.accept_doubtful, {"source": f"given: {c.file}"},
+                             sync_hint(s()))  # fmt: skip
             return
         labels = load_labels(out / "associations_appearance.json")
         sample = s().subset(sorted({f for _, f in labels} & set(s().frames)))
         res = calibrate_with_settings(sample, labels, c, cfg.seed, ctx["detected"])  # and the second round
         offsets = json.loads((out / OFFSETS).read_text()) if (out / OFFSETS).is_file() else None
         write_json(out / "calibration_report.json", {**res.report, "timings_s": res.timings, "time_offsets": offsets})
-        save_if_accepted(out, res.cameras, res.report["checks"], c.accept_doubtful, {"source": "mvdhpe run"})
+        save_if_accepted(out, res.cameras, res.report["checks"], c.accept_doubtful, {"source": "mvdhpe run"},
+                         sync_hint(s()))  # fmt: skip
 
     def do_reassociate():
         cams = load_calibration(out / "calibration.toml")

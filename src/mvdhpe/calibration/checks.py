@@ -507,10 +507,21 @@ ADVICE = {
 }
 
 
-def enforce(checks: dict, accept_doubtful: bool = False) -> None:
+#: Added to a rejection of a session said to be synchronised: cameras started by hand, a few frames
+#: apart, give the same symptoms (keypoints of different moments) as the faults the checks name.
+SYNC_HINT = ("if the cameras were started without a sync cable, set synchronised = false under [metadata] "
+             "in cameras.toml: mvdhpe then measures their time offsets")  # fmt: skip
+
+
+def sync_hint(session) -> str:
+    """:data:`SYNC_HINT` for a session said to be synchronised whose offsets were not given, else ''."""
+    return SYNC_HINT if session.synchronised and not session.frame_shifts else ""
+
+
+def enforce(checks: dict, accept_doubtful: bool = False, hint: str = "") -> None:
     """Raise :class:`CalibrationRejected` when a check failed (or was doubtful, unless accepted).
 
-    The message names each camera, check and figure, and what to do about the first one.
+    The message names each camera, check and figure, what to do about the first one, and ``hint``.
     """
     verdict = checks["verdict"]
     if verdict == "ok" or (verdict == "doubtful" and accept_doubtful):
@@ -521,7 +532,7 @@ def enforce(checks: dict, accept_doubtful: bool = False) -> None:
     extra = "; --accept-doubtful goes on with it" if verdict == "doubtful" else ""
     raise CalibrationRejected(
         f"calibration rejected by its self-checks ({'; '.join(lines)}). {ADVICE.get(first, '')}"
-        f"{extra}; details in calibration_report.json"
+        f"{extra}{'; ' + hint if hint else ''}; details in calibration_report.json"
     )
 
 
@@ -529,12 +540,12 @@ REJECTED_FILE = "calibration_rejected.toml"
 
 
 def save_if_accepted(out_dir: Path, cameras: Sequence[Camera], checks: dict, accept_doubtful: bool,
-                     metadata: dict) -> Path:  # fmt: skip
+                     metadata: dict, hint: str = "") -> Path:  # fmt: skip
     """``out_dir/calibration.toml`` when :func:`enforce` accepts the checks; otherwise the cameras go
     to ``calibration_rejected.toml`` (for inspection), an older ``calibration.toml`` is removed (nothing
-    may use it with this report) and :class:`CalibrationRejected` is raised."""
+    may use it with this report) and :class:`CalibrationRejected` is raised (its message ending in ``hint``)."""
     try:
-        enforce(checks, accept_doubtful)
+        enforce(checks, accept_doubtful, hint)
     except CalibrationRejected:
         (out_dir / "calibration.toml").unlink(missing_ok=True)
         save_calibration(out_dir / REJECTED_FILE, cameras, {**metadata, "rejected": "by its self-checks"})

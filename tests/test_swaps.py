@@ -120,3 +120,34 @@ def test_a_swap_the_images_cannot_tell_is_put_right_by_the_build(rig, people, vi
         est = reconstruct_detections(pair, np.arange(12), det, labels, ReconstructionConfig(mode="naive"))
         err.append(np.nanmedian(np.linalg.norm(est.joints[:, 0] - people[:, 0], axis=-1)))
     assert err[1] < 1.15 * err[0]  # measured 58 / 56 against 56 mm; by the images alone 82 / 76 mm
+
+
+def test_view_sets_triangulated_and_judged_at_once_equal_one_set_at_a_time(rig, people, rng):
+    """Every pair and every leave-one-out set of views in one solve, as the swap search uses them:
+    the same points and the same best pair as triangulating and judging them one by one."""
+    from mvdhpe.observations import observations_from_detections
+    from mvdhpe.reconstruction.swaps import _Views
+
+    det, labels = detections(rig, people, rng, swapped={(t, 0, 1) for t in range(12)}, noise=2.0)
+    obs = observations_from_detections(list(rig), np.arange(12), det, labels, None, tuple(range(17)))
+    P = np.stack([np.hstack([c.pose.R, c.pose.t[:, None]]) for c in rig])
+    R, V = obs.weights.shape[0] * obs.weights.shape[1], len(rig)
+    views = _Views(list(rig), P, *(a.reshape((R,) + a.shape[2:]) for a in (obs.pixels, obs.normalized, obs.weights)))
+    pairs = np.array([(a, b) for a in range(V) for b in range(a + 1, V)])
+    X = views.triangulate_sets(pairs)
+    for s, (a, b) in enumerate(pairs):
+        assert np.array_equal(X[s], views.triangulate([a, b]), equal_nan=True)
+    e_as, e_mir = views.core_errors(np.array(MIRROR))
+    best = np.full(R, np.inf)  # the pair that agrees best, judged pair by pair
+    want_as, want_mir = np.full((R, V), np.inf), np.full((R, V), np.inf)
+    for s, (a, b) in enumerate(pairs):
+        fit = np.maximum(views.error(a, X[s]), views.error(b, X[s]))
+        take = fit < best
+        best[take] = fit[take]
+        for v in set(range(V)) - {a, b}:
+            want_as[take, v], want_mir[take, v] = views.error(v, X[s])[take], views.error(v, X[s], MIRROR)[take]
+        want_as[take, a] = want_as[take, b] = want_mir[take, a] = want_mir[take, b] = np.inf
+    assert np.array_equal(e_as, want_as) and np.array_equal(e_mir, want_mir)
+    person0 = np.arange(0, R, people.shape[1])  # rows are (frame, person)
+    judged = np.isfinite(e_as[person0, 1])  # view 1 not in the reference pair
+    assert judged.sum() >= 6 and (e_mir[person0, 1][judged] < e_as[person0, 1][judged]).all()  # fits mirrored

@@ -71,6 +71,7 @@ class Intrinsics:
         object.__setattr__(self, "dist", dist)
         object.__setattr__(self, "width", int(self.width))
         object.__setattr__(self, "height", int(self.height))
+        object.__setattr__(self, "_distorted", bool(np.any(dist != 0)))
 
     @property
     def size(self) -> tuple[int, int]:
@@ -79,7 +80,7 @@ class Intrinsics:
 
     @property
     def has_distortion(self) -> bool:
-        return bool(np.any(self.dist != 0))
+        return self._distorted
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Intrinsics):
@@ -98,8 +99,10 @@ class Intrinsics:
         """
         pts = _as_points(points_cam, 3, "points")
         flat = pts.reshape(-1, 3)
-        out = np.full((flat.shape[0], 2), np.nan)
         ok = flat[:, 2] > 0
+        if not self._distorted and ok.all():  # the common case, without copies
+            return ((flat / flat[:, 2:3]) @ self.K.T)[:, :2].reshape(pts.shape[:-1] + (2,))
+        out = np.full((flat.shape[0], 2), np.nan)
         if np.any(ok):
             if self.has_distortion:
                 zero = np.zeros(3)

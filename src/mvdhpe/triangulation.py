@@ -53,7 +53,8 @@ def triangulate_dlt(projections: np.ndarray, points2d: np.ndarray, weights: np.n
 
 
 def triangulate_linear(projections: np.ndarray, points2d: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """Fast least-squares triangulation of (..., V, 2) normalised points through (V, 3, 4) ``[R|t]``.
+    """Fast least-squares triangulation of (..., V, 2) normalised points through (V, 3, 4) ``[R|t]``
+    (or (..., V, 3, 4), broadcast against the points: other views for each batch).
 
     The inhomogeneous DLT rows (their residuals are lateral errors in metres at the point's
     depth), weighted by ``weights`` (..., V) and solved through 3x3 normal equations: for large
@@ -65,12 +66,14 @@ def triangulate_linear(projections: np.ndarray, points2d: np.ndarray, weights: n
     usable = np.all(np.isfinite(x), axis=-1) & (np.asarray(weights) > 0)
     w = np.where(usable, weights, 0.0)
     x = np.where(usable[..., None], x, 0.0)
-    rows = np.stack([x[..., 0:1] * P[:, 2] - P[:, 0], x[..., 1:2] * P[:, 2] - P[:, 1]], axis=-2)  # (..., V, 2, 4)
-    A = (rows[..., :3] * w[..., None, None]).reshape(x.shape[:-2] + (-1, 3))  # (..., 2V, 3)
-    b = (-rows[..., 3] * w[..., None]).reshape(x.shape[:-2] + (-1, 1))
+    rows = np.stack(
+        [x[..., 0:1] * P[..., 2, :] - P[..., 0, :], x[..., 1:2] * P[..., 2, :] - P[..., 1, :]], axis=-2
+    )  # (..., V, 2, 4)
+    A = (rows[..., :3] * w[..., None, None]).reshape(rows.shape[:-3] + (-1, 3))  # (..., 2V, 3)
+    b = (-rows[..., 3] * w[..., None]).reshape(rows.shape[:-3] + (-1, 1))
     At = A.swapaxes(-1, -2)
     out = np.linalg.solve(At @ A + 1e-12 * np.eye(3), At @ b)[..., 0]
-    out[usable.sum(axis=-1) < 2] = np.nan
+    out[np.broadcast_to(usable.sum(axis=-1) < 2, out.shape[:-1])] = np.nan
     return out
 
 

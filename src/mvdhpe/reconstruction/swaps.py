@@ -33,6 +33,7 @@ from ..triangulation import triangulate_linear
 MIN_JOINTS = 3  # joints a view must share with the others' skeleton to be judged
 BUILD_JOINTS = ("left_shoulder", "right_shoulder", "left_hip", "right_hip")
 HUMAN_BUILD, NOT_HUMAN = 1.5, 2.5  # build errors (factors) of a likely and of an impossible body
+BATCH_JOINTS = 200_000  # joints triangulated and projected in one call (tens of MB)
 
 
 def unswap_views(obs: Observations, max_error_px: float = 20.0, passes: int = 1) -> tuple[Observations, np.ndarray]:
@@ -140,35 +141,59 @@ class _Views:
         w = self.weights[:, views]
         return triangulate_linear(self.P[views], self.normalized[:, views].swapaxes(1, 2), w.swapaxes(1, 2))
 
-    def error(self, v: int, X: np.ndarray, idx=slice(None), rows=slice(None)) -> np.ndarray:
-        """Median pixel error (R,) of view v's joints (reordered by ``idx``) against skeletons X (R, J, 3).
+    def triangulate_sets(self, sets: np.ndarray) -> np.ndarray:
+        """Joints (S, R, J, 3) from each of S sets of k views (S, k), in one solve."""
+        x = self.normalized[:, sets].transpose(1, 0, 3, 2, 4)  # (S, R, J, k, 2)
+        w = self.weights[:, sets].transpose(1, 0, 3, 2)  # (S, R, J, k)
+        return triangulate_linear(self.P[sets][:, None, None], x, w)
 
-        With ``rows``, only those person-frames (X holds just them).
-        """
-        px, wv = self.pixels[rows, v][:, idx], self.weights[rows, v][:, idx]
-        err = np.linalg.norm(self.cameras[v].project(X) - px, axis=-1)
-        med, n = masked_median(err, np.isfinite(err) & (wv > 0))
-        return np.where(n >= MIN_JOINTS, med, np.inf)
+    def error(self, v: int, X: np.ndarray, idx=slice(None)) -> np.ndarray:
+        """Median pixel error (R,) of view v's joints (reordered by ``idx``) against skeletons X (R, J, 3)."""
+        return self.fits(v, X, (idx,))[0]
+
+    def fits(self, v: int, X: np.ndarray, orders: tuple) -> list[np.ndarray]:
+        """Median pixel errors (..., R) of view v's joints against skeletons X (..., R, J, 3), one per
+        joint order of ``orders`` (e.g. as detected and mirrored); inf where under MIN_JOINTS joints compare."""
+        proj = self.cameras[v].project(X)
+        out = []
+        for idx in orders:
+            err = np.linalg.norm(proj - self.pixels[:, v][:, idx], axis=-1)
+            med, n = masked_median(err, np.isfinite(err) & (self.weights[:, v][:, idx] > 0))
+            out.append(np.where(n >= MIN_JOINTS, med, np.inf))
+        return out
+
+    def by_rows(self, sets: int) -> list[slice]:
+        """Row chunks that keep ``sets`` skeletons per row within :data:`BATCH_JOINTS` joints at once."""
+        R, _, J = self.weights.shape
+        step = max(1, BATCH_JOINTS // max(1, sets * J))
+        return [slice(i, i + step) for i in range(0, R, step)]
 
     def core_errors(self, mirror: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Errors (R, V) of each view as it is and mirrored against the best-agreeing pair of views.
+        """Errors (R, V) of each view as it is and mirrored against the best-agreeing pair of views
+        (the first such pair on a tie).
 
         The pair's own views get (inf, inf): they are the reference.
         """
+        V = self.weights.shape[1]
+        pairs = np.array([(a, b) for a in range(V) for b in range(a + 1, V)])  # (S, 2)
+        parts = [self.rows(r)._core_errors(pairs, mirror) for r in self.by_rows(len(pairs))]
+        return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+
+    def _core_errors(self, pairs: np.ndarray, mirror: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         R, V, _ = self.weights.shape
-        best = np.full(R, np.inf)
-        e_as, e_mir = np.full((R, V), np.inf), np.full((R, V), np.inf)
-        for a in range(V):
-            for b in range(a + 1, V):
-                X = self.triangulate([a, b])
-                fit = np.maximum(self.error(a, X), self.error(b, X))
-                take = fit < best
-                best[take] = fit[take]
-                for v in set(range(V)) - {a, b}:
-                    Xt = X[take]
-                    e_as[take, v], e_mir[take, v] = self.error(v, Xt, rows=take), self.error(v, Xt, mirror, take)
-                e_as[take, a] = e_as[take, b] = e_mir[take, a] = e_mir[take, b] = np.inf
-        return e_as, e_mir
+        X = self.triangulate_sets(pairs)  # (S, R, J, 3)
+        e = [self.fits(v, X, (slice(None), mirror)) for v in range(V)]
+        e_as, e_mir = np.stack([a for a, _ in e], axis=1), np.stack([m for _, m in e], axis=1)  # (S, V, R)
+        S = np.arange(len(pairs))
+        fit = np.maximum(e_as[S, pairs[:, 0]], e_as[S, pairs[:, 1]])  # (S, R)
+        best, r = np.argmin(fit, axis=0), np.arange(R)
+        out = []
+        for err in (e_as, e_mir):
+            pick = err[best, :, r]  # (R, V)
+            pick[r, pairs[best, 0]] = pick[r, pairs[best, 1]] = np.inf
+            pick[~np.isfinite(fit[best, r])] = np.inf
+            out.append(pick)
+        return out[0], out[1]
 
     def pair_flips(self, seen: np.ndarray, mirror: np.ndarray, max_error_px: float,
                    build: tuple[int, int, int, int]) -> np.ndarray:  # fmt: skip
@@ -193,10 +218,12 @@ class _Views:
 
     def view_errors(self, mirror: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Errors (R, V) of each view as it is and mirrored, against the other views' skeleton."""
-        R, V, _ = self.weights.shape
-        e_as, e_mir = np.full((R, V), np.inf), np.full((R, V), np.inf)
-        for v in range(V):
-            others = [u for u in range(V) if u != v]
-            X = self.triangulate(others)
-            e_as[:, v], e_mir[:, v] = self.error(v, X), self.error(v, X, mirror)
-        return e_as, e_mir
+        V = self.weights.shape[1]
+        others = np.array([[u for u in range(V) if u != v] for v in range(V)])  # (V, V - 1)
+        parts = []
+        for rows in self.by_rows(V):
+            sub = self.rows(rows)
+            X = sub.triangulate_sets(others)  # (V, R, J, 3)
+            e = [sub.fits(v, X[v], (slice(None), mirror)) for v in range(V)]
+            parts.append((np.stack([a for a, _ in e], axis=1), np.stack([m for _, m in e], axis=1)))
+        return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])

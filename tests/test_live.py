@@ -52,6 +52,21 @@ def test_tracks_predict_who_is_who_and_only_the_rest_is_associated_from_scratch(
     assert len(ids_b) <= len(ids_a)
 
 
+def test_depth_lifted_in_worker_processes_gives_the_people_of_one_process(office_small, live_run):
+    session, alone = live_run
+    beside = replay(session, session.load_gt_cameras(), workers=3)  # two lifting workers, two cameras each
+    assert [p.frame for p in beside.people] == [p.frame for p in alone.people]
+    for a, b in zip(alone.people, beside.people, strict=True):
+        assert np.array_equal(a.ids, b.ids) and np.array_equal(a.joints, b.joints, equal_nan=True)
+    live = LiveReconstructor(session.load_gt_cameras(), workers=2)
+    live.close()  # the worker gone, frame-sets are lifted here
+    det = session.load_keypoints_cached().to_skeleton("coco17")
+    f = int(session.frames[0])
+    people = live.step({c.name: det.get(c.name, f) for c in session.cameras},
+                       {c.name: session.depth_image(c.name, f) for c in session.cameras}, frame=f)  # fmt: skip
+    assert np.array_equal(people.joints, alone.people[0].joints, equal_nan=True)
+
+
 def test_a_person_remembers_its_bones(office_small, live_run):
     """After a few frame-sets the priors use the person's remembered bone lengths."""
     session, _ = live_run

@@ -370,7 +370,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     from .poses import save_poses
 
     session = load_session(args.session)
-    stats = replay(session, load_calibration(args.calibration), args.realtime, args.fps)
+    stats = replay(session, load_calibration(args.calibration), args.realtime, args.fps, workers=args.workers)
     s = stats.summary()
     rate = f" at {args.fps or session.fps:g} frame-sets/s" if args.realtime else " as fast as it goes"
     print(f"mvdhpe replay: {session.root}{rate}: {s['processed']} frame-sets processed, {s['dropped']} dropped, "
@@ -688,6 +688,10 @@ def build_parser() -> argparse.ArgumentParser:
                      "dropped (default: as fast as it goes)")  # fmt: skip
     rep.add_argument("--fps", type=float, help="frame rate for --realtime (default: the session's)")
     rep.add_argument("--out", help="also write the live poses here (poses3d.npz, poses3d.jsonl)")
+    rep.add_argument("--workers", type=_workers_arg, default=0, metavar="N",
+                     help="processes in all: above 1, the depth is lifted in N - 1 worker processes while this "
+                     "one associates (default 0: every core; 1: all in this process); the people do not "
+                     "depend on it")  # fmt: skip
     rep.set_defaults(func=_cmd_replay)
 
     demo = sub.add_parser("demo", help="the whole pipeline on a built-in simulated office")

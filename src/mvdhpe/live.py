@@ -12,6 +12,10 @@ Offline, the medians run over the whole recording; that is the only difference.
 frame rate (``realtime``: a frame-set that arrives while the previous one is still being
 processed waits; one that a newer one overtakes in the wait is dropped, as a live system
 would), and measures sustained frame-sets/s and the latency of each.
+
+With ``workers`` above 1, the depth lifting (the depth images read at the keypoints) runs in
+worker processes while this one associates the frame-set, so a frame-set takes the longer of
+the two, not their sum; the people are the same.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from .errors import InputError
 from .io.keypoints2d import Detections2D
 from .io.session import Session
 from .observations import lift_keypoints
+from .parallel import Worker, worker_count
 from .poses import Poses3D
 from .reconstruction.depth_constrained import ReconstructionConfig
 from .reconstruction.session import ALL_JOINTS, reconstruct_detections, with_calibration
@@ -60,11 +65,15 @@ class LiveReconstructor:
     With ``predict`` (the default) each frame-set's detections first join the tracks whose last
     skeleton they fit, and only the rest go through the full geometric association; without it
     every frame-set is associated from scratch, as ``mvdhpe run`` does.
+
+    ``workers``: processes in all (0: every core); above 1, the RGBD cameras' depth is lifted in
+    ``workers - 1`` worker processes (at most one per RGBD camera) while this one associates.
+    Close it (:meth:`close`, or use it in a ``with`` block) to end them.
     """
 
     def __init__(self, cameras: Sequence[Camera], config: ReconstructionConfig | None = None,
                  geometric: GeometricConfig | None = None, track: TrackConfig | None = None,
-                 history: int = HISTORY, predict: bool = True):  # fmt: skip
+                 history: int = HISTORY, predict: bool = True, workers: int = 1):  # fmt: skip
         if len(cameras) < 2:
             raise InputError(f"live reconstruction needs two or more calibrated cameras, got {len(cameras)}")
         self.cameras = list(cameras)
@@ -74,6 +83,29 @@ class LiveReconstructor:
         self._history = history
         self._predict = predict
         self._frame = 0
+        self.uses_depth = self.config.mode != "naive" or self.config.single_view_depth
+        rgbd = [i for i, c in enumerate(self.cameras) if c.is_rgbd]
+        n = min(worker_count(workers) - 1, len(rgbd)) if self.uses_depth else 0
+        self._shares = [rgbd[k::n] for k in range(n)]  # camera indices lifted by each worker
+        self._workers = [Worker(_cameras_context, (self.cameras,)) for _ in range(n)]
+        for w in self._workers:  # ready now, not in the first frame-set
+            w.send(_lift_share, (0, []))
+        for w in self._workers:
+            w.receive()
+        if n:
+            log.info("depth lifted in %d worker process(es)", n)
+
+    def close(self) -> None:
+        """End the worker processes (if any); later frame-sets are lifted in this process."""
+        for w in self._workers:
+            w.close()
+        self._workers, self._shares = [], []
+
+    def __enter__(self) -> LiveReconstructor:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     def step(
         self, keypoints: Mapping[str, np.ndarray], depth: Mapping[str, np.ndarray] | None = None,
@@ -97,28 +129,38 @@ class LiveReconstructor:
                              f"{', '.join(c.name for c in self.cameras)}")  # fmt: skip
         kps = [np.asarray(keypoints.get(c.name, np.zeros((0, 17, 3))), float).reshape(-1, 17, 3)
                for c in self.cameras]  # fmt: skip
+        lifting = self._lift_in_workers(kps, depth or {}, frame)
         labels = self._tracker.step(kps, predict=self._predict)
         det = Detections2D("coco17", {(c.name, frame): k for c, k in zip(self.cameras, kps, strict=True)})
         lab = {(c.name, frame): g for c, g in zip(self.cameras, labels, strict=True)}
+        lifted = {k: v for w in lifting for k, v in w.receive().items()}  # wait for them in any case
         if not any((g >= 0).any() for g in labels):
             return LivePeople(frame, np.zeros(0, np.int64), np.zeros((0, 17, 3)), np.zeros((0, 17), np.int64))
-        lifted = self._lift(kps, depth or {}, frame)
-        poses = reconstruct_detections(self.cameras, np.array([frame]), det, lab, self.config, lifted,
+        if not self._workers:
+            lifted = self._lift(kps, depth or {}, frame)
+        poses = reconstruct_detections(self.cameras, np.array([frame]), det, lab, self.config, lifted or None,
                                        self._reference())  # fmt: skip
         people = self._people(poses, frame)
         self._remember(people)
         return people
 
     def _lift(self, kps: list[np.ndarray], depth: Mapping[str, np.ndarray], frame: int) -> dict | None:
-        if self.config.mode == "naive" and not self.config.single_view_depth:
+        if not self.uses_depth:
             return None
-        out = {}
-        for c, k in zip(self.cameras, kps, strict=True):
-            if c.is_rgbd and c.name in depth and len(k):
-                d = np.asarray(depth[c.name])
-                d = d.astype(np.float32) / 1000.0 if d.dtype.kind in "ui" else d  # millimetres
-                out[(c.name, frame)] = lift_keypoints(c, d, k, ALL_JOINTS)
-        return out or None
+        items = [(v, k, depth[c.name]) for v, (c, k) in enumerate(zip(self.cameras, kps, strict=True))
+                 if c.is_rgbd and c.name in depth and len(k)]  # fmt: skip
+        return _lift_share(self.cameras, (frame, items)) or None
+
+    def _lift_in_workers(self, kps: list[np.ndarray], depth: Mapping[str, np.ndarray], frame: int) -> list[Worker]:
+        """The workers that were sent their cameras' keypoints and depth to lift (none without workers or depth)."""
+        sent = []
+        for w, share in zip(self._workers, self._shares, strict=True):
+            items = [(v, kps[v], depth[self.cameras[v].name]) for v in share
+                     if self.cameras[v].name in depth and len(kps[v])]  # fmt: skip
+            if items:
+                w.send(_lift_share, (frame, items))
+                sent.append(w)
+        return sent
 
     def _reference(self) -> dict[int, np.ndarray]:
         """Median bone lengths (B,) of each tracked person over its remembered frame-sets (NaN: never measured)."""
@@ -136,6 +178,22 @@ class LiveReconstructor:
     def _people(poses: Poses3D, frame: int) -> LivePeople:
         keep = poses.ids[0] >= 0
         return LivePeople(frame, poses.ids[0][keep], poses.joints[0][keep], poses.views[0][keep])
+
+
+def _cameras_context(cameras: list[Camera]) -> list[Camera]:
+    return cameras
+
+
+def _lift_share(cameras: list[Camera], job: tuple[int, list]) -> dict:
+    """Lifted keypoints {(camera, frame): (N, J, 3)} of ``job`` = (frame, [(camera index, keypoints
+    (N, 17, 3), depth image (H, W): integers in millimetres or floats in metres)])."""
+    frame, items = job
+    out = {}
+    for v, k, depth in items:
+        d = np.asarray(depth)
+        d = d.astype(np.float32) / 1000.0 if d.dtype.kind in "ui" else d  # millimetres
+        out[(cameras[v].name, frame)] = lift_keypoints(cameras[v], d, k, ALL_JOINTS)
+    return out
 
 
 @dataclass(frozen=True)
@@ -166,10 +224,10 @@ def _frame_inputs(session: Session, cameras: Sequence[Camera], det: Detections2D
 
 def replay(
     session: Session, calibrated: Sequence[Camera], realtime: bool = False, fps: float | None = None,
-    config: ReconstructionConfig | None = None, predict: bool = True,
+    config: ReconstructionConfig | None = None, predict: bool = True, workers: int = 1,
 ) -> ReplayStats:  # fmt: skip
     """Feed a session's frame-sets (its 2D detections and depth) through a :class:`LiveReconstructor`
-    (``predict``: as it takes).
+    (``predict`` and ``workers``: as it takes).
 
     With ``realtime``, frame-set i arrives at i / fps seconds (``fps``: the session's by default);
     while the replay keeps up, its inputs are read from disk before it arrives, as a camera driver
@@ -181,9 +239,12 @@ def replay(
                          "first")  # fmt: skip
     det = det.to_skeleton("coco17")
     cams = with_calibration(session, calibrated)
-    live = LiveReconstructor(cams, config, predict=predict)
-    use_depth = live.config.mode != "naive" or live.config.single_view_depth
-    rate = float(fps or session.fps)
+    with LiveReconstructor(cams, config, predict=predict, workers=workers) as live:
+        return _replay(session, live, det, realtime, float(fps or session.fps))
+
+
+def _replay(session: Session, live: LiveReconstructor, det: Detections2D, realtime: bool, rate: float) -> ReplayStats:
+    cams, use_depth = live.cameras, live.uses_depth
     frames = [int(f) for f in session.frames]
     latency, people, dropped = [], [], 0
     start = time.perf_counter()

@@ -184,12 +184,70 @@ def ordered_map(
         return
     chunk = max(1, len(items) // (8 * n))
     log.debug("%d items in %d worker processes, chunks of %d", len(items), n, chunk)
-    ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(
-        n, mp_context=ctx, initializer=_init, initargs=(os.getpid(), make_context, context_args)
-    ) as pool:
+    with worker_pool(n, make_context, context_args) as pool:
         yield from _windowed(lambda part: pool.submit(_call, fn, part), Future.result, _chunks(items, chunk),
                              CHUNKS_AHEAD * n)  # fmt: skip
+
+
+def worker_pool(n: int, make_context: Callable[..., Any], context_args: tuple = ()) -> ProcessPoolExecutor:
+    """``n`` spawned worker processes, each with ``make_context(*context_args)`` made once and ended
+    with this process."""
+    ctx = multiprocessing.get_context("spawn")
+    return ProcessPoolExecutor(n, mp_context=ctx, initializer=_init, initargs=(os.getpid(), make_context, context_args))
+
+
+class Worker:
+    """One spawned worker process for low-latency calls: ``send(fn, item)`` hands it ``fn(context,
+    item)`` (its context made once by ``make_context(*context_args)``), ``receive()`` waits for the
+    answer. A pipe and no helper threads, so an answer is there as soon as it is computed (an
+    executor's threads would wait for this process's busy thread). It ends with this process or
+    on :meth:`close`.
+
+    Raises (``receive``):
+        RuntimeError: the worker process ended; otherwise the call's own exception.
+    """
+
+    def __init__(self, make_context: Callable[..., Any], context_args: tuple = ()):
+        ctx = multiprocessing.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        self._process = ctx.Process(target=_serve, args=(child, os.getpid(), make_context, context_args), daemon=True)
+        self._process.start()
+        child.close()
+
+    def send(self, fn: Callable[[Any, Any], Any], item: Any) -> None:
+        self._conn.send((fn, item))
+
+    def receive(self) -> Any:
+        try:
+            ok, value = self._conn.recv()
+        except (EOFError, OSError):
+            raise RuntimeError(f"the worker process ended (exit code {self._process.exitcode})") from None
+        if not ok:
+            raise value
+        return value
+
+    def close(self) -> None:
+        if self._process.is_alive():
+            try:
+                self._conn.send(None)
+            except OSError:
+                pass
+            self._process.join(timeout=5)
+            if self._process.is_alive():
+                self._process.kill()
+        self._conn.close()
+
+
+def _serve(conn, parent_pid: int, make_context: Callable[..., Any], args: tuple) -> None:
+    """A :class:`Worker`'s loop: answer (True, result) or (False, exception) to each call until None."""
+    die_with(parent_pid)
+    context = make_context(*args)
+    while (call := conn.recv()) is not None:
+        fn, item = call
+        try:
+            conn.send((True, fn(context, item)))
+        except Exception as exc:  # noqa: BLE001 - handed to the caller, which raises it
+            conn.send((False, exc))
 
 
 def _call(fn: Callable[[Any, Any], Any], part: list) -> list:

@@ -25,6 +25,7 @@ from ..errors import InputError
 from ..stats import nanmedian
 
 MODES = ("selected", "all_depth", "naive")
+PAIR_ROWS = 100_000  # pair candidates solved at once (tens of MB)
 
 
 @dataclass(frozen=True)
@@ -85,19 +86,10 @@ def triangulate_with_depth(
     pairs = [(a, b) for a in range(V) for b in range(a + 1, V)]
     cand = np.full((len(pairs), Q, 3), np.nan)
     has_d = np.isfinite(depth_world).all(axis=-1) & (weights > 0)
-    for k, (a, b) in enumerate(pairs):
-        idx = np.flatnonzero((weights[:, a] > 0) & (weights[:, b] > 0))
-        if len(idx) == 0:
-            continue
-        (Aa, ya), (Ab, yb) = _rows(P[a], normalized[idx, a]), _rows(P[b], normalized[idx, b])
-        A, y = np.concatenate([Aa, Ab], axis=1), np.concatenate([ya, yb], axis=1)
-        X = _solve(A, y, None, None)
-        if cfg.mode != "naive":
-            X = _with_depth(X, A, y, depth_world[idx][:, [a, b]], has_d[idx][:, [a, b]], cfg)
-        ok = (_reprojection_px(cameras[a], X, normalized[idx, a]) < cfg.max_reprojection_px) & (
-            _reprojection_px(cameras[b], X, normalized[idx, b]) < cfg.max_reprojection_px
-        )
-        cand[k, idx[ok]] = X[ok]
+    step = max(1, PAIR_ROWS // max(1, len(pairs)))
+    for lo in range(0, Q if pairs else 0, step):
+        q = slice(lo, lo + step)
+        _pair_candidates(cameras, P, pairs, normalized[q], weights[q], depth_world[q], has_d[q], cfg, cand[:, q])
     out, agree = _combine(cand, cfg.candidate_spread_m)
     pair_views = np.zeros((len(pairs), V), bool)
     for k, (a, b) in enumerate(pairs):
@@ -113,6 +105,32 @@ def triangulate_with_depth(
     if return_candidates:
         return out, used.sum(axis=1), single, cand
     return out, used.sum(axis=1), single
+
+
+def _pair_candidates(cameras: Sequence[Camera], P: np.ndarray, pairs: list[tuple[int, int]], normalized: np.ndarray,
+                     weights: np.ndarray, depth_world: np.ndarray, has_d: np.ndarray, cfg: ReconstructionConfig,
+                     cand: np.ndarray) -> None:  # fmt: skip
+    """Fill ``cand`` (pairs, Q, 3) with every pair's candidate of the joints both its views see, all pairs
+    in one solve (normalized (Q, V, 2), weights (Q, V), depth_world (Q, V, 3), has_d (Q, V))."""
+    pa, pb = np.array(pairs).T
+    k, q = np.nonzero(((weights[:, pa] > 0) & (weights[:, pb] > 0)).T)  # candidate rows, pair by pair
+    if not len(k):
+        return
+    a, b = pa[k], pb[k]
+    rows = [_rows(P[v], normalized[:, v]) for v in range(len(P))]  # each view's rows of every joint
+    A_v, y_v = np.stack([r[0] for r in rows]), np.stack([r[1] for r in rows])  # (V, Q, 2, 3), (V, Q, 2)
+    A = np.concatenate([A_v[a, q], A_v[b, q]], axis=1)
+    y = np.concatenate([y_v[a, q], y_v[b, q]], axis=1)
+    X = _solve(A, y, None, None)
+    if cfg.mode != "naive":
+        ends = np.stack([a, b], axis=1)
+        X = _with_depth(X, A, y, depth_world[q[:, None], ends], has_d[q[:, None], ends], cfg)
+    ok = np.ones(len(k), bool)
+    for v, cam in enumerate(cameras):
+        for end in (a, b):
+            r = np.flatnonzero(end == v)
+            ok[r] &= _reprojection_px(cam, X[r], normalized[q[r], v]) < cfg.max_reprojection_px
+    cand[k[ok], q[ok]] = X[ok]
 
 
 def _combine(cand: np.ndarray, spread: float) -> tuple[np.ndarray, np.ndarray]:

@@ -282,3 +282,44 @@ def test_the_epipolar_figure_is_in_units_of_the_peoples_image_size(office_small)
     for name in small:
         assert x8[name] == pytest.approx(x4[name], rel=0.02), (x4, x8)
         assert x4[name] < 3 * small[name] and x8[name] < 6.0  # in pixels it would read 4x and 8x the small figure
+
+
+def test_a_camera_whose_keypoints_lag_is_told_from_synchronised_ones(rig):
+    """Camera 2 sees each moment two frames late: its keypoints of moving people leave the others'
+    epipolar lines in proportion to their motion, which no static geometry absorbs."""
+    from mvdhpe.calibration.keypoint_lag import camera_lags
+    from mvdhpe.observations import observations_from_detections
+    from mvdhpe.synth.procedural import walking_people
+
+    rng = np.random.default_rng(4)
+    people = walking_people(3, 40, rng=np.random.default_rng(2)).joints  # (T, 3, 17, 3)
+    lags = {}
+    for late in (0, 2):
+        kps, labels = {}, {}
+        for t in range(len(people) - late):
+            for v, cam in enumerate(rig):
+                at = t + late if v == 2 else t
+                uv = cam.project(people[at].reshape(-1, 3)).reshape(-1, 17, 2) + rng.normal(0, 1.0, (3, 17, 2))
+                kps[(cam.name, t)] = np.concatenate([uv, np.full((3, 17, 1), 0.9)], axis=-1)
+                labels[(cam.name, t)] = np.arange(3)
+        det = Detections2D("coco17", kps)
+        frames = np.arange(1, len(people) - late - 1)
+        obs = observations_from_detections(list(rig), frames, det, labels, None, tuple(range(17)))
+        lags[late] = camera_lags(obs, rig, det)
+    assert (lags[0] < 0.1).all(), lags  # measured 0.002 at most
+    assert lags[2][2] > 0.7 and (np.delete(lags[2], 2) < 0.1).all(), lags  # 1.73 (a bound of 0.35), others 0
+
+
+def test_a_camera_three_frames_late_is_rejected_with_advice_on_synchronisation(office_small):
+    session = load_session(office_small)
+    late = session.shifted({"kinect_2": 3})  # kinect_2 shows each moment three frames after the others
+    gt = load_labels(office_small / "gt" / "detection_ids.json")
+    own = {c.name: 3 if c.name == "kinect_2" else 0 for c in session.cameras}
+    labels = {(c, f + own[c]): ids for (c, f), ids in gt.items()}  # each camera's own frame f is frame f + 3
+    checks = calibrate(late, labels, NO_RECOVERY).report["checks"]
+    lag = {c: e["checks"]["keypoint_lag"]["value"] for c, e in checks["cameras"].items()}
+    assert lag["kinect_2"] > 0.6 and max(v for c, v in lag.items() if c != "kinect_2") < 0.3, lag  # 1.09, 0.17
+    with pytest.raises(CalibrationRejected, match=r"^calibration rejected .*keypoint_lag.*not of the same moments"):
+        enforce(checks)
+    ok = _checks(office_small)["cameras"]
+    assert max(e["checks"]["keypoint_lag"]["value"] for e in ok.values()) < 0.1  # synchronised

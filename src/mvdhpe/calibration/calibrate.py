@@ -22,7 +22,7 @@ from ..io.session import Session
 from ..observations import Observations, gather_observations, lift_detections
 from ..skeleton import COCO17
 from .bundle import BundleConfig, BundleResult, bundle_adjust
-from .checks import VERDICTS, check_calibration, failures
+from .checks import VERDICTS, check_calibration, failed_checks, failures
 from .floor import cameras_up, fit_floor, floor_frame, to_frame
 from .icp import ICPConfig, refine_with_icp
 from .pairwise import METHODS, PairConfig
@@ -253,7 +253,9 @@ def calibrate(
         clouds = scene_clouds(session)
         t_obs += time.perf_counter() - t0
     res = _attempt(session, obs, lifted, clouds, cfg, relabel)
-    if res.report["checks"]["verdict"] != "ok" and cfg.recover:
+    checks = res.report["checks"]
+    # keypoints of different moments are no fault that a variant of the calibration mends
+    if checks["verdict"] != "ok" and cfg.recover and failed_checks(checks) != {"keypoint_lag"}:
         res = _recover(session, obs, lifted, clouds, cfg, res, relabel)
     res.timings = {"observations": t_obs, **res.timings}
     return res
@@ -270,7 +272,8 @@ def _attempt(
         refine_with_scene(res, clouds, cfg, obs)
     t0 = time.perf_counter()
     use_depth = cfg.method != "rgb" and any(c.is_rgbd for c in obs.cameras)
-    res.report["checks"] = check_calibration(obs, res.cameras, res.report, cfg.tolerance_scale, use_depth)
+    res.report["checks"] = check_calibration(obs, res.cameras, res.report, cfg.tolerance_scale, use_depth,
+                                             session.load_keypoints_cached())  # fmt: skip
     res.timings["checks"] = time.perf_counter() - t0
     return res
 

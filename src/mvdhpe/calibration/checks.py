@@ -68,6 +68,15 @@ Per camera
   failed > 0.08.
 - ``in_front``: share of its triangulated keypoints in front of it (a few wrong cross-view
   labels triangulate anywhere). ok >= 0.97, failed < 0.8.
+- ``keypoint_lag``: are its keypoints of the same moments as the others'? Per camera pair, the
+  slope of the signed epipolar distance over the image velocity across the epipolar line is
+  the time lag in frames (:mod:`.keypoint_lag`); the figure is the median over the camera's
+  pairs of |lag| less two standard errors. Synchronised simulated sessions read 0-0.01, and 0.26
+  for a camera left half a frame out by offsets rounded to whole frames; a camera two frames
+  late reads 1.7 (people walking past a ring of cameras; keypoint noise makes it read low), and
+  a garage whose cameras started 4-10 frames apart, calibrated as if synchronised, 0.74-1.42
+  although the calibration absorbed part of it. ok <= 0.6 (rounding to whole frames leaves up
+  to half a frame), failed > 2 frames.
 
 Rig
 - ``scale_factor_error``: |s - 1| of the metric scale from depth; the first camera pair is
@@ -100,11 +109,13 @@ import numpy as np
 from ..camera import Camera, Pose
 from ..errors import CalibrationRejected
 from ..io.calibration import save_calibration
+from ..io.keypoints2d import Detections2D
 from ..observations import Observations
 from ..rigid import rigid_transform, rotation_angle_deg
 from ..skeleton import COCO17, LIMBS
 from ..triangulation import triangulate_dlt
 from .essential import sampson_distance
+from .keypoint_lag import camera_lags
 from .pairwise import skew
 from .scale import CONSISTENT_PX, implied_stature, joint_ranges, track_reprojection_px, triangulate_tracks
 from .view_graph import PNP_INLIER_PX
@@ -147,6 +158,7 @@ CAMERA_BOUNDS = {
     "pose_from_others_deg": Bound(2.5, 6.0),
     "pose_from_others_range": Bound(0.05, 0.15),
     "bone_length_gap": Bound(0.03, 0.08),
+    "keypoint_lag": Bound(0.6, 2.0),
 }
 RIG_BOUNDS = {
     "scale_factor_error": Bound(0.05, 0.2),
@@ -168,14 +180,17 @@ def worst(verdicts) -> str:
 
 
 def check_calibration(
-    obs: Observations, cameras: Sequence[Camera], report: dict, tolerance_scale: float = 1.0, use_depth: bool = True
-) -> dict:
+    obs: Observations, cameras: Sequence[Camera], report: dict, tolerance_scale: float = 1.0, use_depth: bool = True,
+    detections: Detections2D | None = None,
+) -> dict:  # fmt: skip
     """Verdicts of the checks above for calibrated ``cameras`` (the observations' order).
 
     Args:
         obs: the observations the calibration was fitted to (depth points, if any, included).
         report: the calibration report (metric scale, surface offsets, floor).
         use_depth: the calibration was meant to use the depth of the RGBD cameras.
+        detections: the session's 2D detections (for ``keypoint_lag``: the frames next to the
+            observed ones); None leaves that check out.
     Returns:
         ``{"verdict", "cameras": {name: {"verdict", "checks": {check: {value, ok, failed,
         verdict}}}}, "rig": {"verdict", "checks"}}``
@@ -190,6 +205,10 @@ def check_calibration(
     if np.isfinite(obs.points).any() and report.get("scale", {}).get("source") == "depth":
         occluded = _depth_checks(obs, cameras, report, per_cam)
         _rotation_checks(obs, cameras, err, occluded, per_cam)
+    if detections is not None:
+        for c, lag in zip(cameras, camera_lags(obs, cameras, detections), strict=True):
+            if np.isfinite(lag):
+                per_cam[c.name]["keypoint_lag"] = lag
     rig = _rig_checks(obs, cameras, X, err, report)
     out_cams = {}
     for name, checks in per_cam.items():
@@ -459,6 +478,12 @@ def _ankle_heights(skel: np.ndarray, names: list[str]) -> float:
     return float(np.median(z)) if len(z) >= MIN_POINTS // 3 else float("nan")
 
 
+def failed_checks(checks: dict) -> set[str]:
+    """Names of the checks (of any camera or the rig) that are not ok."""
+    scopes = [c["checks"] for c in checks["cameras"].values()] + [checks["rig"]["checks"]]
+    return {name for entries in scopes for name, e in entries.items() if e["verdict"] != "ok"}
+
+
 def failures(checks: dict, level: str = "failed") -> list[str]:
     """One line per check at ``level`` or worse: 'camera kinect_2: depth_scale_error 0.3 (ok <= 0.03)'."""
     lines = []
@@ -496,6 +521,9 @@ ADVICE = {
     "rotation_gap": "the image geometry and the depth disagree on this camera's rotation: check its "
     "intrinsics and depth-to-colour extrinsic in cameras.toml",
     "in_front": "people triangulate behind this camera: check its intrinsics and its cross-view labels",
+    "keypoint_lag": "this camera's keypoints are not of the same moments as the others' (they lag or lead "
+    "as people move): if the cameras have no sync cable, set synchronised = false under [metadata] in "
+    "cameras.toml so that mvdhpe measures their time offsets, or give them as time_offsets there",
     "scale_factor_error": "the metric scale from depth is implausible: check the depth units (millimetres) "
     "of every camera",
     "surface_offset_mm": "depth points lie far from the triangulated joints: check the depth units and the "
@@ -527,8 +555,9 @@ def enforce(checks: dict, accept_doubtful: bool = False, hint: str = "") -> None
     if verdict == "ok" or (verdict == "doubtful" and accept_doubtful):
         return
     level = "doubtful" if verdict == "doubtful" else "failed"
-    lines = failures(checks, level)
+    lines = sorted(failures(checks, level), key=lambda line: " keypoint_lag " not in line)  # a lag explains the rest
     first = lines[0].split(": ", 1)[1].split(" ", 1)[0]
+    hint = "" if first == "keypoint_lag" else hint  # its advice says the same
     extra = "; --accept-doubtful goes on with it" if verdict == "doubtful" else ""
     raise CalibrationRejected(
         f"calibration rejected by its self-checks ({'; '.join(lines)}). {ADVICE.get(first, '')}"

@@ -555,7 +555,8 @@ def enforce(checks: dict, accept_doubtful: bool = False, hint: str = "") -> None
     if verdict == "ok" or (verdict == "doubtful" and accept_doubtful):
         return
     level = "doubtful" if verdict == "doubtful" else "failed"
-    lines = sorted(failures(checks, level), key=lambda line: " keypoint_lag " not in line)  # a lag explains the rest
+    lag = [line for line in failures(checks, "doubtful") if " keypoint_lag " in line]  # a lag explains the rest
+    lines = lag + [line for line in failures(checks, level) if line not in lag]
     first = lines[0].split(": ", 1)[1].split(" ", 1)[0]
     hint = "" if first == "keypoint_lag" else hint  # its advice says the same
     extra = "; --accept-doubtful goes on with it" if verdict == "doubtful" else ""

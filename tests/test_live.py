@@ -65,6 +65,12 @@ def test_depth_lifted_in_worker_processes_gives_the_people_of_one_process(office
     people = live.step({c.name: det.get(c.name, f) for c in session.cameras},
                        {c.name: session.depth_image(c.name, f) for c in session.cameras}, frame=f)  # fmt: skip
     assert np.array_equal(people.joints, alone.people[0].joints, equal_nan=True)
+    kps = {c.name: det.get(c.name, f) for c in session.cameras}
+    with LiveReconstructor(session.load_gt_cameras(), workers=3) as live:
+        with pytest.raises(InputError, match="depth image"):  # raised in a worker, told here
+            live.step(kps, {c.name: np.zeros((5, 5), np.uint16) for c in session.cameras}, frame=f)
+        again = live.step(kps, {c.name: session.depth_image(c.name, f) for c in session.cameras}, frame=f)
+    assert np.array_equal(again.joints, alone.people[0].joints, equal_nan=True)  # no stale answer left behind
 
 
 def test_a_person_remembers_its_bones(office_small, live_run):

@@ -14,8 +14,8 @@ processed waits; one that a newer one overtakes in the wait is dropped, as a liv
 would), and measures sustained frame-sets/s and the latency of each.
 
 With ``workers`` above 1, the depth lifting (the depth images read at the keypoints) runs in
-worker processes while this one associates the frame-set, so a frame-set takes the longer of
-the two, not their sum; the people are the same.
+worker processes while this one associates the frame-set, so a frame-set can take the longer of
+the two instead of their sum; the people are the same.
 """
 
 from __future__ import annotations
@@ -133,7 +133,7 @@ class LiveReconstructor:
         labels = self._tracker.step(kps, predict=self._predict)
         det = Detections2D("coco17", {(c.name, frame): k for c, k in zip(self.cameras, kps, strict=True)})
         lab = {(c.name, frame): g for c, g in zip(self.cameras, labels, strict=True)}
-        lifted = {k: v for w in lifting for k, v in w.receive().items()}  # wait for them in any case
+        lifted = _gathered(lifting)  # wait for them in any case
         if not any((g >= 0).any() for g in labels):
             return LivePeople(frame, np.zeros(0, np.int64), np.zeros((0, 17, 3)), np.zeros((0, 17), np.int64))
         if not self._workers:
@@ -178,6 +178,20 @@ class LiveReconstructor:
     def _people(poses: Poses3D, frame: int) -> LivePeople:
         keep = poses.ids[0] >= 0
         return LivePeople(frame, poses.ids[0][keep], poses.joints[0][keep], poses.views[0][keep])
+
+
+def _gathered(workers: list[Worker]) -> dict:
+    """The lifted keypoints of every worker sent a frame-set; all are received before an error is
+    raised, so that no answer is left behind for the next frame-set."""
+    out, error = {}, None
+    for w in workers:
+        try:
+            out.update(w.receive())
+        except Exception as exc:  # raised below, after the other workers answered
+            error = error or exc
+    if error is not None:
+        raise error
+    return out
 
 
 def _cameras_context(cameras: list[Camera]) -> list[Camera]:

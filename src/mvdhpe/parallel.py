@@ -246,7 +246,7 @@ def _serve(conn, parent_pid: int, make_context: Callable[..., Any], args: tuple)
         fn, item = call
         try:
             conn.send((True, fn(context, item)))
-        except Exception as exc:  # noqa: BLE001 - handed to the caller, which raises it
+        except Exception as exc:  # handed to the caller, which raises it
             conn.send((False, exc))
 
 

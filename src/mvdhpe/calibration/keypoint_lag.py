@@ -7,9 +7,9 @@ signed epipolar distance over the velocity across the line (pixel velocity from 
 person's detections one frame before and after, in b's own image) is the lag in frames. A
 calibration fitted to unsynchronised keypoints absorbs part of the lag, but not its
 dependence on the direction each person moves, so the slope stays. Keypoint noise in the
-velocity makes the slope read low (regression dilution: about half of a 2-frame lag on the
-simulated detections), so it tells unsynchronised cameras from synchronised ones, rather than
-measuring the offset (the ``synchronise`` stage does that).
+velocity makes the slope read low (regression dilution: a 2-frame lag read 0.9-1.7 on simulated
+detections), so it tells unsynchronised cameras from synchronised ones rather than measuring
+the offset (the ``synchronise`` stage does that).
 """
 
 from __future__ import annotations

@@ -70,13 +70,15 @@ Per camera
   labels triangulate anywhere). ok >= 0.97, failed < 0.8.
 - ``keypoint_lag``: are its keypoints of the same moments as the others'? Per camera pair, the
   slope of the signed epipolar distance over the image velocity across the epipolar line is
-  the time lag in frames (:mod:`.keypoint_lag`); the figure is the median over the camera's
-  pairs of |lag| less two standard errors. Synchronised simulated sessions read 0-0.01, and 0.26
-  for a camera left half a frame out by offsets rounded to whole frames; a camera two frames
-  late reads 1.7 (people walking past a ring of cameras; keypoint noise makes it read low), and
-  a garage whose cameras started 4-10 frames apart, calibrated as if synchronised, 0.74-1.42
-  although the calibration absorbed part of it. ok <= 0.6 (rounding to whole frames leaves up
-  to half a frame), failed > 2 frames.
+  the time lag in frames (:mod:`.keypoint_lag`); the figure is |the median over the camera's
+  pairs of how late it is against the other camera|, each pair's lag shrunk by two standard
+  errors (pairs that disagree in sign cancel: a 30-frame garage of the calibration sweep read
+  1.14 on right cameras as a median of |lag|, 0.17 so). Synchronised simulated sessions read
+  0-0.01, and 0.26 for a camera left half a frame out by offsets rounded to whole frames; a
+  camera two frames late reads 1.7 (people walking past a ring of cameras; keypoint noise makes
+  it read low), and a garage whose cameras started 4-10 frames apart, calibrated as if
+  synchronised, 0.33-1.51 although the calibration absorbed part of it. ok <= 0.6 (rounding to
+  whole frames leaves up to half a frame), failed > 2 frames.
 
 Rig
 - ``scale_factor_error``: |s - 1| of the metric scale from depth; the first camera pair is

@@ -113,16 +113,20 @@ def _robust_slope(d: np.ndarray, u: np.ndarray) -> tuple[float, float]:
 
 
 def camera_lags(obs: Observations, cameras: Sequence[Camera], detections: Detections2D) -> np.ndarray:
-    """(V,) each camera's lag figure: the median over its pairs of |lag| less two standard errors
-    (at least 0; NaN where no pair has enough moving keypoints)."""
+    """(V,) each camera's lag figure in frames: |median over its pairs of how late it is against the
+    other camera|, each pair's lag first shrunk towards 0 by two standard errors. A camera late
+    (or early) against the others is so in all its pairs; pairs that disagree in sign (a few
+    wrong matches in a short recording) cancel out. NaN where no pair has enough moving keypoints."""
     velocity = keypoint_velocities(obs, detections)
     V = len(cameras)
-    figure = np.full((V, V), np.nan)
+    late = np.full((V, V), np.nan)  # late[c, b]: how many frames camera c is behind camera b
     for a in range(V):
         for b in range(a + 1, V):
-            lag, se = pair_lag(obs, cameras, velocity, a, b)
-            figure[a, b] = figure[b, a] = max(0.0, abs(lag) - 2 * se) if np.isfinite(lag) else np.nan
-    return nanmedian(figure, axis=1)
+            lag, se = pair_lag(obs, cameras, velocity, a, b)  # b behind a
+            if np.isfinite(lag):
+                late[b, a] = np.sign(lag) * max(0.0, abs(lag) - 2 * se)
+                late[a, b] = -late[b, a]
+    return np.abs(nanmedian(late, axis=1))
 
 
 @contextmanager

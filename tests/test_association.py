@@ -10,8 +10,6 @@ from mvdhpe.association.metrics import id_switches, matching_scores, pair_counts
 from mvdhpe.association.session import associate, describe_frame, score
 from mvdhpe.association.tracking import Tracker, box_iou
 from mvdhpe.io.session import load_session
-from mvdhpe.synth.generate import synthesize
-from mvdhpe.synth.presets import get_preset
 
 
 def person_features(color, stature, n_views, rng, noise=2.0):
@@ -154,10 +152,10 @@ def test_metrics_by_hand():
 
 
 @pytest.fixture(scope="module")
-def office(tmp_path_factory):
-    root = tmp_path_factory.mktemp("assoc") / "office"
-    synthesize(get_preset("office"), root, n_frames=6, seed=1, size="small", workers=1)
-    return load_session(root)
+def office(office_small):
+    """The first 6 frames of the tests' simulated office."""
+    session = load_session(office_small)
+    return session.subset(session.frames[:6])
 
 
 def test_3d_descriptors_of_a_simulated_session(office):
@@ -233,17 +231,19 @@ def test_mobilenet_embedding_of_person_crops(office):
     np.testing.assert_allclose(again.features.values, fd.features.values, atol=1e-6)  # deterministic
 
 
-def test_where_people_stand_joins_their_appearance(office):
+def test_where_people_stand_joins_their_appearance(office_small):
     from mvdhpe.association.position import POSITION_LAYOUT
     from mvdhpe.errors import DataError
 
+    full = load_session(office_small)
+    office = full.subset(full.frames[18:])  # frames where appearance alone confuses people
     cams, truth = office.load_gt_cameras(), office.load_gt_detection_ids()
     gt = office.load_gt_poses().to_skeleton("coco17")
-    fd = describe_frame(office, 2, "3d", cameras=cams)
+    fd = describe_frame(office, 20, "3d", cameras=cams)
     n_app = len(DEPTH_LAYOUT.blocks)
     assert [b.name for b in fd.features.layout.blocks[n_app:]] == [b.name for b in POSITION_LAYOUT.blocks]
-    t = np.concatenate([truth[(c.name, 2)] for c in office.cameras])
-    ids, joints = gt.frame(2)
+    t = np.concatenate([truth[(c.name, 20)] for c in office.cameras])
+    ids, joints = gt.frame(20)
     shoulders = {int(i): (j[5] + j[6]) / 2 for i, j in zip(ids, joints, strict=True)}
     both = (fd.features.weights[:, n_app] == 1) & (t >= 0)
     err = [np.linalg.norm(fd.features.values[k, DEPTH_LAYOUT.size : DEPTH_LAYOUT.size + 3] - shoulders[t[k]])
@@ -251,7 +251,7 @@ def test_where_people_stand_joins_their_appearance(office):
     assert len(err) >= 8 and np.median(err) < 0.10  # measured 0.04 m
     joined = score(office, associate(office, "3d", cameras=cams))["matching.f1"]
     alone = score(office, associate(office, "3d"))["matching.f1"]
-    assert joined > 0.95 and joined > alone  # measured 1.000 and 0.903
+    assert joined > 0.95 and joined > alone  # measured 0.984 and 0.911
     with pytest.raises(DataError, match="no camera named"):
         associate(office, "3d", cameras=cams[1:])
 

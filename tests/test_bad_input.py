@@ -16,19 +16,15 @@ KP = "keypoints2d.json"
 
 
 @pytest.fixture(scope="module")
-def session(tmp_path_factory) -> Path:
-    """A small simulated session (4 RGBD cameras, 4 frames)."""
-    root = tmp_path_factory.mktemp("bad") / "office"
-    assert main(["-q", "synth", "--preset", "office", "--frames", "4", "--size", "small", "--out", str(root)]) == 0
-    return root
+def session(office_small) -> Path:
+    """The tests' simulated office (read-only: ``work`` gives a copy to damage)."""
+    return office_small
 
 
 @pytest.fixture(scope="module")
-def results(session, tmp_path_factory) -> Path:
-    """A completed ``mvdhpe run`` of that session."""
-    out = tmp_path_factory.mktemp("bad") / "results"
-    assert main(["-q", "run", str(session), "--out", str(out)]) == 0
-    return out
+def results(office_run) -> Path:
+    """A completed ``mvdhpe run`` of that session (read-only)."""
+    return office_run
 
 
 @pytest.fixture
@@ -197,7 +193,7 @@ MISLEADING = {
     ),
     "keypoints of other frames": (
         lambda s: _edit_keypoints(s / "kinect_1" / KP, lambda d: _every(d, "frame", lambda f: f + 1000)),
-        ["kinect_1/keypoints2d.json", "1000..1003", "0..3", '"frame"'],
+        ["kinect_1/keypoints2d.json", "are not in the session", "(1000..", "frames 0..", '"frame"'],
     ),
     "renamed camera folder": (_rename_camera, ["front/keypoints2d.json", "['kinect_0']", "'front'"]),
     "one camera without keypoints": (

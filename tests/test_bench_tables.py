@@ -4,15 +4,13 @@ import pytest
 
 from mvdhpe.bench.tables import Row, pcp_markdown, run_rows, subset_rows, subset_summary, table3_rows, with_cameras
 from mvdhpe.io.session import load_session
-from mvdhpe.synth.generate import synthesize
-from mvdhpe.synth.presets import get_preset
 
 
 @pytest.fixture(scope="module")
-def office(tmp_path_factory):
-    root = tmp_path_factory.mktemp("tables") / "office"
-    synthesize(get_preset("office"), root, n_frames=8, seed=2, size="small", workers=1)
-    return load_session(root)
+def office(office_small):
+    """The first 8 frames of the tests' simulated office."""
+    session = load_session(office_small)
+    return session.subset(session.frames[:8])
 
 
 def test_rows_score_every_method_on_the_same_people(office):
@@ -49,8 +47,8 @@ def test_every_camera_pair_is_a_row_calibrated_from_its_own_views(office):
     r = out["cameras 0+3"]
     assert r["cameras"] == 2 and r["calibration"] in ("ok", "doubtful", "failed") and r["pcp.average"] >= 0
     assert "camera.rotation_deg_mean" in r
-    rows_out = {"a": {**r, "calibration": "failed"}, "b": {**r, "calibration": "ok", "pcp.average": 90.0,
-                                                          "camera.rotation_deg_mean": 3.0}}  # fmt: skip
+    rows_out = {"a": {**r, "calibration": "failed", "pcp.average": 40.0},
+                "b": {**r, "calibration": "ok", "pcp.average": 90.0, "camera.rotation_deg_mean": 3.0}}  # fmt: skip
     summary = subset_summary(rows_out)
     assert summary["calibration_failed"] == 1 and summary["pcp.max"] == 90.0 and summary["rows"] == 2
     assert summary["calibration_silently_wrong"] == 1  # 3 degrees off, every check ok

@@ -202,3 +202,50 @@ def test_persons_reconstructed_in_groups_match_one_pass_and_stay_compact(office_
     poses = rs.reconstruct(session, fresh, cams)
     assert len(poses.person_ids()) > 20 * len(whole.person_ids())
     assert poses.ids.shape == (len(session.frames), whole.ids.shape[1])  # slots: persons at a time, not all ids
+
+
+def _one_camera_view(truth: np.ndarray, centre) -> tuple[np.ndarray, np.ndarray]:
+    """Rays (origins, unit directions; T, K, 17, 3 each) of joints (T, K, 17, 3) seen from ``centre``."""
+    ray = truth - np.asarray(centre)
+    origin = np.broadcast_to(np.asarray(centre, float), truth.shape).copy()
+    return origin, ray / np.linalg.norm(ray, axis=-1, keepdims=True)
+
+
+def test_the_floor_is_the_plane_of_the_stance_ankles_and_needs_them_spread():
+    from mvdhpe.reconstruction.lone_people import ankle_floor
+    from mvdhpe.synth.procedural import walking_people
+
+    truth = walking_people(3, 60, rng=np.random.default_rng(6)).joints  # z up, floor at z = 0
+    good = np.ones(truth.shape[:3], bool)
+    normal, height = ankle_floor(truth, good)
+    assert abs(normal[2]) > 0.999 and normal[2] > 0  # up, not down
+    stance = truth[..., 15:17, 2].min(axis=-1)
+    assert abs(height - np.median(stance)) < 0.01  # measured 0.092 m against 0.092
+    assert ankle_floor(np.broadcast_to(truth[:1, :1], (60, 1, 17, 3)), good[:, :1]) is None  # one spot: no plane
+    assert ankle_floor(truth, good & False) is None
+
+
+def test_a_person_one_camera_sees_without_usable_depth_is_stood_upright_at_their_distance():
+    """Frames 20-39 of person 0: one camera 5.5 m away sees them, its depth has nothing (beyond its
+    range) or an occluder 1.5 m in front. The person is stood upright from the floor and their own
+    size; with right depth, or on people two views placed, nothing moves."""
+    from mvdhpe.reconstruction.body_priors import reference_lengths
+    from mvdhpe.reconstruction.lone_people import TRUNK, ankle_floor, stand_lone_people
+    from mvdhpe.synth.procedural import walking_people
+
+    truth = walking_people(3, 60, rng=np.random.default_rng(6)).joints
+    origin, direction = _one_camera_view(truth, [*truth.reshape(-1, 3)[:, :2].mean(axis=0) + [0.0, -6.0], 1.4])
+    lone = np.zeros(truth.shape[:3], bool)
+    lone[20:40, 0] = True
+    lengths = reference_lengths(truth, ~lone)
+    floor = ankle_floor(truth, ~lone)
+    missing = np.where(lone[..., None], np.nan, truth)
+    nearer = np.where(lone[..., None], truth - 1.5 * direction, truth)
+    for joints, with_floor, most in ((missing, floor, 0.15), (nearer, floor, 0.15), (missing, None, 0.12)):
+        out, placed = stand_lone_people(joints, lone, origin, direction, with_floor, lengths)
+        assert placed[20:40, 0].all() and placed.sum() == placed[20:40, 0].sum()
+        assert np.array_equal(out[~lone], joints[~lone])
+        err = np.linalg.norm(out[20:40, 0][:, TRUNK] - truth[20:40, 0][:, TRUNK], axis=-1)
+        assert np.median(err) < most and err.max() < 0.4  # measured 0.13 / 0.26 m, without the floor 0.09 / 0.38
+    out, placed = stand_lone_people(truth, lone, origin, direction, floor, lengths)
+    assert not placed.any() and np.array_equal(out, truth)  # depth at the person's own size is kept

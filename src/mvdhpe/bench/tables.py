@@ -150,7 +150,8 @@ def run_rows(session: Session, labels: Labels, rows: tuple[Row, ...], seed: int 
         out[row.name].update(cameras=len(s.cameras), seconds=time.perf_counter() - t0, calibration=verdict)
         if row.cameras != "true":
             err = evaluate_cameras(cams, [c for c in gt_cams if c.name in {k.name for k in s.cameras}]).summary()
-            out[row.name].update({k: err[k] for k in ("camera.rotation_deg_mean", "camera.position_mm_mean")})
+            keys = ("camera.rotation_deg_mean", "camera.position_mm_mean", "camera.similarity.scale")
+            out[row.name].update({k: err[k] for k in keys if k in err})
         log.info("%s: PCP %.2f, MPJPE %.1f mm", row.name, scores["pcp.average"], scores["mpjpe_mm"])
     return out
 
@@ -172,6 +173,8 @@ def pcp_markdown(title: str, rows: dict[str, dict], actors: int = 4) -> str:
         cells = " | ".join(f"{v:.1f}" if v is not None else "-" for v in per)
         off = (f"{r['camera.rotation_deg_mean']:.2f} deg, {r['camera.position_mm_mean']:.0f} mm"
                if "camera.rotation_deg_mean" in r else "-")  # fmt: skip
+        if np.isfinite(r.get("camera.similarity.scale", np.nan)):
+            off += f", scale {100.0 * (1.0 / r['camera.similarity.scale'] - 1.0):+.2f} %"
         lines.append(f"| {name} | {r['cameras']} | {cells} | {r['pcp.average']:.1f} | {r['mpjpe_mm']:.0f} mm | {off} |")
     return "\n".join(lines) + "\n"
 

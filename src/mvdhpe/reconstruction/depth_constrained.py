@@ -40,6 +40,7 @@ class ReconstructionConfig:
     single_view_depth: bool = True
     # body prior: repair limbs this far off their median length, and place joints one view sees on its ray; None: off
     limb_tolerance: float | None = 0.2
+    lone_upright: bool = True  # a person one view sees without usable depth is stood upright (lone_people.py)
     fix_swaps: bool = True  # mirror back views whose left and right are swapped (see swaps.py)
     pictorial: bool = False  # choose body joints among the candidates by a pictorial-structure score (pictorial.py)
     swap_error_px: float = 20.0  # ... when mirrored, a view must fit the other views' skeleton this well

@@ -18,8 +18,9 @@ from ..observations import Lifted, lift_detections, observations_from_detections
 from ..parallel import ordered_map
 from ..poses import Poses3D, load_poses, save_poses
 from ..skeleton import COCO17_BONES, joint_set, richest_skeleton
-from .body_priors import place_on_rays, repair_limbs
+from .body_priors import place_on_rays, reference_lengths, repair_limbs
 from .depth_constrained import ReconstructionConfig, triangulate_with_depth
+from .lone_people import ankle_floor, stand_lone_people
 from .markers import triangulate_markers
 from .pictorial import select_pictorial
 from .swaps import unswap_views
@@ -209,14 +210,11 @@ def _reconstruct_group(
         if J == 17:
             lone, origin, direction = _lone_rays(cams, x, w, d, single, np.isfinite(joints).all(-1).reshape(-1))
             sh = (T, K, J)
-            joints, moved = place_on_rays(
-                joints,
-                lone.reshape(sh),
-                origin.reshape(sh + (3,)),
-                direction.reshape(sh + (3,)),
-                cfg.limb_tolerance,
-                reference=known,
-            )
+            lone, origin, direction = lone.reshape(sh), origin.reshape(sh + (3,)), direction.reshape(sh + (3,))
+            if cfg.lone_upright:
+                joints, stood = _stand_upright(joints, lone, origin, direction, known)
+                views = np.where(stood.reshape(-1), 1, views)
+            joints, moved = place_on_rays(joints, lone, origin, direction, cfg.limb_tolerance, reference=known)
             views = np.where(moved.reshape(-1), 1, views)
             log.info("body prior: %d joints seen by one view placed on their rays", int(moved.sum()))
     seen = np.isfinite(joints).all(axis=-1).any(axis=-1)
@@ -230,6 +228,18 @@ def _reconstruct_group(
     ids = np.where(seen | np.isfinite(markers).all(axis=-1).any(axis=-1), obs.persons[None, :], -1)
     conf, views = np.concatenate([conf, m_conf], axis=2), np.concatenate([views, m_views], axis=2)
     return Poses3D(obs.frames, ids, np.concatenate([joints, markers], axis=2), "halpe26", confidence=conf, views=views)
+
+
+def _stand_upright(
+    joints: np.ndarray, lone: np.ndarray, origin: np.ndarray, direction: np.ndarray, known: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """:func:`~.lone_people.stand_lone_people` on the floor of these joints' own well-seen ankles (T, K, 17, 3)."""
+    good = np.isfinite(joints).all(-1) & ~lone
+    floor = ankle_floor(joints, good)
+    joints, stood = stand_lone_people(joints, lone, origin, direction, floor, reference_lengths(joints, good, known))
+    log.info("%d person-frames that one view sees stood upright (%s)", int(stood.any(-1).sum()),
+             "on the floor of the well-seen ankles" if floor else "no floor found")  # fmt: skip
+    return joints, stood
 
 
 def _lone_rays(

@@ -43,6 +43,8 @@ def test_every_camera_pair_is_a_row_calibrated_from_its_own_views(office):
     assert [r.name for r in rows] == ["cameras 0+1", "cameras 0+2", "cameras 0+3", "cameras 1+2", "cameras 1+3",
                                       "cameras 2+3"]  # fmt: skip
     assert [c.name for c in with_cameras(office, None, (1, 3)).cameras] == [office.cameras[i].name for i in (1, 3)]
+    true = run_rows(office, {}, subset_rows(4, 2, cameras="true")[2:3])["cameras 0+3"]
+    assert true["calibration"] == "true cameras" and true["cameras"] == 2 and true["pcp.average"] > 50.0
     out = run_rows(office, {}, (rows[2],))  # associated by appearance between its two cameras, then calibrated
     r = out["cameras 0+3"]
     assert r["cameras"] == 2 and r["calibration"] in ("ok", "doubtful", "failed") and r["pcp.average"] >= 0

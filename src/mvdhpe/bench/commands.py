@@ -156,17 +156,21 @@ def _cmd_bench_table3(args: argparse.Namespace) -> int:
 def _cmd_bench_subsets(args: argparse.Namespace) -> int:
     from .tables import bench_table, pcp_markdown, subset_rows, subset_summary
 
-    res = bench_table(args.preset, lambda s: subset_rows(len(s.cameras), args.cameras, args.seed), args.frames,
-                      args.size, args.seed, args.mocap, args.session, None)  # fmt: skip
+    def rows(s):
+        return subset_rows(len(s.cameras), args.cameras, args.seed, "true" if args.true_cameras else None)
+
+    res = bench_table(args.preset, rows, args.frames, args.size, args.seed, args.mocap, args.session, None)
     res["summary"] = sm = subset_summary(res["rows"])
+    which = "true" if args.true_cameras else "estimated"
     md = pcp_markdown(f"{args.preset}, every set of {args.cameras} of its {res['cameras']} cameras "
-                      f"({res['frames']} frames, estimated cameras)", res["rows"])  # fmt: skip
+                      f"({res['frames']} frames, {which} cameras)", res["rows"])  # fmt: skip
     md += (f"\nOver the {sm['rows']} sets: PCP mean {sm['pcp.mean']:.1f} % (min {sm['pcp.min']:.1f}, max "
            f"{sm['pcp.max']:.1f}), MPJPE mean {sm['mpjpe_mm.mean']:.0f} mm (min {sm['mpjpe_mm.min']:.0f}, max "
            f"{sm['mpjpe_mm.max']:.0f}); cameras off by 1 degree or 100 mm or more: {sm['calibration_wrong']}, "
            f"{sm['calibration_silently_wrong']} of them with every self-check ok; {sm['calibration_failed']} "
            "calibrations failed their self-checks (mvdhpe run would stop there)\n")  # fmt: skip
-    _write_tables(args.out, f"{args.preset}-{args.cameras}-cameras", md, {args.preset: res})
+    name = f"{args.preset}-{args.cameras}-cameras" + ("-true" if args.true_cameras else "")
+    _write_tables(args.out, name, md, {args.preset: res})
     return 0
 
 
@@ -296,6 +300,11 @@ def add_bench_parsers(sub) -> None:
     cs.add_argument("--cameras", type=int, default=2, choices=[2, 3, 4, 5], help="cameras per set (default 2)")
     cs.add_argument("--session", help="a session to use instead of simulating the preset")
     cs.add_argument("--out", default="camera-subsets", help="folder for the .md and .json tables")
+    cs.add_argument(
+        "--true-cameras",
+        action="store_true",
+        help="reconstruct with the true cameras (no calibration: what the reconstruction alone loses)",
+    )
     for flag, kw in (("--frames", {"type": int, "default": 200}), ("--size", {"default": "default"}),
                      ("--seed", {"type": int, "default": 0}), ("--mocap", {})):  # fmt: skip
         cs.add_argument(flag, **kw)

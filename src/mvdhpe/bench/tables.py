@@ -80,9 +80,10 @@ def table3_rows(n_cameras: int, seed: int = 0) -> tuple[Row, ...]:
     return tuple(rows)
 
 
-def subset_rows(n_cameras: int, size: int, seed: int = 0) -> tuple[Row, ...]:
-    """mvdhpe with estimated cameras on every set of ``size`` of the ``n_cameras`` cameras."""
-    ours = CalibrationConfig(seed=seed)
+def subset_rows(n_cameras: int, size: int, seed: int = 0, cameras: str | None = None) -> tuple[Row, ...]:
+    """mvdhpe on every set of ``size`` of the ``n_cameras`` cameras: estimated from the set's own views,
+    or the true ones (``cameras="true"``)."""
+    ours = cameras or CalibrationConfig(seed=seed)
     return tuple(Row("cameras " + "+".join(str(i) for i in c), ours, subset=c)
                  for c in itertools.combinations(range(n_cameras), size))  # fmt: skip
 

@@ -52,6 +52,28 @@ def test_tracks_predict_who_is_who_and_only_the_rest_is_associated_from_scratch(
     assert len(ids_b) <= len(ids_a)
 
 
+def test_with_two_cameras_a_wrong_pair_is_not_carried_forward_by_the_tracks(tmp_path):
+    """Two cameras cannot check a predicted pair with a third view: a pair of two people that the
+    association once made fits its own triangulated skeleton in both views ever after. Measured on
+    this 60-frame garage: 6 wrong pairs when two-view predictions were kept, 1 from scratch."""
+    from mvdhpe.association.geometric import GeometricTracker
+
+    root = tmp_path / "garage2"
+    assert main(["-q", "synth", "--preset", "garage", "--cameras", "2", "--frames", "60", "--size", "small",
+                 "--out", str(root)]) == 0  # fmt: skip
+    session = load_session(root)
+    cams, truth = session.load_gt_cameras(), session.load_gt_detection_ids()
+    det = session.load_keypoints_cached()
+    wrong = {}
+    for predict in (False, True):
+        tracker, wrong[predict] = GeometricTracker(cams), 0
+        for f in session.frames:
+            la, lb = tracker.step([det.get(c.name, f, "coco17") for c in cams], predict=predict)
+            a, b = (np.asarray(truth[(c.name, f)]) for c in cams)
+            wrong[predict] += sum(int(a[i] != b[lb == g][0]) for i, g in enumerate(la) if g >= 0 and (lb == g).any())
+    assert wrong[True] <= wrong[False] <= 2, wrong
+
+
 def test_depth_lifted_in_worker_processes_gives_the_people_of_one_process(office_small, live_run):
     session, alone = live_run
     beside = replay(session, session.load_gt_cameras(), workers=3)  # two lifting workers, two cameras each

@@ -37,6 +37,7 @@ from .observations import lift_keypoints
 from .parallel import Worker, worker_count
 from .poses import Poses3D
 from .reconstruction.depth_constrained import ReconstructionConfig
+from .reconstruction.lone_people import Floor, ankle_floor
 from .reconstruction.session import ALL_JOINTS, reconstruct_detections, with_calibration
 from .skeleton import COCO17, COCO17_BONES, bone_lengths
 from .stats import nanmedian
@@ -44,6 +45,8 @@ from .stats import nanmedian
 log = logging.getLogger(__name__)
 
 HISTORY = 90  # frame-sets of bone lengths a person's priors remember (3 s at 30 fps)
+FLOOR_PEOPLE = 3000  # person-frames whose ankles the floor is fitted to
+FLOOR_EVERY = 30  # frame-sets between two fits of the floor
 BONE_ENDS = np.array([(COCO17.index(a), COCO17.index(b)) for _, a, b in COCO17_BONES])  # (B, 2)
 
 
@@ -80,6 +83,8 @@ class LiveReconstructor:
         self.config = config or ReconstructionConfig()
         self._tracker = GeometricTracker(self.cameras, geometric, track)
         self._bones: dict[int, deque] = {}
+        self._seen: deque = deque(maxlen=FLOOR_PEOPLE)  # (joints (17, 3), placed by two views (17,)) of people
+        self._floor: Floor | None = None
         self._history = history
         self._predict = predict
         self._frame = 0
@@ -139,10 +144,20 @@ class LiveReconstructor:
         if not self._workers:
             lifted = self._lift(kps, depth or {}, frame)
         poses = reconstruct_detections(self.cameras, np.array([frame]), det, lab, self.config, lifted or None,
-                                       self._reference())  # fmt: skip
+                                       self._reference(), self._floor)  # fmt: skip
         people = self._people(poses, frame)
         self._remember(people)
+        self._learn_floor(people)
         return people
+
+    def _learn_floor(self, people: LivePeople) -> None:
+        """Keep the joints of people two views placed; refit the floor of their ankles every
+        :data:`FLOOR_EVERY` frame-sets (:func:`~.reconstruction.lone_people.ankle_floor`)."""
+        for X, v in zip(people.joints, people.views, strict=True):
+            self._seen.append((X, v >= 2))
+        if self._seen and self._frame % FLOOR_EVERY == 0:
+            joints, good = (np.array(a)[:, None] for a in zip(*self._seen, strict=True))
+            self._floor = ankle_floor(joints, good) or self._floor
 
     def _lift(self, kps: list[np.ndarray], depth: Mapping[str, np.ndarray], frame: int) -> dict | None:
         if not self.uses_depth:

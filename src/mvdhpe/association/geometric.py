@@ -474,8 +474,9 @@ class GeometricTracker:
     def _predicted(self, fr: _Frame, live: dict) -> tuple[np.ndarray, dict[int, int]]:
         """Labels (N,) joining, view by view, each live track the detection (either orientation) that fits its
         last skeleton best (Hungarian on the median reprojection error, gated at ``max_error_px``), kept where
-        two views or more joined and they triangulate together within ``max_error_px`` (-1 elsewhere);
-        and label -> track."""
+        three views or more joined and they triangulate together within ``max_error_px`` (-1 elsewhere);
+        and label -> track. Two views alone would keep a wrong pair once made: each fits the skeleton
+        triangulated from both, so the whole frame-set's association decides them again."""
         from scipy.optimize import linear_sum_assignment
 
         cfg, N, tracks = self.cfg, len(fr.views), list(live)
@@ -500,7 +501,7 @@ class GeometricTracker:
         worst = dict(zip(multi, _group_errors(self.cameras, self._P, fr, list(multi.values()), cfg), strict=True))
         assign = {}
         for j, members in joined.items():
-            if worst.get(j, np.inf) <= cfg.max_error_px:
+            if len(members) >= 3 and worst.get(j, np.inf) <= cfg.max_error_px:
                 label[members] = len(assign)
                 assign[len(assign)] = tracks[j]
             else:
@@ -508,16 +509,20 @@ class GeometricTracker:
         return label, assign
 
     def _associate_rest(self, fr: _Frame, keypoints: Sequence[np.ndarray], label: np.ndarray) -> None:
-        """:func:`associate_geometric` on the detections still labelled -1 (in place: labels after the others')."""
+        """Labels (in place, after the others') of the detections still labelled -1, from
+        :func:`associate_geometric` of the whole frame-set: one that it groups with an already
+        labelled detection stays -1 (a person seen once more, or no one).
+
+        Associated alone, the leftovers would pair with each other: two people each seen by one
+        of two cameras that face each other fit the same epipolar lines when they stand alike."""
         rest = label < 0
-        if not rest.any():
+        if len(np.unique(fr.views[rest])) < 2:
             return
-        views, base = fr.views, int(label.max(initial=-1)) + 1
-        sub = [np.asarray(kp, float).reshape(-1, 17, 3)[rest[views == v]] for v, kp in enumerate(keypoints)]
-        labels, flips = associate_geometric(self.cameras, sub, self.cfg, return_flips=True)
-        for v in range(len(self.cameras)):
-            idx = np.flatnonzero(rest & (views == v))
-            label[idx], fr.flip[idx] = labels[v] + base, flips[v]
+        labels, flips = associate_geometric(self.cameras, keypoints, self.cfg, return_flips=True)
+        whole, flip = np.concatenate(labels), np.concatenate(flips).astype(int)
+        claimed = np.unique(whole[~rest & (whole >= 0)])
+        new = rest & (whole >= 0) & ~np.isin(whole, claimed)
+        label[new], fr.flip[new] = whole[new] + int(label.max(initial=-1)) + 1, flip[new]
 
     def state(self, labels: dict[tuple[str, int], np.ndarray] | None = None) -> dict:
         """The tracker's state as JSON-ready data (with ``labels``, the chunk they belong to)."""

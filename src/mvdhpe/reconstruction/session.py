@@ -20,7 +20,7 @@ from ..poses import Poses3D, load_poses, save_poses
 from ..skeleton import COCO17_BONES, joint_set, richest_skeleton
 from .body_priors import place_on_rays, reference_lengths, repair_limbs
 from .depth_constrained import ReconstructionConfig, triangulate_with_depth
-from .lone_people import ankle_floor, stand_lone_people
+from .lone_people import Floor, ankle_floor, stand_lone_people
 from .markers import triangulate_markers
 from .pictorial import select_pictorial
 from .swaps import unswap_views
@@ -111,12 +111,14 @@ GROUP_CELLS = 5_000  # frames x persons reconstructed at once (tens of MB with 4
 def reconstruct_detections(
     cameras: Sequence[Camera], frames: np.ndarray, det: Detections2D, labels: Labels,
     config: ReconstructionConfig | None = None, lifted: Lifted | None = None,
-    reference: dict[int, np.ndarray] | None = None,
+    reference: dict[int, np.ndarray] | None = None, floor: Floor | None = None,
 ) -> Poses3D:  # fmt: skip
     """:func:`reconstruct` from calibrated cameras, 2D detections and their labels (depth optional).
 
     ``reference``: known bone lengths of some persons (id -> (len(COCO17_BONES),) metres, NaN
-    where unknown) that the body priors use instead of the medians over ``frames``.
+    where unknown) that the body priors use instead of the medians over ``frames``; ``floor``:
+    the plane of the stance ankles known from earlier frames (:func:`~.lone_people.ankle_floor`),
+    used instead of one fitted to these frames.
 
     Every step works per person (its own bone lengths over its own frames), so persons are
     reconstructed in groups over the frames their members span (:func:`person_groups`): memory
@@ -126,7 +128,7 @@ def reconstruct_detections(
     parts = []
     for ids, span in person_groups(labels, frames, GROUP_CELLS):
         group = {k: np.where(np.isin(v, ids), v, -1) for k, v in labels.items() if k[1] in set(frames[span].tolist())}
-        parts.append(_reconstruct_group(list(cameras), frames[span], det, group, config, lifted, reference))
+        parts.append(_reconstruct_group(list(cameras), frames[span], det, group, config, lifted, reference, floor))
     return merge_poses(parts, frames)
 
 
@@ -177,7 +179,7 @@ def merge_poses(parts: list[Poses3D], frames: np.ndarray) -> Poses3D:
 
 def _reconstruct_group(
     cams: list[Camera], frames: np.ndarray, det: Detections2D, labels: Labels, config: ReconstructionConfig | None,
-    lifted: Lifted | None, reference: dict[int, np.ndarray] | None = None,
+    lifted: Lifted | None, reference: dict[int, np.ndarray] | None = None, floor: Floor | None = None,
 ) -> Poses3D:  # fmt: skip
     """Every labelled person of ``labels`` over ``frames``, as (T, persons) arrays."""
     cfg = config or ReconstructionConfig()
@@ -212,7 +214,7 @@ def _reconstruct_group(
             sh = (T, K, J)
             lone, origin, direction = lone.reshape(sh), origin.reshape(sh + (3,)), direction.reshape(sh + (3,))
             if cfg.lone_upright:
-                joints, stood = _stand_upright(joints, lone, origin, direction, known)
+                joints, stood = _stand_upright(joints, lone, origin, direction, known, floor)
                 views = np.where(stood.reshape(-1), 1, views)
             joints, moved = place_on_rays(joints, lone, origin, direction, cfg.limb_tolerance, reference=known)
             views = np.where(moved.reshape(-1), 1, views)
@@ -231,11 +233,13 @@ def _reconstruct_group(
 
 
 def _stand_upright(
-    joints: np.ndarray, lone: np.ndarray, origin: np.ndarray, direction: np.ndarray, known: np.ndarray | None
+    joints: np.ndarray, lone: np.ndarray, origin: np.ndarray, direction: np.ndarray, known: np.ndarray | None,
+    floor: Floor | None,
 ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
-    """:func:`~.lone_people.stand_lone_people` on the floor of these joints' own well-seen ankles (T, K, 17, 3)."""
+    """:func:`~.lone_people.stand_lone_people` on the ``floor``, or on the floor of these joints' own
+    well-seen ankles (T, K, 17, 3)."""
     good = np.isfinite(joints).all(-1) & ~lone
-    floor = ankle_floor(joints, good)
+    floor = floor or ankle_floor(joints, good)
     joints, stood = stand_lone_people(joints, lone, origin, direction, floor, reference_lengths(joints, good, known))
     log.info("%d person-frames that one view sees stood upright (%s)", int(stood.any(-1).sum()),
              "on the floor of the well-seen ankles" if floor else "no floor found")  # fmt: skip

@@ -137,3 +137,17 @@ def test_replay_command_prints_figures_and_writes_poses(office_small, tmp_path, 
     assert load_poses(tmp_path / "r" / "poses3d.npz").num_frames == 24
     assert main(["replay", str(office_small), "--calibration", cal, "--realtime", "--fps", "2000"]) == 0
     assert "0 dropped" not in capsys.readouterr().out  # frame-sets come faster than any machine keeps up
+
+
+def test_live_reconstruction_learns_the_floor_from_the_people_two_views_placed():
+    from mvdhpe.live import FLOOR_EVERY, LivePeople
+    from mvdhpe.synth.procedural import ring_rig, walking_people
+
+    walk = walking_people(3, 4 * FLOOR_EVERY, rng=np.random.default_rng(6)).joints  # z up, floor at z = 0
+    with LiveReconstructor(ring_rig(2)) as live:
+        for t, joints in enumerate(walk):
+            assert t >= FLOOR_EVERY or live._floor is None  # fitted every FLOOR_EVERY frame-sets
+            live._frame = t + 1
+            live._learn_floor(LivePeople(t, np.arange(3), joints, np.full((3, 17), 2)))
+        normal, height = live._floor
+    assert normal[2] > 0.999 and abs(height - np.median(walk[..., 15:17, 2].min(axis=-1))) < 0.01

@@ -147,7 +147,6 @@ def test_live_reconstruction_learns_the_floor_from_the_people_two_views_placed()
     with LiveReconstructor(ring_rig(2)) as live:
         for t, joints in enumerate(walk):
             assert t >= FLOOR_EVERY or live._floor is None  # fitted every FLOOR_EVERY frame-sets
-            live._frame = t + 1
             live._learn_floor(LivePeople(t, np.arange(3), joints, np.full((3, 17), 2)))
         normal, height = live._floor
     assert normal[2] > 0.999 and abs(height - np.median(walk[..., 15:17, 2].min(axis=-1))) < 0.01

@@ -85,6 +85,7 @@ class LiveReconstructor:
         self._bones: dict[int, deque] = {}
         self._seen: deque = deque(maxlen=FLOOR_PEOPLE)  # (joints (17, 3), placed by two views (17,)) of people
         self._floor: Floor | None = None
+        self._steps = 0  # frame-sets with people reconstructed
         self._history = history
         self._predict = predict
         self._frame = 0
@@ -155,7 +156,8 @@ class LiveReconstructor:
         :data:`FLOOR_EVERY` frame-sets (:func:`~.reconstruction.lone_people.ankle_floor`)."""
         for X, v in zip(people.joints, people.views, strict=True):
             self._seen.append((X, v >= 2))
-        if self._seen and self._frame % FLOOR_EVERY == 0:
+        self._steps += 1
+        if self._seen and self._steps % FLOOR_EVERY == 0:
             joints, good = (np.array(a)[:, None] for a in zip(*self._seen, strict=True))
             self._floor = ankle_floor(joints, good) or self._floor
 

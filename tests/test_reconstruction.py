@@ -249,3 +249,7 @@ def test_a_person_one_camera_sees_without_usable_depth_is_stood_upright_at_their
         assert np.median(err) < most and err.max() < 0.4  # measured 0.13 / 0.26 m, without the floor 0.09 / 0.38
     out, placed = stand_lone_people(truth, lone, origin, direction, floor, lengths)
     assert not placed.any() and np.array_equal(out, truth)  # depth at the person's own size is kept
+    above = [*truth[20:40, 0].reshape(-1, 3)[:, :2].mean(axis=0), 6.0]  # a camera looking straight down
+    origin, direction = _one_camera_view(truth, above)
+    out, placed = stand_lone_people(missing, lone, origin, direction, floor, lengths)
+    assert placed[20:40, 0].any(axis=-1).all() and np.isfinite(out[20:40, 0][:, TRUNK]).all()

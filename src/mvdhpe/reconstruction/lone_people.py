@@ -36,6 +36,7 @@ MIN_ANKLES = 40  # well-seen ankles needed to fit the floor
 MIN_SPREAD_M = 0.5  # their standard deviation along the floor's narrower axis
 MAX_UNEVEN_M = 0.08  # median deviation of the stance ankles from the plane
 MIN_DOWNWARD = np.sin(np.radians(3.0))  # an ankle ray flatter than this meets the floor too far to tell
+MIN_LEVEL = np.cos(np.radians(60.0))  # a line of sight steeper than 60 degrees down is not levelled
 SIZE_ERROR = 0.08  # relative error of the distance from the upright bones' size in the image
 FOOT_LIFT_M = 0.06  # how far the stance ankle strays from the floor's plane
 RAY_ERROR_RAD = 0.006  # angular error of a keypoint's ray (about 4 pixels at 700 px focal length)
@@ -123,11 +124,16 @@ def _depth_scale(joints: np.ndarray, lengths: np.ndarray) -> np.ndarray:
 
 
 def _facing(rays: np.ndarray, seen: np.ndarray, floor: Floor | None) -> np.ndarray:
-    """Unit line of sight (M, 3) to each person's trunk (mean of its seen trunk rays), level when the floor is known."""
+    """Unit line of sight (M, 3) to each person's trunk (mean of its seen trunk rays), level when the floor is
+    known and the camera does not look down on the person steeply (an overhead camera keeps its own line)."""
     trunk = np.where(seen[:, TRUNK, None], rays[:, TRUNK], 0.0).sum(axis=1)
+    trunk /= np.linalg.norm(trunk, axis=1, keepdims=True)
     if floor is not None:
-        trunk -= np.outer(trunk @ floor.normal, floor.normal)
-    return trunk / np.linalg.norm(trunk, axis=1, keepdims=True)
+        level = trunk - np.outer(trunk @ floor.normal, floor.normal)
+        norm = np.linalg.norm(level, axis=1, keepdims=True)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            trunk = np.where(norm >= MIN_LEVEL, level / norm, trunk)
+    return trunk
 
 
 def _distance(

@@ -6,11 +6,13 @@ import shutil
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
+import mvdhpe
 from mvdhpe.cli import main
 from mvdhpe.io.keypoints2d import Detections2D
 from mvdhpe.io.labels import load_labels
@@ -58,14 +60,29 @@ def test_a_changed_depth_or_colour_frame_reruns_the_stages(office_small, office_
     assert run(session, out, capsys)[0] == RUN_STAGES
 
 
-def test_another_mvdhpe_version_reruns_every_stage(office_small, office_run, tmp_path, capsys, monkeypatch):
+def test_another_mvdhpe_version_or_source_reruns_every_stage(office_small, office_run, tmp_path, capsys, monkeypatch):
     import mvdhpe.pipeline
 
     out = copy(office_run, tmp_path / "r")
     assert run(office_small, out, capsys)[0] == set()
-    monkeypatch.setattr(mvdhpe.pipeline, "__version__", "99.0")
-    assert run(office_small, out, capsys)[0] == RUN_STAGES  # results of another version are not trusted
+    monkeypatch.setattr(mvdhpe.pipeline, "code_digest", lambda: "another version or source")
+    assert run(office_small, out, capsys)[0] == RUN_STAGES  # results of other code are not trusted
     assert run(office_small, out, capsys)[0] == set()
+
+
+def test_the_code_digest_follows_the_version_and_every_source_file(tmp_path):
+    from mvdhpe.pipeline import source_digest
+
+    src = shutil.copytree(Path(mvdhpe.__file__).parent, tmp_path / "mvdhpe", ignore=shutil.ignore_patterns("*.pyc"))
+    first = source_digest(src, "1.0")
+    assert source_digest(src, "1.0") == first and source_digest(src, "1.1") != first
+    (src / "pipeline.py").write_text((src / "pipeline.py").read_text() + "\n# an edit\n")
+    edited = source_digest(src, "1.0")
+    (src / "calibration" / "new_module.py").write_text("")
+    added = source_digest(src, "1.0")
+    assert len({first, edited, added}) == 3
+    (src / "notes.txt").write_text("not source")  # other files are not code
+    assert source_digest(src, "1.0") == added
 
 
 def test_the_ground_truth_is_an_input_of_evaluate_only(office_small, office_run, tmp_path, capsys):

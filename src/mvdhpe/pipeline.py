@@ -53,6 +53,7 @@ its outputs, so an interrupted run never leaves a result that a rerun would trus
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import logging
@@ -164,8 +165,24 @@ def _session_digests(session: Session) -> dict[str, str]:
     return {"recording": rec.hexdigest(), "gt": hashlib.sha256(" ".join(gt).encode()).hexdigest()}
 
 
+def source_digest(root: Path, version: str) -> str:
+    """SHA-256 of a version string and of the names and contents of every ``*.py`` file under ``root``."""
+    digest = hashlib.sha256(version.encode())
+    for path in sorted(root.rglob("*.py")):
+        digest.update(path.relative_to(root).as_posix().encode() + b"\0")
+        digest.update(hashlib.sha256(path.read_bytes()).digest())
+    return digest.hexdigest()
+
+
+@functools.lru_cache(maxsize=1)
+def code_digest() -> str:
+    """:func:`source_digest` of this package: results that other code computed are never reused, even
+    where the version number stayed the same (a development install, a patched copy)."""
+    return source_digest(Path(__file__).parent, __version__)
+
+
 def _stage_digest(stage: str, session_digests: dict[str, str], out: Path, settings: dict) -> str:
-    parts = [stage, __version__, json.dumps(settings, sort_keys=True)]
+    parts = [stage, code_digest(), json.dumps(settings, sort_keys=True)]
     parts += [session_digests[part] for part in SESSION_INPUTS.get(stage, ("recording",))]
     parts += [_file_digest(out / name) for name in INPUTS[stage]]
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()

@@ -14,7 +14,8 @@ from mvdhpe.errors import CalibrationError
 from mvdhpe.evaluation import evaluate_cameras
 from mvdhpe.observations import Observations
 from mvdhpe.rigid import rotation_angle_deg
-from mvdhpe.skeleton import COCO13_INDICES
+from mvdhpe.skeleton import COCO13_FEET_INDICES, COCO13_INDICES, convert
+from mvdhpe.synth.feet import gait_feet
 from mvdhpe.synth.procedural import walking_people
 
 NO_SCENE = {"icp": False, "floor": False}
@@ -138,6 +139,43 @@ def test_cameras_that_share_no_person_are_named(rig, people):
     see[:, 0, 3] = True  # only camera 3 ever sees person 0, and it sees nobody else
     with pytest.raises(CalibrationError, match="kinect_3"):
         calibrate_observations(observe(rig, people, see=see), CalibrationConfig(**NO_SCENE))
+
+
+def observe_with_feet(cameras, people, rng, px_noise: float) -> Observations:
+    """Noisy observations of the 13 joints and the six foot points (2D only, as a calibration gathers
+    them) of COCO-17 ``people`` (T, P, 17, 3) given simulated feet; depth with 1 cm noise."""
+    joints = convert(people, "coco17", "halpe26")
+    for p in range(people.shape[1]):
+        joints[:, p, 20:] = gait_feet(people[:, p], 1.7)
+    j = np.asarray(COCO13_FEET_INDICES)
+    X = joints[:, :, j]
+    px = np.stack([c.project(X) for c in cameras], axis=2)
+    px = px + rng.normal(0, px_noise, px.shape)
+    inside = np.stack([c.color.contains(px[:, :, v]) for v, c in enumerate(cameras)], axis=2)
+    px = np.where(inside[..., None], px, np.nan)
+    norm = np.stack([c.color.normalize(px[:, :, v]) for v, c in enumerate(cameras)], axis=2)
+    pts = np.stack([c.pose.apply(X) for c in cameras], axis=2) + rng.normal(0, 0.01, px.shape[:-1] + (3,))
+    pts = np.where(inside[..., None] & (j < 17)[:, None], pts, np.nan)
+    unknown = [c.with_pose(Pose()) for c in cameras]
+    return Observations(unknown, np.arange(len(X)), np.arange(X.shape[1]), j, px, norm, inside.astype(float), pts)
+
+
+def test_feet_join_the_bundle_adjustment_and_leave_the_depth_guided_pairwise_poses_alone(rig, people):
+    """Toes and heels, when asked for, are 2D matches of the bundle adjustment only: matches without depth
+    would outvote the depth points in the pairwise choice (with them there, the pairwise rotation error of
+    ten such two-camera draws grew from 0.12 to 0.57 degrees on average)."""
+    obs = observe_with_feet(rig[:3], people[:5, :2], np.random.default_rng(5), px_noise=3.0)
+    core = obs.with_joints(obs.joints < 17)
+    assert obs.weights[..., 13:].sum() > 0 and np.isnan(obs.points[..., 13:, :]).all()
+    pairwise = [calibrate_observations(o, CalibrationConfig(bundle=False, **NO_SCENE)) for o in (obs, core)]
+    for a, b in zip(pairwise[0].cameras, pairwise[1].cameras, strict=True):
+        np.testing.assert_allclose(a.pose.matrix, b.pose.matrix, atol=1e-3)
+    full = calibrate_observations(obs, CalibrationConfig(**NO_SCENE))
+    assert {"left_heel", "right_big_toe", "nose"} <= set(full.report["joints"])
+    assert "left_heel" not in full.report["scale"]["surface_offset_mm"]  # no depth: no surface offset
+    assert full.report["bundle"]["points"] > calibrate_observations(core, CalibrationConfig(**NO_SCENE)).report[
+        "bundle"]["points"]  # fmt: skip
+    assert errors(full.cameras, rig[:3])["camera.rotation_deg_mean"] < 2.0
 
 
 def test_scale_from_depth_separates_scale_and_surface_offset(rig, people):

@@ -93,10 +93,17 @@ def test_a_simulated_halpe26_session_runs_end_to_end_with_the_core_of_coco17(off
     feet = tmp_path / "feet"
     assert main(["-q", "synth", "--preset", "office", "--frames", "24", "--size", "small", "--skeleton", "halpe26",
                  "--out", str(feet)]) == 0  # fmt: skip
-    for session, out in ((feet, tmp_path / "r_feet"), (office_small, tmp_path / "r_coco")):
-        assert main(["-q", "run", str(session), "--out", str(out), "--workers", "1"]) == 0
-    with_feet, coco = (json.loads((tmp_path / d / "metrics.json").read_text()) for d in ("r_feet", "r_coco"))
+    (tmp_path / "feet.toml").write_text("[calibrate]\nfeet = true\n")
+    for session, out, extra in ((feet, "r_feet", []), (office_small, "r_coco", []),
+                                (feet, "r_feet_cal", ["--config", str(tmp_path / "feet.toml")])):  # fmt: skip
+        assert main(["-q", "run", str(session), "--out", str(tmp_path / out), "--workers", "1", *extra]) == 0
+    with_feet, coco, feet_cal = (json.loads((tmp_path / d / "metrics.json").read_text())
+                                 for d in ("r_feet", "r_coco", "r_feet_cal"))  # fmt: skip
     assert with_feet["pcp.average"] == coco["pcp.average"] and with_feet["mpjpe_mm"] == coco["mpjpe_mm"]
+    calibrated = [json.loads((tmp_path / d / "calibration_report.json").read_text())["joints"]
+                  for d in ("r_feet", "r_feet_cal")]  # fmt: skip
+    assert "left_heel" not in calibrated[0] and {"left_heel", "right_big_toe"} <= set(calibrated[1])
+    assert feet_cal["pcp.average"] > coco["pcp.average"] - 1.0 and feet_cal["mpjpe_mm"] < coco["mpjpe_mm"] + 2.0
     assert with_feet["feet.mpjpe_mm"] < 70.0 and with_feet["feet.found"] > 0.5  # measured 43 mm, 0.64
     assert with_feet["markers.mpjpe_mm"]["pelvis"] < 50.0
     markers = (tmp_path / "r_feet" / "trc" / "person_0.trc").read_text().splitlines()[3].split("\t")

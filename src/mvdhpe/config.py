@@ -71,6 +71,7 @@ class CalibrateSettings:
     icp: bool = True  # scene ICP refinement (depth only; kept when it passes its checks)
     floor: bool = True  # floor-aligned world, z up (depth only)
     reassociate: str = "auto"  # second round with geometric labels: auto (for real detections) | yes | no
+    feet: bool = False  # detections with feet (HALPE_26, BODY_25...): bundle-adjust their toes and heels too
     accept_doubtful: bool = False  # go on with a calibration whose self-checks are doubtful (never failed)
     stature_m: float = 0.0  # people's height (m), the metric scale without depth; 0: the session's stature_m, else 1.70
     baseline: str = ""  # "CAM_A CAM_B METRES": distance of two camera centres, for the scale without depth

@@ -21,7 +21,7 @@ from .io.keypoints2d import Detections2D
 from .io.labels import Labels
 from .io.session import Session
 from .progress import progress
-from .skeleton import COCO13_INDICES, SURFACE_TO_JOINT_M
+from .skeleton import COCO13_INDICES, COCO17, SURFACE_TO_JOINT_M
 
 log = logging.getLogger(__name__)
 
@@ -104,6 +104,12 @@ class Observations:
         return Observations(self.cameras, self.frames[t], self.persons, self.joints, self.pixels[t],
                             self.normalized[t], self.weights[t], self.points[t])  # fmt: skip
 
+    def with_joints(self, keep: np.ndarray) -> Observations:
+        """The joints where ``keep`` (J,) is true only."""
+        k = np.asarray(keep, bool)
+        return Observations(self.cameras, self.frames, self.persons, self.joints[k], self.pixels[..., k, :],
+                            self.normalized[..., k, :], self.weights[..., k], self.points[..., k, :])  # fmt: skip
+
     def without_depth(self) -> Observations:
         """The same keypoints with every depth point removed (the RGB-only setting)."""
         return Observations(self.cameras, self.frames, self.persons, self.joints, self.pixels, self.normalized,
@@ -148,7 +154,8 @@ def observations_from_detections(
 ) -> Observations:
     """Keypoints (and, with ``lifted``, depth points) of every labelled detection.
 
-    ``joints`` index the joint set ``skeleton`` (the detections are converted to it).
+    ``joints`` index the joint set ``skeleton`` (the detections are converted to it). ``lifted``
+    holds the depth points of the first of them (COCO-17 joints); joints after those (feet) get none.
 
     Raises:
         DataError: no labelled person.
@@ -176,7 +183,8 @@ def observations_from_detections(
             px[t, slots, v] = np.where(good[..., None], kj[..., :2], np.nan)
             w[t, slots, v] = np.where(good, kj[..., 2], 0.0)
             if lifted is not None and key in lifted:
-                points[t, slots, v] = np.where(good[..., None], lifted[key][n], np.nan)
+                lp = lifted[key][n]  # the first joints' depth points; the later ones (feet) have none
+                points[t, slots, v, : lp.shape[1]] = np.where(good[:, : lp.shape[1], None], lp, np.nan)
     norm = np.stack([cam.color.normalize(px[:, :, v]) for v, cam in enumerate(cameras)], axis=2)
     return Observations(list(cameras), np.asarray(frames), persons, np.asarray(joints), px, norm, w, points)
 
@@ -226,13 +234,16 @@ def gather_observations(
     lifted: Lifted | None = None,
     joints: tuple[int, ...] = COCO13_INDICES,
     min_score: float = MIN_SCORE,
+    skeleton: str = "coco17",
 ) -> Observations:
     """Collect every labelled detection's keypoints (and depth points) of a session.
 
     Args:
         labels: ``{(camera, frame): (N,)}`` person label per detection (association output or
             true ids); negative labels are ignored.
-        lifted: depth points from :func:`lift_detections` to reuse (computed when needed).
+        lifted: depth points from :func:`lift_detections` to reuse (computed when needed) of the
+            COCO-17 joints among ``joints``, which come first; the feet of ``COCO13_FEET_INDICES``
+            (``skeleton`` "halpe26") are 2D only.
     Raises:
         DataError: the session has no 2D detections or no labelled person.
     """
@@ -240,10 +251,10 @@ def gather_observations(
     if det is None:
         raise DataError(f"{session.root} has no 2D detections (keypoints2d.json per camera); run detection first")
     if use_depth and lifted is None:
-        lifted = lift_detections(session, surface_correction, joints)
+        lifted = lift_detections(session, surface_correction, tuple(j for j in joints if j < len(COCO17)))
     try:
         obs = observations_from_detections(list(session.cameras), np.asarray(session.frames), det, labels,
-                                           lifted if use_depth else None, joints, min_score)  # fmt: skip
+                                           lifted if use_depth else None, joints, min_score, skeleton)  # fmt: skip
     except DataError as exc:
         raise DataError(f"{session.root}: {exc}") from None
     log.info("observations: %d frames, %d persons, %d cameras, %d keypoints", *obs.weights.shape[:3],

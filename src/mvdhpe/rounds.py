@@ -64,7 +64,7 @@ def run_config(
     method = settings.method if settings.method != "auto" else auto_method(cams)
     if not settings.stature_m and session.stature_m:
         settings = replace(settings, stature_m=session.stature_m)
-    config = CalibrationConfig(method=method, icp=settings.icp, floor=settings.floor, seed=seed,
+    config = CalibrationConfig(method=method, icp=settings.icp, floor=settings.floor, feet=settings.feet, seed=seed,
                                tolerance_scale=settings.tolerance_scale or auto_tolerance(cams, detected),
                                **scale_settings(settings))  # fmt: skip
     return config, reassociate

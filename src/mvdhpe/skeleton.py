@@ -71,6 +71,9 @@ COCO17_FIRST = ("coco17", "body25b", "halpe26")
 
 #: Indices into COCO-17 of the paper's 13 evaluated joints (no eyes, no ears).
 COCO13_INDICES = tuple(i for i, n in enumerate(COCO17) if not n.endswith(("_eye", "_ear")))
+#: Indices into HALPE_26 of the paper's 13 joints and the six foot points: the correspondences a
+#: calibration takes from detections with feet.
+COCO13_FEET_INDICES = COCO13_INDICES + tuple(HALPE26.index(n) for n in FOOT_JOINTS)
 
 
 def _swap_sides(name: str) -> str:
@@ -175,6 +178,11 @@ def joint_set(name: str) -> tuple[str, ...]:
         return JOINT_SETS[name]
     except KeyError:
         raise InputError(f"unknown joint set {name!r}; known: {', '.join(JOINT_SETS)}") from None
+
+
+def joint_names(joints) -> list[str]:
+    """Names of joint indices (J,) into HALPE_26, which COCO-17 indices are too (it comes first)."""
+    return [HALPE26[int(j)] for j in joints]
 
 
 def mirror_indices(name: str) -> tuple[int, ...]:

@@ -20,7 +20,7 @@ from ..errors import CalibrationError
 from ..io.labels import Labels
 from ..io.session import Session
 from ..observations import Observations, gather_observations, lift_detections
-from ..skeleton import COCO17
+from ..skeleton import COCO13_FEET_INDICES, COCO13_INDICES, COCO17, joint_names, richest_skeleton
 from .bundle import BundleConfig, BundleResult, bundle_adjust
 from .checks import VERDICTS, check_calibration, failed_checks, failures
 from .floor import cameras_up, fit_floor, floor_frame, to_frame
@@ -80,6 +80,7 @@ class CalibrationConfig:
     tolerance_scale: float = 1.0  # multiplies every pixel threshold (see real_detector_tolerance)
     recover: bool = True  # when a self-check is not ok, try the alternatives of recovery_variants
     skip_pairs: frozenset[tuple[int, int]] = frozenset()  # camera pairs (a < b) the view graph leaves out
+    feet: bool = False  # detections with feet (HALPE_26, BODY_25...): toes and heels are bundle-adjusted too
     stature_m: float = ASSUMED_STATURE_M  # the people's height, for the scale without depth
     baseline: tuple[str, str, float] | None = None  # known distance between two cameras, for the scale without depth
     pair: PairConfig = field(default_factory=PairConfig)
@@ -95,6 +96,16 @@ class CalibrationResult:
     report: dict
     timings: dict[str, float]
     order: np.ndarray  # cameras in the view graph's breadth-first order from the reference
+
+
+def calibration_joints(session: Session, cfg: CalibrationConfig) -> tuple[tuple[int, ...], str]:
+    """The joints a calibration matches across views and their joint set: the paper's 13, and with
+    ``cfg.feet`` the feet of detections that have them (big toe, small toe, heel per side; 2D only,
+    for the bundle adjustment)."""
+    det = session.load_keypoints_cached()
+    if cfg.feet and det is not None and richest_skeleton(det.skeleton) == "halpe26":
+        return COCO13_FEET_INDICES, "halpe26"
+    return COCO13_INDICES, "coco17"
 
 
 def _check(session: Session, cfg: CalibrationConfig) -> None:
@@ -154,12 +165,16 @@ def calibrate_observations(obs: Observations, config: CalibrationConfig | None =
     has_depth = cfg.method != "rgb" and bool(np.isfinite(obs.points).any())
     guided = obs if cfg.depth_guidance and has_depth else obs.without_depth()
     pair_cfg, bundle_cfg, pnp_px = _tolerances(cfg)
-    graph = build_view_graph(guided, cfg.method if guided is obs else "rgb", pair_cfg, rng, cfg.reference,
+    # the pairwise poses from the COCO-17 joints alone: matches without depth (feet) would outvote the
+    # depth points in choosing between the hypotheses; the bundle adjustment takes every joint
+    core = guided if (guided.joints < len(COCO17)).all() else guided.with_joints(guided.joints < len(COCO17))
+    graph = build_view_graph(core, cfg.method if guided is obs else "rgb", pair_cfg, rng, cfg.reference,
                              cfg.skip_pairs)  # fmt: skip
     paper_chain = cfg.method == "paper" and guided is obs
-    poses = chain_poses(graph, len(obs.cameras)) if paper_chain else register_incrementally(graph, guided, pnp_px)
+    poses = chain_poses(graph, len(obs.cameras)) if paper_chain else register_incrementally(graph, core, pnp_px)
     timings["pairwise"] = time.perf_counter() - t0
-    report: dict = {"method": cfg.method, "depth_guidance": guided is obs, "pairs": _pair_report(graph, obs),
+    report: dict = {"method": cfg.method, "depth_guidance": guided is obs, "joints": joint_names(obs.joints),
+                    "pairs": _pair_report(graph, obs),
                     "reference": obs.cameras[cfg.reference].name}  # fmt: skip
     if cfg.bundle:
         t0 = time.perf_counter()
@@ -189,7 +204,9 @@ def _make_metric(
     the given baseline or the people's stature."""
     if has_depth and not chained:
         s, offsets = scale_from_depth(obs, cams)
-        offset_mm = {COCO17[j]: 1000 * float(o) for j, o in zip(obs.joints, offsets, strict=True)}
+        measured = np.isfinite(obs.points[..., 0]).any(axis=(0, 1, 2))  # (J,): the feet have no depth points
+        names = joint_names(obs.joints)
+        offset_mm = {n: 1000 * float(o) for n, o, m in zip(names, offsets, measured, strict=True) if m}
         report["scale"] = {"source": "depth", "factor": s, "surface_offset_mm": offset_mm}
         cams = _scaled(cams, s)
         for v, dz in enumerate(depth_residual_mm(obs, cams, offsets)):
@@ -245,7 +262,8 @@ def calibrate(
     if use_depth and (cfg.baseline is not None or cfg.stature_m != ASSUMED_STATURE_M):
         log.warning("depth fixes the metric scale; the given stature or baseline is not used")
     lifted = lift_detections(session, cfg.surface_correction) if use_depth else None
-    obs = gather_observations(session, labels, use_depth, cfg.surface_correction, lifted)
+    joints, skeleton = calibration_joints(session, cfg)
+    obs = gather_observations(session, labels, use_depth, cfg.surface_correction, lifted, joints, skeleton=skeleton)
     t_obs = time.perf_counter() - t0
     clouds = None
     if use_depth and (cfg.icp or cfg.floor):
@@ -359,7 +377,9 @@ def second_round(
     """
     t0 = time.perf_counter()
     labels = relabel(first.cameras)
-    obs2 = gather_observations(session, labels, lifted is not None, cfg.surface_correction, lifted)
+    joints, skeleton = calibration_joints(session, cfg)
+    obs2 = gather_observations(session, labels, lifted is not None, cfg.surface_correction, lifted, joints,
+                               skeleton=skeleton)  # fmt: skip
     second = calibrate_observations(obs2, cfg)
     err = [float(np.nanmean(keypoint_error_px(obs2, r.cameras))) for r in (first, second)]
     keep = second if err[1] < (1 - ROUND_TWO_GAIN) * err[0] else first

@@ -114,7 +114,7 @@ from ..io.calibration import save_calibration
 from ..io.keypoints2d import Detections2D
 from ..observations import Observations
 from ..rigid import rigid_transform, rotation_angle_deg
-from ..skeleton import COCO17, LIMBS
+from ..skeleton import LIMBS, joint_names
 from ..triangulation import triangulate_dlt
 from .essential import sampson_distance
 from .keypoint_lag import camera_lags
@@ -296,7 +296,7 @@ def _bone_checks(obs: Observations, cameras, pairs: dict, per_cam) -> None:
     """Each camera's ``bone_length_gap``: median over persons and limbs of |log| of the ratio of the limb's
     length as the camera's pairs triangulate it (median over those pairs of each pair's median over the
     frames) to its length as all pairs do. ``pairs``: (a, b) -> (Q, 3) points of :func:`_pair_points`."""
-    names = [COCO17[j] for j in obs.joints]
+    names = joint_names(obs.joints)
     limbs = [(names.index(a), names.index(b)) for _, a, b in LIMBS if a in names and b in names]
     if not limbs:
         return
@@ -374,7 +374,7 @@ def _depth_checks(obs, cameras, report, per_cam) -> np.ndarray:
     depth readings in front of their triangulated joint by more than ``OCCLUDER_UNITS`` expected
     residuals: an occluder (a desk, another person, the body's other side) seen instead."""
     r_tri, r_dep, jid, view, q = joint_ranges(obs, cameras)
-    offsets = np.array([report["scale"]["surface_offset_mm"][COCO17[j]] for j in obs.joints]) / 1000
+    offsets = np.array([report["scale"]["surface_offset_mm"].get(n, 0.0) for n in joint_names(obs.joints)]) / 1000
     signed = r_dep + offsets[jid] - r_tri  # the scale fit's model: depth = range - offset
     expected = np.full(len(cameras), np.nan)
     for v, c in enumerate(cameras):
@@ -459,12 +459,12 @@ def _rig_checks(obs, cameras, X, err, report) -> dict[str, float]:
     consistent = ~(np.nan_to_num(err, nan=0.0) > CONSISTENT_PX).any(axis=1)
     T, P, _, J = obs.weights.shape
     skel = np.where(consistent[:, None], X, np.nan).reshape(T, P, J, 3)
-    stature = implied_stature(skel, [COCO17[j] for j in obs.joints], MIN_POINTS // 3)
+    stature = implied_stature(skel, joint_names(obs.joints), MIN_POINTS // 3)
     if np.isfinite(stature):
         out["stature_low_m"] = out["stature_high_m"] = stature
     world = report.get("world", {})
     if "floor_inliers" in world:
-        feet = _ankle_heights(skel, [COCO17[j] for j in obs.joints])
+        feet = _ankle_heights(skel, joint_names(obs.joints))
         if np.isfinite(feet):
             out["feet_low_m"] = out["feet_high_m"] = feet
     return out

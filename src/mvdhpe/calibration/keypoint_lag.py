@@ -23,6 +23,7 @@ import numpy as np
 from ..camera import Camera
 from ..io.keypoints2d import Detections2D
 from ..observations import Observations
+from ..skeleton import COCO17
 from ..stats import nanmedian
 from .pairwise import skew
 
@@ -38,12 +39,13 @@ def keypoint_velocities(obs: Observations, detections: Detections2D) -> np.ndarr
     within :data:`SAME_PERSON` of its extent; NaN without both)."""
     T, P, V, J = obs.weights.shape
     out = np.full((T, P, V, J, 2), np.nan)
+    skeleton = "halpe26" if np.max(obs.joints) >= len(COCO17) else "coco17"  # feet: HALPE_26 indices
     for v, cam in enumerate(obs.cameras):
         for t, frame in enumerate(obs.frames):
             seen = np.flatnonzero((obs.weights[t, :, v] > 0).any(axis=-1))
             if not len(seen):
                 continue
-            near = [_nearest(obs.pixels[t, seen, v], detections.get(cam.name, int(frame) + d, "coco17")[:, obs.joints])
+            near = [_nearest(obs.pixels[t, seen, v], detections.get(cam.name, int(frame) + d, skeleton)[:, obs.joints])
                     for d in (-1, 1)]  # fmt: skip
             if near[0] is None or near[1] is None:
                 continue

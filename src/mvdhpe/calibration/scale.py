@@ -18,7 +18,7 @@ from scipy.optimize import least_squares
 from ..camera import Camera
 from ..errors import CalibrationError
 from ..observations import Observations
-from ..skeleton import COCO17
+from ..skeleton import joint_names
 from ..triangulation import triangulate_dlt
 
 ASSUMED_STATURE_M = 1.70  # adult average used when no depth exists
@@ -177,7 +177,7 @@ def scale_from_stature(
     Raises:
         CalibrationError: neither enough straightened lengths nor limbs triangulated.
     """
-    names = [COCO17[j] for j in obs.joints]
+    names = joint_names(obs.joints)
     T, P, _, J = obs.weights.shape
     X = triangulate_tracks(obs, cameras)
     worst = np.nanmax(np.nan_to_num(track_reprojection_px(obs, cameras, X), nan=0.0), axis=1)  # (Q,)

@@ -178,15 +178,19 @@ def test_a_run_killed_at_a_random_moment_resumes_to_the_same_poses(office_small,
     t0 = time.perf_counter()
     subprocess.run(command(tmp_path / "whole"), check=True)
     whole = time.perf_counter() - t0
-    rng, out, kills = random.Random(3), tmp_path / "killed", 0
-    for _ in range(2):
+    rng, out, kills, share = random.Random(3), tmp_path / "killed", 0, 1.0
+    for _ in range(8):  # two kills; a run that ends first (the machine got faster) starts over, killed earlier
         proc = subprocess.Popen(command(out))
         try:
-            proc.wait(timeout=rng.uniform(0.3, 0.9) * whole)
+            proc.wait(timeout=rng.uniform(0.3, 0.9) * share * whole)
+            shutil.rmtree(out)
+            share /= 2
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
             kills += 1
+        if kills == 2:
+            break
     assert kills
     assert main(["-q", "run", str(office_small), "--out", str(out)]) == 0
     assert_same_poses(out / "poses3d.npz", tmp_path / "whole" / "poses3d.npz")

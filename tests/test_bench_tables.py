@@ -2,7 +2,16 @@
 
 import pytest
 
-from mvdhpe.bench.tables import Row, pcp_markdown, run_rows, subset_rows, subset_summary, table3_rows, with_cameras
+from mvdhpe.bench.tables import (
+    Row,
+    pcp_markdown,
+    run_rows,
+    subset_rows,
+    subset_summaries,
+    subset_summary,
+    table3_rows,
+    with_cameras,
+)
 from mvdhpe.io.session import load_session
 
 
@@ -33,19 +42,25 @@ def test_camera_subsets_and_ablation_rows(office):
     half = office.subset(office.frames[:4])  # a camera subset of a frame subset keeps its detections
     assert with_cameras(half, 2).load_keypoints() is half.load_keypoints()
     names = [r.name for r in table3_rows(6)]
-    assert names[-6:-2] == [f"mvdhpe, {n} cameras" for n in (5, 4, 3, 2)] and len(set(names)) == len(names)
+    assert names[-8:-4] == [f"mvdhpe, {n} cameras" for n in (5, 4, 3, 2)] and len(set(names)) == len(names)
+    assert names[-4:-2] == [f"mvdhpe, {n} cameras, offline (depth from the tracks)" for n in (3, 2)]
     assert names[-2:] == ["mvdhpe + pictorial structure", "mvdhpe + pictorial structure, 3 cameras"]
     assert "mvdhpe + pictorial structure, 3 cameras" not in [r.name for r in table3_rows(3)]
 
 
 def test_every_camera_pair_is_a_row_calibrated_from_its_own_views(office):
     rows = subset_rows(4, 2)
-    assert [r.name for r in rows] == ["cameras 0+1", "cameras 0+2", "cameras 0+3", "cameras 1+2", "cameras 1+3",
-                                      "cameras 2+3"]  # fmt: skip
+    pairs = ["cameras 0+1", "cameras 0+2", "cameras 0+3", "cameras 1+2", "cameras 1+3", "cameras 2+3"]
+    assert [r.name for r in rows] == [n + s for n in pairs for s in ("", ", offline")]
     assert [c.name for c in with_cameras(office, None, (1, 3)).cameras] == [office.cameras[i].name for i in (1, 3)]
-    true = run_rows(office, {}, subset_rows(4, 2, cameras="true")[2:3])["cameras 0+3"]
-    assert true["calibration"] == "true cameras" and true["cameras"] == 2 and true["pcp.average"] > 50.0
-    out = run_rows(office, {}, (rows[2],))  # associated by appearance between its two cameras, then calibrated
+    true = run_rows(office, {}, subset_rows(4, 2, cameras="true")[4:6])
+    assert true["cameras 0+3"]["calibration"] == "true cameras" and true["cameras 0+3"]["cameras"] == 2
+    assert true["cameras 0+3"]["pcp.average"] > 50.0
+    assert true["cameras 0+3, offline"]["pcp.average"] >= true["cameras 0+3"]["pcp.average"]
+    both = subset_summaries(true)
+    assert both["offline"]["rows"] == both["per_frame"]["rows"] == 1
+    assert both["per_frame"]["pcp.mean"] == true["cameras 0+3"]["pcp.average"]
+    out = run_rows(office, {}, (rows[4],))  # associated by appearance between its two cameras, then calibrated
     r = out["cameras 0+3"]
     assert r["cameras"] == 2 and r["calibration"] in ("ok", "doubtful", "failed") and r["pcp.average"] >= 0
     assert "camera.rotation_deg_mean" in r

@@ -41,6 +41,7 @@ def test_a_file_changes_only_its_keys(tmp_path):
         "fix_swaps": True,
         "pictorial": False,
         "fill_gaps": 0,
+        "track_gap": 0,
     }
 
 

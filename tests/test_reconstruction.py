@@ -253,3 +253,75 @@ def test_a_person_one_camera_sees_without_usable_depth_is_stood_upright_at_their
     origin, direction = _one_camera_view(truth, above)
     out, placed = stand_lone_people(missing, lone, origin, direction, floor, lengths)
     assert placed[20:40, 0].any(axis=-1).all() and np.isfinite(out[20:40, 0][:, TRUNK]).all()
+
+
+def test_a_joint_one_view_sees_takes_the_depth_of_its_track_between_frames_two_views_placed():
+    from mvdhpe.reconstruction.track_depth import place_from_track
+
+    T, wrist = 15, 9
+    t = np.arange(T)[:, None]
+    truth = (np.zeros((T, 1, 17, 3)) + np.linspace(-0.3, 0.3, 17)[None, None, :, None]
+             + np.array([4.0, 0.0, 1.0]) + (t / 30.0 * np.array([0.0, 1.0, 0.0]))[:, None, None])  # fmt: skip
+    origin, direction = _one_camera_view(truth, (0.0, 0.0, 1.2))
+    lone = np.zeros((T, 1, 17), bool)
+    lone[5:10, 0, wrist] = True  # hidden from every view but one in frames 5-9
+    joints = truth.copy()
+    joints[5:10, 0, wrist] += 0.5 * direction[5:10, 0, wrist]  # its depth pixel hit the wall 0.5 m behind
+    joints[7, 0, wrist] = truth[7, 0, wrist] + 0.05 * direction[7, 0, wrist]  # right within 10 cm: kept
+    joints[8, 0, wrist] = np.nan  # no depth at all
+    good = ~lone
+    out, moved = place_from_track(joints, lone, origin, direction, good, max_gap=15)
+    assert moved[:, 0, wrist].tolist() == [t in (5, 6, 8, 9) for t in range(T)] and moved.sum() == 4
+    assert np.abs(out[[5, 6, 8, 9], 0, wrist] - truth[[5, 6, 8, 9], 0, wrist]).max() < 1e-9  # on its ray, on track
+    np.testing.assert_array_equal(out[good], joints[good])  # what two views placed never moves
+    np.testing.assert_array_equal(out[7, 0, wrist], joints[7, 0, wrist])
+    same, none = place_from_track(joints, lone, origin, direction, good, max_gap=5)  # frames 4 and 10 are 6 apart
+    assert not none.any()
+    np.testing.assert_array_equal(same, joints)
+    good[:5] = False  # nothing before the gap: nothing to interpolate from
+    assert not place_from_track(joints, lone, origin, direction, good, max_gap=15)[1].any()
+
+
+def test_two_cameras_facing_each_other_take_the_depth_their_rays_cannot_give():
+    """Rays meeting at about 170 degrees leave a joint loose along the line between the cameras: the
+    depth test widens there by the pair's own uncertainty, and only there."""
+    from mvdhpe.camera import Camera
+    from mvdhpe.synth.procedural import KINECT_COLOR, KINECT_DEPTH, KINECT_DEPTH_TO_COLOR, look_at
+
+    rng = np.random.default_rng(3)
+    cams = [Camera(f"kinect_{i}", KINECT_COLOR, look_at(np.array(c), np.array([0.0, 0.0, 1.0])), KINECT_DEPTH,
+                   KINECT_DEPTH_TO_COLOR) for i, c in enumerate([(-3.8, 0.0, 1.2), (3.8, 0.0, 1.2)])]  # fmt: skip
+    joints = np.column_stack([rng.uniform(-1, 1, 200), rng.uniform(-0.35, 0.35, 200), rng.uniform(0.2, 1.7, 200)])
+    x, w, d = views_of(cams, joints)
+    x += rng.normal(0, 3.0 / 600, x.shape)  # 3 px of keypoint noise
+    d[:, 1] = np.nan  # camera 1 too far for its depth: camera 0's depth point alone, exact
+    err = {}
+    for noise in (0.0, 0.03):
+        X, _, _ = triangulate_with_depth(cams, x, w, d, ReconstructionConfig(ray_noise_m=noise))
+        err[noise] = np.mean(np.linalg.norm(X - joints, axis=1) > 0.1)
+    assert err[0.0] > 0.25 and err[0.03] < 0.08, err  # more than 10 cm off: measured 37 % and 4.5 %
+    d[:, 0, 2] += 0.3  # 30 cm off across the line between the cameras, where the rays do fix the joint
+    X, _, _ = triangulate_with_depth(cams, x, w, d, ReconstructionConfig(ray_noise_m=0.03))
+    naive, _, _ = triangulate_with_depth(cams, x, w, d, ReconstructionConfig(mode="naive"))
+    np.testing.assert_array_equal(X, naive)  # rejected
+
+
+def test_two_cameras_gain_from_the_tracks_offline_and_keep_what_two_views_placed(office_small):
+    from mvdhpe.evaluation.pose_metrics import evaluate_poses
+    from mvdhpe.io.labels import load_labels
+    from mvdhpe.io.session import load_session
+    from mvdhpe.reconstruction.session import reconstruct
+
+    whole = load_session(office_small)
+    session = whole.replaced(cameras=(whole.cameras[1], whole.cameras[3]))
+    cams = [c for c in whole.load_gt_cameras() if c.name in {k.name for k in session.cameras}]
+    labels = load_labels(office_small / "gt" / "detection_ids.json")
+    per_frame, offline = (reconstruct(session, labels, cams, ReconstructionConfig(track_gap=g)) for g in (0, 15))
+    a, b = (evaluate_poses(p, whole.load_gt_poses()).summary() for p in (per_frame, offline))
+    assert b["pcp.average"] >= a["pcp.average"] + 1.0, (a, b)  # measured 89.5 -> 91.7 %
+    assert b["mpjpe_mm"] <= a["mpjpe_mm"] - 4.0, (a, b)  # 68.1 -> 61.7 mm
+    two = per_frame.views >= 2
+    np.testing.assert_array_equal(offline.joints[two], per_frame.joints[two])
+    assert offline.views[two].min() >= 2
+    with pytest.raises(InputError, match="track gap"):
+        reconstruct(session, labels, cams, ReconstructionConfig(track_gap=-1))

@@ -90,6 +90,7 @@ class ReconstructSettings:
     fix_swaps: bool = True  # mirror back 2D detections whose left and right are swapped
     pictorial: bool = False  # choose body joints among the candidates by a pictorial-structure score
     fill_gaps: int = 0  # frames: joints missing this long between two frames that place them are interpolated
+    track_gap: int = 0  # frames: a joint one view sees takes the depth of its track between frames this far apart
 
     def __post_init__(self) -> None:
         _validate("reconstruct", self)
@@ -207,6 +208,7 @@ RULES = {
     ("synchronise", "max_offset_s"): _between(0.1, 60),
     ("synchronise", "window_frames"): _between(30, 10**6),
     ("reconstruct", "fill_gaps"): _between(0, 1000),
+    ("reconstruct", "track_gap"): _between(0, 1000),
     ("calibrate", "tolerance_scale"): _between(0.1, 100, 0),
     ("calibrate", "stature_m"): _between(0.5, 2.5, 0),
     ("calibrate", "baseline"): parse_baseline,

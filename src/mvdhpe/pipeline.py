@@ -279,7 +279,8 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
 
     def do_reconstruct():
         labels, cams = load_labels(out / "associations.json"), load_calibration(out / "calibration.toml")
-        rc = mode_config(cfg.reconstruct.mode, cfg.reconstruct.fix_swaps, cfg.reconstruct.pictorial)
+        rc = mode_config(cfg.reconstruct.mode, cfg.reconstruct.fix_swaps, cfg.reconstruct.pictorial,
+                         cfg.reconstruct.track_gap)  # fmt: skip
         poses = reconstruct(s(), labels, cams, rc, workers=cfg.workers, partial=ctx["partial"])
         poses, _ = fill_gaps(poses, cfg.reconstruct.fill_gaps)
         poses = smooth_poses(poses, s().fps, cfg.reconstruct.smoothing)

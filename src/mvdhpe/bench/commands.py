@@ -154,21 +154,26 @@ def _cmd_bench_table3(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench_subsets(args: argparse.Namespace) -> int:
-    from .tables import bench_table, pcp_markdown, subset_rows, subset_summary
+    from .tables import OFFLINE_TRACK_GAP, bench_table, pcp_markdown, subset_rows, subset_summaries
 
     def rows(s):
         return subset_rows(len(s.cameras), args.cameras, args.seed, "true" if args.true_cameras else None)
 
     res = bench_table(args.preset, rows, args.frames, args.size, args.seed, args.mocap, args.session, None)
-    res["summary"] = sm = subset_summary(res["rows"])
+    res["summary"] = both = subset_summaries(res["rows"])
     which = "true" if args.true_cameras else "estimated"
     md = pcp_markdown(f"{args.preset}, every set of {args.cameras} of its {res['cameras']} cameras "
                       f"({res['frames']} frames, {which} cameras)", res["rows"])  # fmt: skip
+    sm = both["per_frame"]
     md += (f"\nOver the {sm['rows']} sets: PCP mean {sm['pcp.mean']:.1f} % (min {sm['pcp.min']:.1f}, max "
            f"{sm['pcp.max']:.1f}), MPJPE mean {sm['mpjpe_mm.mean']:.0f} mm (min {sm['mpjpe_mm.min']:.0f}, max "
            f"{sm['mpjpe_mm.max']:.0f}); cameras off by 1 degree or 100 mm or more: {sm['calibration_wrong']}, "
            f"{sm['calibration_silently_wrong']} of them with every self-check ok; {sm['calibration_failed']} "
            "calibrations failed their self-checks (mvdhpe run would stop there)\n")  # fmt: skip
+    off = both["offline"]
+    md += (f"\nOffline (rows marked so: a joint one view sees takes the depth of its track, at most "
+           f"{OFFLINE_TRACK_GAP} frames between frames two views placed): PCP mean {off['pcp.mean']:.1f} % (min "
+           f"{off['pcp.min']:.1f}, max {off['pcp.max']:.1f}), MPJPE mean {off['mpjpe_mm.mean']:.0f} mm\n")  # fmt: skip
     name = f"{args.preset}-{args.cameras}-cameras" + ("-true" if args.true_cameras else "")
     _write_tables(args.out, name, md, {args.preset: res})
     return 0

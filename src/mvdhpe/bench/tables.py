@@ -33,6 +33,7 @@ from .common import open_session, similarity_aligned
 log = logging.getLogger(__name__)
 
 TABLE2_PRESETS = ("office", "garage", "classroom", "classroom-v2")
+OFFLINE_TRACK_GAP = 15  # frames: the offline rows' ReconstructionConfig.track_gap
 
 
 @dataclass(frozen=True)
@@ -45,6 +46,7 @@ class Row:
     n_cameras: int | None = None  # the first n cameras of the session only
     similarity: bool = False  # scored after the similarity that best maps the cameras onto the true ones
     subset: tuple[int, ...] | None = None  # these cameras only, associated by appearance among themselves
+    offline: bool = False  # joints one view sees take the depth of their track (OFFLINE_TRACK_GAP frames)
 
 
 def table2_rows(seed: int = 0) -> tuple[Row, ...]:
@@ -75,17 +77,30 @@ def table3_rows(n_cameras: int, seed: int = 0) -> tuple[Row, ...]:
         Row("calibration w/o depth guidance and ICP", replace(ours, depth_guidance=False, icp=False)),
     ]
     rows += [Row(f"mvdhpe, {n} cameras", ours, n_cameras=n) for n in range(n_cameras - 1, 1, -1)]
+    rows += [Row(f"mvdhpe, {n} cameras, offline (depth from the tracks)", ours, n_cameras=n, offline=True)
+             for n in (3, 2) if n < n_cameras]  # fmt: skip
     rows += [Row("mvdhpe + pictorial structure", ours, "pictorial")]
     rows += [Row("mvdhpe + pictorial structure, 3 cameras", ours, "pictorial", n_cameras=3)] if n_cameras > 3 else []
     return tuple(rows)
 
 
+OFFLINE_SUFFIX = ", offline"
+
+
 def subset_rows(n_cameras: int, size: int, seed: int = 0, cameras: str | None = None) -> tuple[Row, ...]:
     """mvdhpe on every set of ``size`` of the ``n_cameras`` cameras: estimated from the set's own views,
-    or the true ones (``cameras="true"``)."""
+    or the true ones (``cameras="true"``); each set per frame, then offline (one calibration for both)."""
     ours = cameras or CalibrationConfig(seed=seed)
-    return tuple(Row("cameras " + "+".join(str(i) for i in c), ours, subset=c)
-                 for c in itertools.combinations(range(n_cameras), size))  # fmt: skip
+    return tuple(Row("cameras " + "+".join(str(i) for i in c) + (OFFLINE_SUFFIX if offline else ""), ours, subset=c,
+                     offline=offline)
+                 for c in itertools.combinations(range(n_cameras), size) for offline in (False, True))  # fmt: skip
+
+
+def subset_summaries(rows: dict[str, dict]) -> dict[str, dict[str, float]]:
+    """:func:`subset_summary` of the per-frame rows and of the offline rows."""
+    offline = {k: r for k, r in rows.items() if k.endswith(OFFLINE_SUFFIX)}
+    per_frame = {k: r for k, r in rows.items() if k not in offline}
+    return {"per_frame": subset_summary(per_frame)} | ({"offline": subset_summary(offline)} if offline else {})
 
 
 def subset_summary(rows: dict[str, dict]) -> dict[str, float]:
@@ -140,7 +155,7 @@ def run_rows(session: Session, labels: Labels, rows: tuple[Row, ...], seed: int 
                 calibrations[key] = res.cameras, res.report["checks"]["verdict"]
             cams, verdict = calibrations[key]
         geo = associate_with_cameras(s, cams).labels
-        config = _row_config(row.mode)
+        config = replace(_row_config(row.mode), track_gap=OFFLINE_TRACK_GAP if row.offline else 0)
         poses = reconstruct(s, geo, cams, config, lifted)
         if row.similarity:
             poses = similarity_aligned(poses, cams, gt_cams)

@@ -4,7 +4,9 @@ For every pair of views that see a joint, a candidate is triangulated (two-view 
 candidate behind a camera or reprojecting worse than ``max_reprojection_px`` is discarded.
 The depth points of the pair (moved to the world with the extrinsics, surface-corrected)
 are averaged into ``P_depth``; in ``mode="selected"`` (the paper's selection w) it is used
-only when it lies within ``depth_threshold_m`` of the triangulated candidate, in
+only when it lies within ``depth_threshold_m`` of the triangulated candidate (widened along a
+direction the two rays leave loose, nearly parallel or opposite ones, by the candidate's own
+uncertainty there: ``ray_noise_m`` of lateral error per view), in
 ``mode="all_depth"`` whenever it exists, in ``mode="naive"`` never. With depth, the candidate
 solves the joint objective ``sum |A X - b|^2 + lambda |X - P_depth|^2`` (inhomogeneous DLT
 rows, whose residuals are lateral errors in metres, plus the depth term) in closed form.
@@ -36,6 +38,7 @@ class ReconstructionConfig:
     depth_threshold_m: float = 0.10  # the paper's threshold of 10 (centimetres)
     depth_weight: float = 1.0  # lambda: weight of the depth term against the DLT rows (both metres)
     max_reprojection_px: float = 25.0
+    ray_noise_m: float = 0.03  # lateral error of a view's ray: the depth test widens where two rays leave a joint loose
     candidate_spread_m: float = 0.10  # pair candidates farther than this from their median are left out
     single_view_depth: bool = True
     # body prior: repair limbs this far off their median length, and place joints one view sees on its ray; None: off
@@ -44,6 +47,9 @@ class ReconstructionConfig:
     fix_swaps: bool = True  # mirror back views whose left and right are swapped (see swaps.py)
     pictorial: bool = False  # choose body joints among the candidates by a pictorial-structure score (pictorial.py)
     swap_error_px: float = 20.0  # ... when mirrored, a view must fit the other views' skeleton this well
+    # offline: a joint one view sees takes the depth of its track between frames at most this many apart
+    # that two views placed (track_depth.py); 0: off, every frame on its own
+    track_gap: int = 0
 
 
 def _rows(P: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -149,13 +155,24 @@ def _combine(cand: np.ndarray, spread: float) -> tuple[np.ndarray, np.ndarray]:
     return out, agree
 
 
+def _within(offset: np.ndarray, A: np.ndarray, threshold: float, noise: float) -> np.ndarray:
+    """Whether depth points lie within ``threshold`` of pair candidates, offsets (M, 3), counting the candidates'
+    own uncertainty along the directions their rows A (M, R, 3) leave loose (``noise``: metres of lateral error)."""
+    if noise <= 0:
+        return np.linalg.norm(offset, axis=1) < threshold
+    lam, vec = np.linalg.eigh(np.einsum("mri,mrj->mij", A, A))
+    proj = np.einsum("mij,mi->mj", vec, offset)
+    var = noise**2 / np.maximum(lam, 1e-12) + threshold**2
+    return np.sum(proj**2 / var, axis=1) < 1.0
+
+
 def _with_depth(X, A, y, depth: np.ndarray, has: np.ndarray, cfg: ReconstructionConfig) -> np.ndarray:
     """Re-solve pair candidates X (M, 3) with the mean of their views' depth points (M, 2, 3)."""
     n = has.sum(axis=1)
     mean = np.where(n[:, None] > 0, np.where(has[..., None], depth, 0).sum(axis=1) / np.maximum(n, 1)[:, None], np.nan)
     use = n > 0
     if cfg.mode == "selected":
-        use &= np.linalg.norm(mean - X, axis=1) < cfg.depth_threshold_m
+        use &= _within(mean - X, A, cfg.depth_threshold_m, cfg.ray_noise_m)
     if not use.any():
         return X
     X = X.copy()

@@ -9,7 +9,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..camera import Camera
-from ..errors import DataError
+from ..errors import DataError, InputError
 from ..io.keypoints2d import Detections2D
 from ..io.labels import Labels
 from ..io.partial import PartialResults, chunk_spans
@@ -24,6 +24,7 @@ from .lone_people import Floor, ankle_floor, stand_lone_people
 from .markers import triangulate_markers
 from .pictorial import select_pictorial
 from .swaps import unswap_views
+from .track_depth import place_from_track
 
 log = logging.getLogger(__name__)
 
@@ -41,6 +42,7 @@ def with_calibration(session: Session, calibrated: Sequence[Camera]) -> list[Cam
 
 CHUNK_FRAMES = 250  # frame-sets reconstructed together (each chunk saved, in a worker of its own)
 CHUNK_MARGIN = 10  # frame-sets either side a chunk also sees: twice the body priors' window over time
+# (or the track gap, when longer: see ReconstructionConfig.track_gap)
 
 
 def reconstruct(
@@ -59,13 +61,15 @@ def reconstruct(
     with ``partial``, each finished chunk is saved and an interrupted run's are read back.
     """
     cfg = config or ReconstructionConfig()
+    if cfg.track_gap < 0:
+        raise InputError(f"the track gap must be 0 (off) or a number of frames, got {cfg.track_gap}")
     if session.load_keypoints_cached() is None:
         raise DataError(f"{session.root} has no 2D detections (keypoints2d.json per camera)")
     cams = with_calibration(session, cameras)
     frames = np.asarray(session.frames)
     spans = chunk_spans(len(frames), CHUNK_FRAMES) or [slice(0, 0)]
     todo = [i for i in range(len(spans)) if partial is None or not partial.done(i, ".npz")]
-    work = _Chunks(session, labels, cams, cfg, lifted, spans, CHUNK_MARGIN)
+    work = _Chunks(session, labels, cams, cfg, lifted, spans, max(CHUNK_MARGIN, cfg.track_gap))
     parts = {i: load_poses(partial.path(i, ".npz")) for i in range(len(spans)) if i not in todo}
     for i, poses in zip(todo, ordered_map(_reconstruct_chunk, todo, workers, _identity, (work,), 1), strict=True):
         parts[i] = poses
@@ -216,9 +220,14 @@ def _reconstruct_group(
             if cfg.lone_upright:
                 joints, stood = _stand_upright(joints, lone, origin, direction, known, floor)
                 views = np.where(stood.reshape(-1), 1, views)
+            good = np.isfinite(joints).all(-1) & ~lone
             joints, moved = place_on_rays(joints, lone, origin, direction, cfg.limb_tolerance, reference=known)
-            views = np.where(moved.reshape(-1), 1, views)
             log.info("body prior: %d joints seen by one view placed on their rays", int(moved.sum()))
+            if cfg.track_gap:
+                joints, tracked = place_from_track(joints, lone, origin, direction, good, cfg.track_gap)
+                moved |= tracked
+                log.info("%d joints seen by one view set at the depth of their track (offline)", int(tracked.sum()))
+            views = np.where(moved.reshape(-1), 1, views)
     seen = np.isfinite(joints).all(axis=-1).any(axis=-1)
     ids = np.where(seen, obs.persons[None, :], -1)
     log.info("reconstructed %d person-frames over %d frames", int(seen.sum()), T)
@@ -268,6 +277,7 @@ def _lone_rays(
     return lone & np.isfinite(ray).all(axis=1), centre[view], ray
 
 
-def mode_config(mode: str, fix_swaps: bool = True, pictorial: bool = False) -> ReconstructionConfig:
-    """The default settings with this depth mode (left-right swaps fixed or not, pictorial structure or not)."""
-    return replace(ReconstructionConfig(), mode=mode, fix_swaps=fix_swaps, pictorial=pictorial)
+def mode_config(mode: str, fix_swaps: bool = True, pictorial: bool = False, track_gap: int = 0) -> ReconstructionConfig:
+    """The default settings with this depth mode (left-right swaps fixed or not, pictorial structure or not,
+    joints one view sees set at the depth of their track or not: ``track_gap``)."""
+    return replace(ReconstructionConfig(), mode=mode, fix_swaps=fix_swaps, pictorial=pictorial, track_gap=track_gap)

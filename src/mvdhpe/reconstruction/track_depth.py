@@ -1,0 +1,55 @@
+"""Joints that one view sees, set on their ray at the depth their own track gives (offline).
+
+With two or three cameras, many joints are seen by one view only: hidden from the others, or
+on a person that only one camera sees. That view's 2D ray is reliable, but the depth along it
+comes from one depth pixel (which may have hit an occluder or the body's front) or from a bone
+length (two crossings, or none). The joint's own track often knows better: when two or more
+views placed it in frames before and after, at most ``max_gap`` frames apart, its position is
+interpolated linearly in time between those two frames, and the point of its ray nearest that
+position replaces the joint when the two are more than ``tolerance`` apart (or the joint had no
+estimate). Joints that several views place are never moved.
+
+It uses later frames, so it is for recordings, not live streams; the paper scores per-frame
+estimates, and the benchmarks show both.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def place_from_track(
+    joints: np.ndarray, lone: np.ndarray, origin: np.ndarray, direction: np.ndarray, good: np.ndarray,
+    max_gap: int, tolerance: float = 0.1,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Joints (T, K, J, 3) with their lone ones (``lone`` (T, K, J); rays ``origin`` and unit
+    ``direction`` (T, K, J, 3)) moved to the depth of their track between the ``good`` ones
+    (T, K, J: placed by two or more views). Returns the joints and a (T, K, J) mask of those moved."""
+    out = joints.copy()
+    moved = np.zeros(lone.shape, bool)
+    if max_gap < 2:
+        return out, moved
+    todo = lone & ~good & np.isfinite(direction).all(axis=-1)
+    for k, j in zip(*np.nonzero(todo.any(axis=0) & (good.sum(axis=0) >= 2)), strict=True):
+        t, before, after = _bracketed(np.flatnonzero(todo[:, k, j]), np.flatnonzero(good[:, k, j]), max_gap)
+        if not len(t):
+            continue
+        w = ((t - before) / (after - before))[:, None]
+        track = (1 - w) * joints[before, k, j] + w * joints[after, k, j]
+        o, d = origin[t, k, j], direction[t, k, j]
+        on_ray = o + np.maximum(np.einsum("mi,mi->m", track - o, d), 0.0)[:, None] * d
+        far = ~(np.linalg.norm(joints[t, k, j] - on_ray, axis=1) <= tolerance)  # NaN (no estimate) is far
+        out[t[far], k, j] = on_ray[far]
+        moved[t[far], k, j] = True
+    return out, moved
+
+
+def _bracketed(frames: np.ndarray, anchors: np.ndarray, max_gap: int) -> tuple[np.ndarray, ...]:
+    """The ``frames`` (M,) that lie between two ``anchors`` (sorted) at most ``max_gap`` apart, with the
+    anchor just before and just after each."""
+    i = np.searchsorted(anchors, frames)
+    inside = (i > 0) & (i < len(anchors))
+    frames, i = frames[inside], i[inside]
+    before, after = anchors[i - 1], anchors[i]
+    near = after - before <= max_gap
+    return frames[near], before[near], after[near]

@@ -371,3 +371,36 @@ def test_workers_give_the_labels_of_one_process(office_small):
     two = associate(session, "3d", seed=0, workers=2).labels
     assert one.keys() == two.keys()
     assert all(np.array_equal(one[k], two[k]) for k in one)
+
+
+def test_two_people_each_seen_by_one_of_two_facing_cameras_keep_their_own_tracks(rng):
+    """Two people on the line between two cameras that face each other, each seen by one of them:
+    their detections fit each other's epipolar lines exactly (a phantom person between them), but
+    each detection alone continues its own person's track, so the pair is split."""
+    from mvdhpe.association.geometric import track_frames
+    from mvdhpe.camera import Camera
+    from mvdhpe.io.keypoints2d import Detections2D
+    from mvdhpe.synth.procedural import KINECT_COLOR, KINECT_DEPTH, KINECT_DEPTH_TO_COLOR, look_at, walking_people
+
+    centres = [(-3.8, 0.0, 1.2), (3.8, 0.0, 1.2), (0.0, -3.5, 1.5)]
+    cams = [Camera(f"kinect_{i}", KINECT_COLOR, look_at(np.array(c), np.array([0.0, 0.0, 1.0])), KINECT_DEPTH,
+                   KINECT_DEPTH_TO_COLOR) for i, c in enumerate(centres)]  # fmt: skip
+    body = walking_people(1, 1, rng=np.random.default_rng(5)).joints[0, 0]
+    body = body - body.mean(axis=0) * [1, 1, 0]
+    T = 20
+    y = np.concatenate([np.linspace(0.8, 0.1, 10), np.zeros(T - 10)])  # onto the line at frame 10
+    people = np.stack([body + np.stack([np.full(T, -1.0), y, np.zeros(T)], -1)[:, None],
+                       body + np.stack([np.full(T, 1.0), -y, np.zeros(T)], -1)[:, None]], axis=1)  # fmt: skip
+    kps, truth = {}, {}
+    for t in range(T):
+        views, ids = _views_of(cams, people[t], rng)
+        for v, (cam, k, i) in enumerate(zip(cams, views, ids, strict=True)):
+            # all three cameras see both until frame 10; then camera 2 sees no one, 0 only person 0, 1 only person 1
+            keep = np.ones(len(i), bool) if t < 10 else (i == v) if v < 2 else np.zeros(len(i), bool)
+            kps[(cam.name, t)], truth[(cam.name, t)] = k[keep], i[keep]
+    labels = track_frames(Detections2D("coco17", kps), cams, range(T))
+    for person in (0, 1):
+        got = {int(labels[key][j]) for key in kps for j in np.flatnonzero(truth[key] == person)}
+        assert len(got) == 1 and -1 not in got, (person, got)  # one track each, before and after frame 10
+    a, b = (int(labels[(cams[v].name, 15)][0]) for v in (0, 1))
+    assert a != b

@@ -462,6 +462,8 @@ class GeometricTracker:
         skeletons = _skeletons(cameras, self._P, fr, label)
         free = {k: v for k, v in live.items() if k not in assign.values()}
         assign.update(_match_tracks({g: X for g, X in skeletons.items() if g not in assign}, free, tcfg))
+        _split_pairs(cameras, fr, label, skeletons, {k: v for k, v in free.items() if k not in assign.values()},
+                     assign, tcfg, cfg)  # fmt: skip
         for k, X in skeletons.items():
             if k not in assign:
                 assign[k], self._next_id = self._next_id, self._next_id + 1
@@ -553,6 +555,35 @@ def _match_tracks(skeletons: dict[int, np.ndarray], live: dict, tcfg: TrackConfi
     return {keys[r]: tracks[c] for r, c in pairs if cost[r, c] < tcfg.max_step_m}
 
 
+def _split_pairs(cameras, fr: _Frame, label: np.ndarray, skeletons: dict, free: dict, assign: dict,
+                 tcfg: TrackConfig, cfg: GeometricConfig) -> None:  # fmt: skip
+    """Split (in place: new labels, skeleton dropped) each person of two detections that continues no
+    track while each of its detections alone continues a different ``free`` track (as in
+    :func:`_match_lone`): two people, each seen by one of two views, that happened to fit each other's
+    epipolar lines. A new person seen twice is kept: its views rarely both fit two unseen tracks."""
+    for g in [g for g in skeletons if g not in assign and (label == g).sum() == 2]:
+        members = np.flatnonzero(label == g)
+        cost = _lone_costs(cameras, fr, members, free, cfg)
+        if cost.shape[1] < 2:
+            return
+        best = np.argmin(cost, axis=1)
+        if best[0] != best[1] and (cost[[0, 1], best] <= tcfg.single_view_px).all():
+            label[members[1]] = label.max() + 1
+            fr.flip[members] = 0
+            del skeletons[g]
+
+
+def _lone_costs(cameras, fr: _Frame, idx: np.ndarray, tracks: dict, cfg: GeometricConfig) -> np.ndarray:
+    """Median pixel distance (len(idx), len(tracks)) of detections to each track's last skeleton, in the
+    better orientation."""
+    cost = np.full((len(idx), len(tracks)), np.inf)
+    for j, (X, _) in enumerate(tracks.values()):
+        X = np.broadcast_to(X, (len(idx),) + X.shape)
+        cost[:, j] = np.minimum(*(_errors(cameras, X, fr.pixels[o, idx], fr.conf[o, idx], fr.views[idx], cfg)
+                                  for o in (0, 1)))  # fmt: skip
+    return cost
+
+
 def _match_lone(cameras, fr: _Frame, label: np.ndarray, skeletons: dict, live: dict, taken: set[int],
                 tcfg: TrackConfig, cfg: GeometricConfig) -> dict[int, int]:  # fmt: skip
     """Labels of detections no other view shares -> tracks not seen in this frame (Hungarian on
@@ -564,11 +595,7 @@ def _match_lone(cameras, fr: _Frame, label: np.ndarray, skeletons: dict, live: d
     if not lone or not tracks:
         return {}
     idx = np.array([np.flatnonzero(label == g)[0] for g in lone])
-    cost = np.full((len(lone), len(tracks)), np.inf)
-    for j, k in enumerate(tracks):
-        X = np.broadcast_to(live[k][0], (len(idx),) + live[k][0].shape)
-        cost[:, j] = np.minimum(*(_errors(cameras, X, fr.pixels[o, idx], fr.conf[o, idx], fr.views[idx], cfg)
-                                  for o in (0, 1)))  # fmt: skip
+    cost = _lone_costs(cameras, fr, idx, {k: live[k] for k in tracks}, cfg)
     gated = np.where(cost <= tcfg.single_view_px, cost, 1e9)
     rows, cols = linear_sum_assignment(gated)
     return {lone[r]: tracks[c] for r, c in zip(rows, cols, strict=True) if gated[r, c] < 1e9}

@@ -154,7 +154,7 @@ def _cmd_bench_table3(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench_subsets(args: argparse.Namespace) -> int:
-    from .tables import OFFLINE_TRACK_GAP, bench_table, pcp_markdown, subset_rows, subset_summaries
+    from .tables import OFFLINE_GAP, bench_table, pcp_markdown, subset_rows, subset_summaries
 
     def rows(s):
         return subset_rows(len(s.cameras), args.cameras, args.seed, "true" if args.true_cameras else None)
@@ -171,9 +171,10 @@ def _cmd_bench_subsets(args: argparse.Namespace) -> int:
            f"{sm['calibration_silently_wrong']} of them with every self-check ok; {sm['calibration_failed']} "
            "calibrations failed their self-checks (mvdhpe run would stop there)\n")  # fmt: skip
     off = both["offline"]
-    md += (f"\nOffline (rows marked so: a joint one view sees takes the depth of its track, at most "
-           f"{OFFLINE_TRACK_GAP} frames between frames two views placed): PCP mean {off['pcp.mean']:.1f} % (min "
-           f"{off['pcp.min']:.1f}, max {off['pcp.max']:.1f}), MPJPE mean {off['mpjpe_mm.mean']:.0f} mm\n")  # fmt: skip
+    md += (f"\nOffline (rows marked so: a joint one view sees takes the depth of its track between frames at "
+           f"most {OFFLINE_GAP} apart that two views placed, and joints missing at most {OFFLINE_GAP} frames are "
+           f"interpolated): PCP mean {off['pcp.mean']:.1f} % (min {off['pcp.min']:.1f}, max {off['pcp.max']:.1f}), "
+           f"MPJPE mean {off['mpjpe_mm.mean']:.0f} mm\n")  # fmt: skip
     name = f"{args.preset}-{args.cameras}-cameras" + ("-true" if args.true_cameras else "")
     _write_tables(args.out, name, md, {args.preset: res})
     return 0

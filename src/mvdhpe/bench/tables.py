@@ -7,6 +7,8 @@ more views and nothing else: no depth, no body priors, no left-right swap fixing
 PCP follows the COCO-13 protocol (:mod:`mvdhpe.evaluation.pose_metrics`), every true person
 scored (a person nobody reconstructed scores 0); estimates are compared in the camera-0 gauge
 (rows without metric scale after the similarity that maps their cameras onto the true ones).
+Rows marked offline also use later frames (``[reconstruct] track_gap`` and ``fill_gaps``, both
+:data:`OFFLINE_GAP`), as the paper's per-frame rows do not.
 """
 
 from __future__ import annotations
@@ -27,13 +29,14 @@ from ..io.labels import Labels, load_labels
 from ..io.session import Session
 from ..observations import lift_detections
 from ..reconstruction.depth_constrained import ReconstructionConfig
+from ..reconstruction.gaps import fill_gaps
 from ..reconstruction.session import ALL_JOINTS, mode_config, reconstruct
 from .common import open_session, similarity_aligned
 
 log = logging.getLogger(__name__)
 
 TABLE2_PRESETS = ("office", "garage", "classroom", "classroom-v2")
-OFFLINE_TRACK_GAP = 15  # frames: the offline rows' ReconstructionConfig.track_gap
+OFFLINE_GAP = 15  # frames: the offline rows' track gap (ReconstructionConfig.track_gap) and gaps filled (fill_gaps)
 
 
 @dataclass(frozen=True)
@@ -46,7 +49,7 @@ class Row:
     n_cameras: int | None = None  # the first n cameras of the session only
     similarity: bool = False  # scored after the similarity that best maps the cameras onto the true ones
     subset: tuple[int, ...] | None = None  # these cameras only, associated by appearance among themselves
-    offline: bool = False  # joints one view sees take the depth of their track (OFFLINE_TRACK_GAP frames)
+    offline: bool = False  # joints one view sees take the depth of their track, short gaps filled (OFFLINE_GAP)
 
 
 def table2_rows(seed: int = 0) -> tuple[Row, ...]:
@@ -77,7 +80,7 @@ def table3_rows(n_cameras: int, seed: int = 0) -> tuple[Row, ...]:
         Row("calibration w/o depth guidance and ICP", replace(ours, depth_guidance=False, icp=False)),
     ]
     rows += [Row(f"mvdhpe, {n} cameras", ours, n_cameras=n) for n in range(n_cameras - 1, 1, -1)]
-    rows += [Row(f"mvdhpe, {n} cameras, offline (depth from the tracks)", ours, n_cameras=n, offline=True)
+    rows += [Row(f"mvdhpe, {n} cameras, offline (tracks)", ours, n_cameras=n, offline=True)
              for n in (3, 2) if n < n_cameras]  # fmt: skip
     rows += [Row("mvdhpe + pictorial structure", ours, "pictorial")]
     rows += [Row("mvdhpe + pictorial structure, 3 cameras", ours, "pictorial", n_cameras=3)] if n_cameras > 3 else []
@@ -155,8 +158,10 @@ def run_rows(session: Session, labels: Labels, rows: tuple[Row, ...], seed: int 
                 calibrations[key] = res.cameras, res.report["checks"]["verdict"]
             cams, verdict = calibrations[key]
         geo = associate_with_cameras(s, cams).labels
-        config = replace(_row_config(row.mode), track_gap=OFFLINE_TRACK_GAP if row.offline else 0)
+        config = replace(_row_config(row.mode), track_gap=OFFLINE_GAP if row.offline else 0)
         poses = reconstruct(s, geo, cams, config, lifted)
+        if row.offline:
+            poses, _ = fill_gaps(poses, OFFLINE_GAP)
         if row.similarity:
             poses = similarity_aligned(poses, cams, gt_cams)
         else:

@@ -404,3 +404,24 @@ def test_two_people_each_seen_by_one_of_two_facing_cameras_keep_their_own_tracks
         assert len(got) == 1 and -1 not in got, (person, got)  # one track each, before and after frame 10
     a, b = (int(labels[(cams[v].name, 15)][0]) for v in (0, 1))
     assert a != b
+
+
+def test_a_person_two_views_see_leaves_a_third_views_detection_to_the_person_it_pairs_with_best():
+    """Six people, each hidden from one of three cameras: a person of two detections would otherwise take
+    the third view's detection of someone else, which fits it loosely but pairs with that one's own
+    detections far better."""
+    from mvdhpe.association.geometric import associate_geometric
+    from mvdhpe.synth.procedural import ring_rig, walking_people
+
+    rig, wrong = ring_rig(3, rng=np.random.default_rng(7)), 0
+    for seed in (0, 1):
+        rng = np.random.default_rng(seed)
+        joints = walking_people(6, 30, rng=np.random.default_rng(seed)).joints
+        for t in range(len(joints)):
+            kps, ids = _views_of(rig, joints[t], rng)
+            hidden = rng.integers(0, 3, len(joints[t]))  # the camera that does not see each person
+            kps = [k[hidden[i] != v] for v, (k, i) in enumerate(zip(kps, ids, strict=True))]
+            ids = [i[hidden[i] != v] for v, i in enumerate(ids)]
+            lab, truth = np.concatenate(associate_geometric(rig, kps)), np.concatenate(ids)
+            wrong += sum(len(set(truth[lab == g])) > 1 for g in np.unique(lab))
+    assert wrong <= 15, wrong  # measured 9 of 360 person-frames (42 when the third view went to the first fit)

@@ -4,7 +4,9 @@ Greedy triangulation, in the spirit of mvpose and Pose2Sim: every pair of detect
 views is triangulated (13 joints, linear least squares) and scored by its median reprojection
 error over joints (so that a swapped limb does not decide); pairs that see the person under a
 good angle (``min_parallax_deg``) seed persons first, best-agreeing first. A person grows by
-the detection of each further view that fits it best, re-triangulating after each addition.
+the detection of each further view that fits it best, re-triangulating after each addition; a
+person of two detections passes over one that pairs more than twice as well with a free
+detection of its own views (two views leave a person loose enough to take anyone's third view).
 A person of two detections is not trusted alone (two views nearly along one ray, or one of
 them mirrored, still agree): it is triangulated again with each candidate third view, with
 its second detection as it is and mirrored. Detectors swap a person's left and right now and
@@ -233,6 +235,8 @@ def associate_geometric(
     ia, ib = ia[cross], ib[cross]
     if len(ia):
         pair_err, parallax = _pair_errors(cameras, P, fr, ia, ib, cfg)
+        pairs = np.full((N, N), np.inf)
+        pairs[ia, ib] = pairs[ib, ia] = pair_err
         for k in np.lexsort((pair_err, parallax < cfg.min_parallax_deg)):  # well-conditioned seeds first
             if pair_err[k] > cfg.max_error_px:
                 continue
@@ -240,7 +244,7 @@ def associate_geometric(
             if label[a] >= 0 or label[b] >= 0:
                 continue
             members = [int(a), int(b)]
-            _grow(cameras, P, fr, label, members, cfg)
+            _grow(cameras, P, fr, label, members, cfg, pairs)
             label[members] = label.max(initial=-1) + 1
     _merge(cameras, P, fr, label, cfg)
     _settle_orientation(P, fr, label)
@@ -316,15 +320,23 @@ def _group_errors(cameras, P, fr: _Frame, groups: list[list[int]], cfg) -> np.nd
     return np.array([err[owner == g].max() for g in range(len(groups))])
 
 
-def _grow(cameras, P, fr: _Frame, label, members: list[int], cfg) -> None:
-    """Add, view by view, the free detection (in its better orientation) with which the person fits best."""
+def _grow(cameras, P, fr: _Frame, label, members: list[int], cfg, pairs: np.ndarray | None = None) -> None:
+    """Add, view by view, the free detection (in its better orientation) with which the person fits best.
+
+    ``pairs`` (N, N): the pair errors of :func:`_pair_errors`; a detection that pairs with a free
+    detection of the person's own views more than twice as well as it fits the person is left for
+    that one (a person seen by two views nearly along one ray would take anyone's third view)."""
     while True:
         taken = set(fr.views[members].tolist())
-        free = np.flatnonzero((label < 0) & ~np.isin(fr.views, list(taken)))
-        free = np.setdiff1d(free, members)
+        unlabelled = np.setdiff1d(np.flatnonzero(label < 0), members)
+        free = unlabelled[~np.isin(fr.views[unlabelled], list(taken))]
         if len(free) == 0:
             return
         err, flip, toggle = _fit_free(cameras, P, fr, members, free, cfg)
+        if pairs is not None and len(members) == 2:
+            rivals = unlabelled[np.isin(fr.views[unlabelled], list(taken))]
+            partner = pairs[np.ix_(free, rivals)].min(axis=1, initial=np.inf)
+            err = np.where(partner < 0.5 * err, np.inf, err)
         best = int(np.argmin(err))
         if err[best] > cfg.max_error_px:
             return

@@ -157,13 +157,20 @@ def _combine(cand: np.ndarray, spread: float) -> tuple[np.ndarray, np.ndarray]:
 
 def _within(offset: np.ndarray, A: np.ndarray, threshold: float, noise: float) -> np.ndarray:
     """Whether depth points lie within ``threshold`` of pair candidates, offsets (M, 3), counting the candidates'
-    own uncertainty along the directions their rows A (M, R, 3) leave loose (``noise``: metres of lateral error)."""
-    if noise <= 0:
-        return np.linalg.norm(offset, axis=1) < threshold
-    lam, vec = np.linalg.eigh(np.einsum("mri,mrj->mij", A, A))
-    proj = np.einsum("mij,mi->mj", vec, offset)
-    var = noise**2 / np.maximum(lam, 1e-12) + threshold**2
-    return np.sum(proj**2 / var, axis=1) < 1.0
+    own uncertainty along the directions their rows A (M, R, 3) leave loose (``noise``: metres of lateral error).
+
+    The test is offset' S^-1 offset < 1 with S = noise^2 N^-1 + threshold^2 I (N = A'A), computed as
+    offset' (noise^2 I + threshold^2 N)^-1 N offset; offsets within ``threshold`` pass either way.
+    """
+    near = np.linalg.norm(offset, axis=1) < threshold
+    check = np.flatnonzero(~near & np.isfinite(offset).all(axis=1))
+    if noise <= 0 or not len(check):
+        return near
+    N = np.einsum("mri,mrj->mij", A[check], A[check])
+    off = offset[check]
+    scaled = np.linalg.solve(noise**2 * np.eye(3) + threshold**2 * N, np.einsum("mij,mj->mi", N, off)[..., None])
+    near[check] = np.einsum("mi,mi->m", off, scaled[..., 0]) < 1.0
+    return near
 
 
 def _with_depth(X, A, y, depth: np.ndarray, has: np.ndarray, cfg: ReconstructionConfig) -> np.ndarray:

@@ -293,7 +293,9 @@ def test_bench_association_chain_calibrates_from_appearance(office_small, capsys
 
 
 def test_run_on_a_two_camera_session_scores_without_alignment(tmp_path, capsys):
-    """Two cameras give no similarity alignment (it needs three centres): the scores are printed without."""
+    """Two cameras give no similarity alignment (it needs three centres): the scores are printed without.
+    Rerun with the offline steps (depth from the tracks, gaps filled), only the reconstruction is redone and
+    scores higher."""
     session = tmp_path / "two"
     assert main(["-q", "synth", "--preset", "office", "--cameras", "2", "--frames", "20", "--size", "small",
                  "--out", str(session)]) == 0  # fmt: skip
@@ -301,3 +303,10 @@ def test_run_on_a_two_camera_session_scores_without_alignment(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "no similarity alignment with fewer than 3 cameras" in out
     assert "poses (metric): PCP" in out
+    rerun = tmp_path / "offline.toml"
+    rerun.write_text("[reconstruct]\ntrack_gap = 15\nfill_gaps = 15\n")
+    before = json.loads((tmp_path / "r" / "metrics.json").read_text())
+    assert main(["run", str(session), "--out", str(tmp_path / "r"), "--config", str(rerun)]) == 0
+    after = json.loads((tmp_path / "r" / "metrics.json").read_text())
+    assert after["pcp.average"] >= before["pcp.average"] + 3.0, (before, after)  # measured 84.6 -> 90.9 %
+    assert after["mpjpe_mm"] <= before["mpjpe_mm"] - 20.0, (before, after)  # 144 -> 100 mm

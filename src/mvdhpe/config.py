@@ -90,7 +90,7 @@ class ReconstructSettings:
     fix_swaps: bool = True  # mirror back 2D detections whose left and right are swapped
     pictorial: bool = False  # choose body joints among the candidates by a pictorial-structure score
     fill_gaps: int = 0  # frames: joints missing this long between two frames that place them are interpolated
-    track_gap: int = 0  # frames: a joint one view sees takes the depth of its track between frames this far apart
+    track_gap: int = 0  # frames: joints one view sees take the depth of their track between frames this far apart
 
     def __post_init__(self) -> None:
         _validate("reconstruct", self)

@@ -294,8 +294,7 @@ def test_bench_association_chain_calibrates_from_appearance(office_small, capsys
 
 def test_run_on_a_two_camera_session_scores_without_alignment(tmp_path, capsys):
     """Two cameras give no similarity alignment (it needs three centres): the scores are printed without.
-    Rerun with the offline steps (depth from the tracks, gaps filled), only the reconstruction is redone and
-    scores higher."""
+    Rerun with the offline steps (depth from the tracks, gaps filled), it scores higher."""
     session = tmp_path / "two"
     assert main(["-q", "synth", "--preset", "office", "--cameras", "2", "--frames", "20", "--size", "small",
                  "--out", str(session)]) == 0  # fmt: skip

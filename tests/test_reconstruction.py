@@ -325,3 +325,100 @@ def test_two_cameras_gain_from_the_tracks_offline_and_keep_what_two_views_placed
     assert offline.views[two].min() >= 2
     with pytest.raises(InputError, match="track gap"):
         reconstruct(session, labels, cams, ReconstructionConfig(track_gap=-1))
+
+
+def _edge_scene():
+    """One standing person (5 equal frames) seen whole by a camera 4.5 m away at 45 degrees to their
+    shoulder line, and by a camera in front whose image ends between their right and left side;
+    no depth. Returns truth (T, 1, 17, 3), rays of the far camera, the MissedJoints of both, the
+    left-side joints and the true bone lengths (1, B)."""
+    from mvdhpe.camera import Camera, Intrinsics
+    from mvdhpe.reconstruction.visibility import MissedJoints
+    from mvdhpe.skeleton import COCO17, bone_lengths
+    from mvdhpe.synth.procedural import look_at, walking_people
+
+    pose = walking_people(1, 1, rng=np.random.default_rng(7)).joints[0, 0]  # (17, 3)
+    truth = np.broadcast_to(pose, (5, 1, 17, 3)).copy()
+    left = [i for i, n in enumerate(COCO17) if n.startswith("left_") and not n.endswith(("eye", "ear"))]
+    right = [i for i, n in enumerate(COCO17) if n.startswith("right_") and not n.endswith(("eye", "ear"))]
+    centre = pose[[COCO17.index("left_hip"), COCO17.index("right_hip")]].mean(axis=0)
+    lateral = pose[COCO17.index("left_shoulder")] - pose[COCO17.index("right_shoulder")]
+    lateral[2] = 0.0
+    lateral /= np.linalg.norm(lateral)
+    forward = np.cross([0.0, 0.0, 1.0], lateral)
+    K = np.array([[600.0, 0.0, 640.0], [0.0, 600.0, 360.0], [0.0, 0.0, 1.0]])
+    far = centre + 4.5 * (lateral + forward) / np.sqrt(2.0)
+    cams = [Camera("far", Intrinsics(K, 1280, 720), look_at(far, centre))]
+    for sign in (1.0, -1.0):  # in front, on the side where the person's left side is to the image's right
+        near = look_at(centre + 2.0 * sign * forward, centre)
+        x = Camera("near", Intrinsics(K, 10_000, 720), near).project(pose)[:, 0]
+        if x[left].min() > x[right].max():
+            width = int((x[left].min() + x[right].max()) / 2)
+            cams.append(Camera("near", Intrinsics(K, width, 720), near))
+            break
+    weights = np.zeros((5, 1, 2, 17))
+    weights[:, :, 0] = 1.0
+    weights[:, :, 1] = cams[1].color.contains(cams[1].project(pose))
+    assert weights[0, 0, 1, left].sum() == 0 and weights[0, 0, 1, right].all()
+    origin, direction = _one_camera_view(truth, far)
+    return truth, origin, direction, MissedJoints(cams, weights), left, bone_lengths(pose)[None]
+
+
+def test_a_lone_joint_past_another_views_image_edge_takes_the_crossing_outside_that_image():
+    """The person's left side is past the edge of the near camera's image, so only the far camera
+    sees it, without depth: of the two places on the rays of the left shoulder and hip at the true
+    bone lengths, the near camera would see one. The other is taken; the limbs hang from there."""
+    from mvdhpe.reconstruction.body_priors import place_on_rays
+    from mvdhpe.skeleton import COCO17
+
+    truth, origin, direction, missed, left, lengths = _edge_scene()
+    lone = np.zeros(truth.shape[:3], bool)
+    lone[..., left] = True
+    joints = np.where(lone[..., None], np.nan, truth)
+    fixed, moved = place_on_rays(joints, lone, origin, direction, reference=lengths, missed=missed)
+    blind, _ = place_on_rays(joints, lone, origin, direction, reference=lengths)
+    assert moved[..., left].all() and not moved[~lone].any()
+    err, blind_err = (np.linalg.norm(x - truth, axis=-1)[0, 0] for x in (fixed, blind))
+    trunk = [COCO17.index("left_shoulder"), COCO17.index("left_hip")]
+    assert err[trunk].max() < 0.01 and blind_err[trunk].min() > 0.05, (err, blind_err)  # midpoint of the crossings
+    assert err[left].mean() < 0.5 * blind_err[left].mean()  # measured 87 against 221 mm
+
+
+def test_head_joints_one_view_sees_without_depth_hang_from_the_shoulders():
+    from mvdhpe.reconstruction.body_priors import place_on_rays
+    from mvdhpe.skeleton import COCO17
+
+    truth, origin, direction, missed, _, _ = _edge_scene()
+    head = [COCO17.index(n) for n in ("nose", "left_eye", "right_eye", "left_ear", "right_ear")]
+    lone = np.zeros(truth.shape[:3], bool)
+    lone[..., head] = True
+    joints = np.where(lone[..., None], np.nan, truth)
+    fixed, moved = place_on_rays(joints, lone, origin, direction)
+    assert moved[..., head].all() and not moved[~lone].any()
+    err = np.linalg.norm(fixed - truth, axis=-1)[0, 0, head]
+    assert np.isfinite(err).all() and err[0] < 0.05 and err.max() < 0.2, err  # measured 26 / 158 mm
+
+
+def test_bone_lengths_from_one_views_depth_are_used_only_when_the_build_allows_them():
+    """Neither thigh is measured by two views: one view's depth reads the person's own size in one
+    recording, an occluder 2 m in front (any length) in the other; the second takes the typical build."""
+    from mvdhpe.reconstruction.body_priors import reference_lengths
+    from mvdhpe.skeleton import COCO17, COCO17_BONES, TYPICAL_BONE_SHARES
+    from mvdhpe.synth.procedural import walking_people
+
+    truth = walking_people(1, 30, rng=np.random.default_rng(4)).joints
+    origin, direction = _one_camera_view(truth, truth.reshape(-1, 3).mean(axis=0) + [0.0, -4.0, 0.0])
+    knees = [COCO17.index("left_knee"), COCO17.index("right_knee")]
+    good = np.ones(truth.shape[:3], bool)
+    good[..., knees] = False
+    names = [n for n, _, _ in COCO17_BONES]
+    thighs = [names.index("left_upper_leg"), names.index("right_upper_leg")]
+    true = np.median(np.linalg.norm(truth[..., knees, :] - truth[..., [11, 12], :], axis=-1), axis=0)[0]
+    ref = reference_lengths(truth, good, fallback=np.ones_like(good))
+    assert ref[0, thighs] == pytest.approx(true)  # one view's depth, at the person's size
+    occluded = truth.copy()
+    occluded[..., knees, :] -= 2.0 * direction[..., knees, :]
+    ref = reference_lengths(occluded, good, fallback=np.ones_like(good))
+    flank = ref[0, [names.index("left_flank"), names.index("right_flank")]].mean()
+    assert ref[0, thighs] == pytest.approx(TYPICAL_BONE_SHARES["upper_leg"] * flank)
+    assert np.abs(ref[0, thighs] / true - 1).max() < 0.15  # the simulated build is near the typical one

@@ -259,6 +259,12 @@ COCO17_BONES = LIMBS + (
 #: Shoulder and hip widths over the torso length (shoulders' to hips' midpoint): medians of
 #: CMU Panoptic people 0.74 and 0.52, of the simulated bodies 0.90 and 0.35.
 TYPICAL_WIDTHS = (0.75, 0.45)
+#: Typical length of each kind of bone of :data:`COCO17_BONES` over the flank (shoulder to hip of
+#: one side), for a bone a recording never measures well: medians of CMU Panoptic people (upper /
+#: lower arm 0.62 / 0.52, thigh / shank 0.92 / 0.90) and of the simulated bodies (0.57-0.65 /
+#: 0.44-0.49, 0.82-0.98 / 0.82-0.98), rounded between them; the widths as :data:`TYPICAL_WIDTHS`.
+TYPICAL_BONE_SHARES = {"upper_arm": 0.62, "lower_arm": 0.50, "upper_leg": 0.90, "lower_leg": 0.90, "flank": 1.0,
+                       "shoulders": TYPICAL_WIDTHS[0], "hips": TYPICAL_WIDTHS[1]}  # fmt: skip
 #: Left/right bone pairs that should have equal length.
 COCO17_SYMMETRIC_BONES = tuple((b[0], b[0].replace("left", "right")) for b in COCO17_BONES if b[0].startswith("left"))
 

@@ -8,19 +8,28 @@ restores the length best replaces it, when one does so within the tolerance.
 A joint that only one view sees keeps that view's 2D ray, which is reliable, while its
 depth pixel may have hit what is behind or in front of the person: when it has no estimate or
 breaks its bone length, :func:`place_on_rays` puts it on the ray at the person's bone length
-from a neighbouring joint (lengths of a side never measured are taken from the other side).
+from a neighbouring joint, then the head joints near where the head sits on the trunk. Lengths of a side never
+measured are taken from the other side, else from one view's depth when that is plausible,
+else from the typical build (:data:`mvdhpe.skeleton.TYPICAL_BONE_SHARES`).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..skeleton import COCO17, COCO17_BONES, COCO17_SYMMETRIC_BONES, LIMBS, TYPICAL_WIDTHS
+from ..skeleton import COCO17, COCO17_BONES, COCO17_SYMMETRIC_BONES, LIMBS, TYPICAL_BONE_SHARES
 from ..stats import nanmedian
+from .visibility import MissedJoints
 
 _TRUNK = np.isin(np.arange(17), [COCO17.index(n) for n in ("left_shoulder", "right_shoulder", "left_hip", "right_hip")])
 # limbs ordered from the trunk outward, so a repaired elbow is used to check the wrist
 _ORDER = ("upper_arm", "lower_arm", "upper_leg", "lower_leg")
+#: Where the nose typically sits from the shoulders' midpoint, over the flank (shoulders' to hips'
+#: midpoint): up along the trunk, and forward (medians of CMU Panoptic people 0.25 / 0.42 and of the
+#: simulated bodies 0.16-0.39 / 0.15-0.30).
+NOSE_UP, NOSE_FORWARD = 0.30, 0.30
+HEAD_OFF_M = 0.3  # a lone head joint whose depth puts it this far from where the head is: moved
+FALLBACK_TOLERANCE = 0.35  # one view's depth gives a bone length this far from the typical build: not used
 
 
 def _limbs() -> list[tuple[int, int]]:
@@ -67,6 +76,20 @@ def _bone_chain() -> list[tuple[int, int, int]]:
     return [(COCO17.index(a), COCO17.index(b), k) for a, b, k in torso + limbs]
 
 
+def _median_lengths(joints: np.ndarray, mask: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """(K, B) median length of bones ``ends`` (B, 2) over the frames where ``mask`` (T, K, 17) has both ends."""
+    length = np.linalg.norm(joints[..., ends[:, 1], :] - joints[..., ends[:, 0], :], axis=-1)  # (T, K, B)
+    return nanmedian(np.where(mask[..., ends[:, 0]] & mask[..., ends[:, 1]], length, np.nan), axis=0)
+
+
+def _flank(ref: np.ndarray, names: list[str]) -> np.ndarray:
+    """(K,) the person's flank length from bone lengths (K, B): the mean of both sides' known ones."""
+    flanks = ref[:, [names.index("left_flank"), names.index("right_flank")]]
+    with np.errstate(invalid="ignore"):
+        return np.where(np.isfinite(flanks).any(axis=1), np.nansum(flanks, axis=1) / np.isfinite(flanks).sum(axis=1),
+                        np.nan)  # fmt: skip
+
+
 def reference_lengths(
     joints: np.ndarray, good: np.ndarray, known: np.ndarray | None = None, fallback: np.ndarray | None = None
 ) -> np.ndarray:
@@ -75,29 +98,25 @@ def reference_lengths(
 
     A bone never measured takes its mirror bone's length (left-right symmetry), else its median
     where both ends are ``fallback`` (T, K, 17; e.g. one view's depth: noisier, but a median over
-    the frames); shoulder and hip widths still unknown (one side always seen by one view) take
-    the typical share of the flank (:data:`mvdhpe.skeleton.TYPICAL_WIDTHS`; the flank runs about
-    as long as the torso).
+    the frames) when that is within :data:`FALLBACK_TOLERANCE` of the typical build (depth off an
+    occluder gives any length), else the typical share of the flank
+    (:data:`mvdhpe.skeleton.TYPICAL_BONE_SHARES`; the flank runs about as long as the torso).
     """
     ends = np.array([(COCO17.index(a), COCO17.index(b)) for _, a, b in COCO17_BONES])
-    length = np.linalg.norm(joints[..., ends[:, 1], :] - joints[..., ends[:, 0], :], axis=-1)  # (T, K, B)
-
-    def median(mask: np.ndarray) -> np.ndarray:
-        return nanmedian(np.where(mask[..., ends[:, 0]] & mask[..., ends[:, 1]], length, np.nan), axis=0)
-
-    ref = median(good)
+    ref = _median_lengths(joints, good, ends)
     if known is not None:
         ref = np.where(np.isfinite(known), known, ref)
     names = [n for n, _, _ in COCO17_BONES]
     _mirror_fill(ref, names)
+    share = np.array([TYPICAL_BONE_SHARES[n.removeprefix("left_").removeprefix("right_")] for n in names])
     if fallback is not None:
-        ref = np.where(np.isnan(ref), median(fallback), ref)
+        measured = _median_lengths(joints, fallback, ends)
+        typical = share[None] * _flank(ref, names)[:, None]
+        with np.errstate(invalid="ignore"):
+            plausible = ~(np.abs(measured / typical - 1.0) > FALLBACK_TOLERANCE)  # kept when the flank is unknown
+        ref = np.where(np.isnan(ref) & plausible, measured, ref)
         _mirror_fill(ref, names)
-    flank = ref[:, names.index("left_flank")]
-    for width, share in zip(("shoulders", "hips"), TYPICAL_WIDTHS, strict=True):
-        ref[:, names.index(width)] = np.where(np.isnan(ref[:, names.index(width)]), share * flank,
-                                              ref[:, names.index(width)])  # fmt: skip
-    return ref
+    return np.where(np.isnan(ref), share[None] * _flank(ref, names)[:, None], ref)
 
 
 def _mirror_fill(ref: np.ndarray, names: list[str]) -> None:
@@ -128,7 +147,7 @@ def _predicted(joints: np.ndarray, good: np.ndarray, t: int, k: int, a: int, b: 
 
 def place_on_rays(
     joints: np.ndarray, lone: np.ndarray, origin: np.ndarray, direction: np.ndarray, tolerance: float = 0.2,
-    window: int = 5, reference: np.ndarray | None = None,
+    window: int = 5, reference: np.ndarray | None = None, missed: MissedJoints | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """Joints seen by one view placed on that view's ray at the person's bone length from a neighbour joint.
 
@@ -136,12 +155,14 @@ def place_on_rays(
     unit direction) and that has no 3D estimate, or one from depth that makes a bone more than
     ``tolerance`` off its median length (the depth pixel hit what is behind or in front of the
     person), is moved to where its ray meets the sphere of that length around an anchor joint
-    (trunk first, then outward). Of the two crossings, the one nearer the bone's direction in
-    the nearest frame (within ``window``) that sees both joints is taken; without one, the
-    point of the ray nearest the anchor. A lone joint that fits its bone anchors the next ones; a
-    person-frame that no two views placed starts from its trunk joints as its depth placed them,
-    with bone lengths from the frames where one view's depth measured both ends (a person only
-    one camera sees). ``reference``: known bone lengths (K, B) as in
+    (trunk first, then outward). Of the two crossings, the one nearer the bone's
+    direction in the nearest frame (within ``window``) that sees both joints is taken; without
+    one, the only crossing outside the image of every view that detects the person but not the
+    joint (``missed``); else the point of the ray nearest the anchor. A lone joint that fits its
+    bone anchors the next ones; a person-frame that no two views placed starts from its trunk
+    joints as its depth placed them, with bone lengths from the frames where one view's depth
+    measured both ends (a person only one camera sees). The head joints go last
+    (:func:`place_head_on_rays`). ``reference``: known bone lengths (K, B) as in
     :func:`repair_limbs`. Returns the joints and a (T, K, 17) mask of those moved.
     """
     out = joints.copy()
@@ -164,13 +185,97 @@ def place_on_rays(
         if len(t) == 0:
             continue
         s = _ray_sphere(origin[t, k, b], direction[t, k, b], out[t, k, a], L[t, k])  # (M, 2)
-        pick = np.full(len(t), 0.5)  # midpoint of the crossings: the point nearest the anchor
-        for m in range(len(t)):
-            pred = _predicted(out, good, t[m], k[m], a, b, window)
-            if pred is not None:
-                ends = origin[t[m], k[m], b] + s[m][:, None] * direction[t[m], k[m], b]
-                pick[m] = float(np.argmin(np.linalg.norm(ends - pred, axis=1)))
+        ends = origin[t, k, b][:, None] + s[:, :, None] * direction[t, k, b][:, None]  # (M, 2, 3)
+        pick = _pick_crossing(out, good, t, k, a, b, ends, window, missed)
         s_best = s[:, 0] + pick * (s[:, 1] - s[:, 0])
         out[t, k, b] = origin[t, k, b] + s_best[:, None] * direction[t, k, b]
         moved[t, k, b] = anchor[t, k, b] = True
+    out, head = place_head_on_rays(out, lone, origin, direction, good, window)
+    return out, moved | head
+
+
+def _pick_crossing(
+    joints: np.ndarray, good: np.ndarray, t: np.ndarray, k: np.ndarray, a: int, b: int, ends: np.ndarray,
+    window: int, missed: MissedJoints | None,
+) -> np.ndarray:  # fmt: skip
+    """(M,) 0 or 1: the crossing (of ``ends`` (M, 2, 3)) that joint b of persons (t, k) takes, or 0.5: the
+    midpoint of both (see :func:`place_on_rays`)."""
+    pick = np.full(len(t), 0.5)
+    for m in range(len(t)):
+        pred = _predicted(joints, good, t[m], k[m], a, b, window)
+        if pred is not None:
+            pick[m] = float(np.argmin(np.linalg.norm(ends[m] - pred, axis=1)))
+    if missed is not None:
+        todo = pick == 0.5
+        inside = missed.seen_inside(ends[todo], t[todo], k[todo], b)  # (M', 2)
+        one = (inside[:, 0] == 0) != (inside[:, 1] == 0)
+        pick[np.nonzero(todo)[0][one]] = np.argmin(inside[one], axis=1)
+    return pick
+
+
+_HEAD = [COCO17.index(n) for n in ("nose", "left_eye", "right_eye", "left_ear", "right_ear")]
+_LS, _RS, _LH, _RH = (COCO17.index(n) for n in ("left_shoulder", "right_shoulder", "left_hip", "right_hip"))
+
+
+def _trunk_frame(joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Shoulders' midpoint (..., 3) and the trunk's axes (..., 3, 3): up (hips to shoulders), forward,
+    left, each scaled by the flank length, of joints (..., 17, 3); NaN where the trunk is incomplete."""
+    neck = (joints[..., _LS, :] + joints[..., _RS, :]) / 2
+    up = neck - (joints[..., _LH, :] + joints[..., _RH, :]) / 2
+    flank = np.linalg.norm(up, axis=-1, keepdims=True)
+    side = joints[..., _LS, :] - joints[..., _RS, :]
+    forward = np.cross(side, up)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        forward *= flank / np.linalg.norm(forward, axis=-1, keepdims=True)
+    return neck, np.stack([up, forward, np.cross(up, forward) / flank], axis=-2)
+
+
+def place_head_on_rays(
+    joints: np.ndarray, lone: np.ndarray, origin: np.ndarray, direction: np.ndarray, good: np.ndarray,
+    window: int = 5,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Head joints one view sees set on that view's ray, at its point nearest where the head is.
+
+    A lone head joint (nose, eyes, ears; ``lone`` (T, K, 17), rays (T, K, 17, 3)) without an
+    estimate, or whose depth puts it more than :data:`HEAD_OFF_M` from there: its place relative to
+    the trunk (shoulders' midpoint, axes up, forward and left scaled by the flank) is taken from the
+    nearest frame within ``window`` where two views placed it and the trunk (``good``), else, for the
+    nose, the typical build (:data:`NOSE_UP`, :data:`NOSE_FORWARD`), for the eyes and ears, the nose.
+    Returns the joints and a (T, K, 17) mask of those moved.
+    """
+    out = joints.copy()
+    moved = np.zeros(lone.shape, bool)
+    neck, axes = _trunk_frame(out)  # (T, K, 3), (T, K, 3, 3)
+    trunk_good = good[..., [_LS, _RS, _LH, _RH]].all(axis=-1)
+    for j in _HEAD:
+        if j == _HEAD[0]:
+            base, typical = neck, neck + NOSE_UP * axes[..., 0, :] + NOSE_FORWARD * axes[..., 1, :]
+        else:
+            base, typical = neck, out[..., _HEAD[0], :]
+        local = np.einsum("tkij,tkj->tki", axes, out[..., j, :] - base) / np.einsum("tkij,tkij->tki", axes, axes)
+        near = _nearest_frames(good[..., j] & trunk_good, window)  # (T, K)
+        person = np.broadcast_to(np.arange(near.shape[1]), near.shape)
+        offset = np.einsum("tki,tkij->tkj", local[np.maximum(near, 0), person], axes)
+        target = np.where((near >= 0)[..., None], base + offset, typical)
+        with np.errstate(invalid="ignore"):
+            far = ~(np.linalg.norm(out[..., j, :] - target, axis=-1) <= HEAD_OFF_M)
+        todo = lone[..., j] & far & np.isfinite(target).all(axis=-1)
+        s = np.einsum("tki,tki->tk", target - origin[..., j, :], direction[..., j, :])
+        out[..., j, :] = np.where(todo[..., None], origin[..., j, :] + s[..., None] * direction[..., j, :],
+                                  out[..., j, :])  # fmt: skip
+        moved[..., j] = todo
     return out, moved
+
+
+def _nearest_frames(ok: np.ndarray, window: int) -> np.ndarray:
+    """(T, K) for each frame and person, the nearest frame within ``window`` where ``ok`` (T, K) (the
+    earlier of two as near), -1 where none."""
+    T = len(ok)
+    near = np.full(ok.shape, -1)
+    for dt in range(window, 0, -1):  # nearer frames overwrite farther ones
+        for u in (np.arange(T) + dt, np.arange(T) - dt):  # ... and the earlier one the later
+            inside = (u >= 0) & (u < T)
+            hit = np.zeros(ok.shape, bool)
+            hit[inside] = ok[u[inside]]
+            near = np.where(hit, u[:, None], near)
+    return near

@@ -25,6 +25,7 @@ from .markers import triangulate_markers
 from .pictorial import select_pictorial
 from .swaps import unswap_views
 from .track_depth import place_from_track
+from .visibility import MissedJoints
 
 log = logging.getLogger(__name__)
 
@@ -221,7 +222,8 @@ def _reconstruct_group(
                 joints, stood = _stand_upright(joints, lone, origin, direction, known, floor)
                 views = np.where(stood.reshape(-1), 1, views)
             good = np.isfinite(joints).all(-1) & ~lone
-            joints, moved = place_on_rays(joints, lone, origin, direction, cfg.limb_tolerance, reference=known)
+            joints, moved = place_on_rays(joints, lone, origin, direction, cfg.limb_tolerance, reference=known,
+                                          missed=MissedJoints(cams, obs.weights))  # fmt: skip
             log.info("body prior: %d joints seen by one view placed on their rays", int(moved.sum()))
             if cfg.track_gap:
                 joints, tracked = place_from_track(joints, lone, origin, direction, good, cfg.track_gap)

@@ -42,7 +42,8 @@ def test_camera_subsets_and_ablation_rows(office):
     half = office.subset(office.frames[:4])  # a camera subset of a frame subset keeps its detections
     assert with_cameras(half, 2).load_keypoints() is half.load_keypoints()
     names = [r.name for r in table3_rows(6)]
-    assert names[-8:-4] == [f"mvdhpe, {n} cameras" for n in (5, 4, 3, 2)] and len(set(names)) == len(names)
+    assert names[-10:-6] == [f"mvdhpe, {n} cameras" for n in (5, 4, 3, 2)] and len(set(names)) == len(names)
+    assert names[-6:-4] == [f"mvdhpe, {n} cameras, causal (earlier frames)" for n in (3, 2)]
     assert names[-4:-2] == [f"mvdhpe, {n} cameras, offline (tracks)" for n in (3, 2)]
     assert names[-2:] == ["mvdhpe + pictorial structure", "mvdhpe + pictorial structure, 3 cameras"]
     assert "mvdhpe + pictorial structure, 3 cameras" not in [r.name for r in table3_rows(3)]
@@ -51,16 +52,18 @@ def test_camera_subsets_and_ablation_rows(office):
 def test_every_camera_pair_is_a_row_calibrated_from_its_own_views(office):
     rows = subset_rows(4, 2)
     pairs = ["cameras 0+1", "cameras 0+2", "cameras 0+3", "cameras 1+2", "cameras 1+3", "cameras 2+3"]
-    assert [r.name for r in rows] == [n + s for n in pairs for s in ("", ", offline")]
+    assert [r.name for r in rows] == [n + s for n in pairs for s in ("", ", causal", ", offline")]
     assert [c.name for c in with_cameras(office, None, (1, 3)).cameras] == [office.cameras[i].name for i in (1, 3)]
-    true = run_rows(office, {}, subset_rows(4, 2, cameras="true")[4:6])
+    true = run_rows(office, {}, subset_rows(4, 2, cameras="true")[6:9])
     assert true["cameras 0+3"]["calibration"] == "true cameras" and true["cameras 0+3"]["cameras"] == 2
     assert true["cameras 0+3"]["pcp.average"] > 50.0
-    assert true["cameras 0+3, offline"]["pcp.average"] >= true["cameras 0+3"]["pcp.average"]
+    for kind in ("causal", "offline"):
+        assert true[f"cameras 0+3, {kind}"]["pcp.average"] >= true["cameras 0+3"]["pcp.average"]
     both = subset_summaries(true)
-    assert both["offline"]["rows"] == both["per_frame"]["rows"] == 1
+    assert both["offline"]["rows"] == both["causal"]["rows"] == both["per_frame"]["rows"] == 1
     assert both["per_frame"]["pcp.mean"] == true["cameras 0+3"]["pcp.average"]
-    out = run_rows(office, {}, (rows[4],))  # associated by appearance between its two cameras, then calibrated
+    assert both["causal"]["pcp.mean"] == true["cameras 0+3, causal"]["pcp.average"]
+    out = run_rows(office, {}, (rows[6],))  # associated by appearance between its two cameras, then calibrated
     r = out["cameras 0+3"]
     assert r["cameras"] == 2 and r["calibration"] in ("ok", "doubtful", "failed") and r["pcp.average"] >= 0
     assert "camera.rotation_deg_mean" in r

@@ -282,6 +282,35 @@ def test_a_joint_one_view_sees_takes_the_depth_of_its_track_between_frames_two_v
     assert not place_from_track(joints, lone, origin, direction, good, max_gap=15)[1].any()
 
 
+def test_the_causal_track_holds_the_last_position_two_views_placed_and_never_looks_ahead():
+    """A person walking 1 m/s across the ray of the one camera that sees their wrist in frames 5-9:
+    the causal variant takes the point of the ray nearest the wrist of frame 4 (millimetres off along
+    the ray), up to ``max_gap`` frames after it, and ignores every later frame."""
+    from mvdhpe.reconstruction.track_depth import place_from_track
+
+    T, wrist = 15, 9
+    t = np.arange(T)[:, None]
+    truth = (np.zeros((T, 1, 17, 3)) + np.linspace(-0.3, 0.3, 17)[None, None, :, None]
+             + np.array([4.0, 0.0, 1.0]) + (t / 30.0 * np.array([0.0, 1.0, 0.0]))[:, None, None])  # fmt: skip
+    origin, direction = _one_camera_view(truth, (0.0, 0.0, 1.2))
+    lone = np.zeros((T, 1, 17), bool)
+    lone[5:10, 0, wrist] = True
+    joints = truth.copy()
+    joints[5:10, 0, wrist] += 0.5 * direction[5:10, 0, wrist]  # its depth pixel hit the wall 0.5 m behind
+    good = ~lone
+    out, moved = place_from_track(joints, lone, origin, direction, good, max_gap=3, causal=True)
+    assert moved[:, 0, wrist].tolist() == [t in (5, 6, 7) for t in range(T)]  # at most 3 frames after frame 4
+    err = np.linalg.norm(out[5:8, 0, wrist] - truth[5:8, 0, wrist], axis=-1)
+    assert err.max() < 0.02, err  # measured 1.7-6.7 mm: the motion is mostly across the ray
+    np.testing.assert_array_equal(out[good], joints[good])
+    later = joints.copy()
+    later[10:] += 1.0  # what comes after never changes what came before
+    np.testing.assert_array_equal(place_from_track(later, lone, origin, direction, good, 3, causal=True)[0][:10],
+                                  out[:10])  # fmt: skip
+    good[:5] = False  # nothing placed before: nothing to hold, whatever comes after
+    assert not place_from_track(joints, lone, origin, direction, good, max_gap=15, causal=True)[1].any()
+
+
 def test_two_cameras_facing_each_other_take_the_depth_their_rays_cannot_give():
     """Rays meeting at about 170 degrees leave a joint loose along the line between the cameras: the
     depth test widens there by the pair's own uncertainty, and only there."""
@@ -306,7 +335,7 @@ def test_two_cameras_facing_each_other_take_the_depth_their_rays_cannot_give():
     np.testing.assert_array_equal(X, naive)  # rejected
 
 
-def test_two_cameras_gain_from_the_tracks_offline_and_keep_what_two_views_placed(office_small):
+def test_two_cameras_gain_from_the_tracks_offline_or_causal_and_keep_what_two_views_placed(office_small):
     from mvdhpe.evaluation.pose_metrics import evaluate_poses
     from mvdhpe.io.labels import load_labels
     from mvdhpe.io.session import load_session
@@ -316,13 +345,23 @@ def test_two_cameras_gain_from_the_tracks_offline_and_keep_what_two_views_placed
     session = whole.replaced(cameras=(whole.cameras[1], whole.cameras[3]))
     cams = [c for c in whole.load_gt_cameras() if c.name in {k.name for k in session.cameras}]
     labels = load_labels(office_small / "gt" / "detection_ids.json")
-    per_frame, offline = (reconstruct(session, labels, cams, ReconstructionConfig(track_gap=g)) for g in (0, 15))
-    a, b = (evaluate_poses(p, whole.load_gt_poses()).summary() for p in (per_frame, offline))
-    assert b["pcp.average"] >= a["pcp.average"] + 1.0, (a, b)  # measured 89.5 -> 91.7 %
-    assert b["mpjpe_mm"] <= a["mpjpe_mm"] - 4.0, (a, b)  # 68.1 -> 61.7 mm
+    configs = (
+        ReconstructionConfig(),
+        ReconstructionConfig(track_gap=15),
+        ReconstructionConfig(track_gap=5, track_causal=True),
+    )
+    per_frame, offline, causal = (reconstruct(session, labels, cams, c) for c in configs)
+    a, b, c = (evaluate_poses(p, whole.load_gt_poses()).summary() for p in (per_frame, offline, causal))
+    assert b["pcp.average"] >= a["pcp.average"] + 1.0, (a, b)  # measured 90.4 -> 92.4 %
+    assert b["mpjpe_mm"] <= a["mpjpe_mm"] - 4.0, (a, b)  # 63.0 -> 56.4 mm
+    assert c["pcp.average"] >= a["pcp.average"] + 1.0 and c["mpjpe_mm"] <= a["mpjpe_mm"] - 4.0, (
+        a,
+        c,
+    )  # 92.8 %, 57.4 mm
     two = per_frame.views >= 2
-    np.testing.assert_array_equal(offline.joints[two], per_frame.joints[two])
-    assert offline.views[two].min() >= 2
+    for poses in (offline, causal):
+        np.testing.assert_array_equal(poses.joints[two], per_frame.joints[two])
+        assert poses.views[two].min() >= 2
     with pytest.raises(InputError, match="track gap"):
         reconstruct(session, labels, cams, ReconstructionConfig(track_gap=-1))
 

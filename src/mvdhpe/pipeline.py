@@ -280,7 +280,7 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
     def do_reconstruct():
         labels, cams = load_labels(out / "associations.json"), load_calibration(out / "calibration.toml")
         rc = mode_config(cfg.reconstruct.mode, cfg.reconstruct.fix_swaps, cfg.reconstruct.pictorial,
-                         cfg.reconstruct.track_gap)  # fmt: skip
+                         cfg.reconstruct.track_gap, cfg.reconstruct.track_causal)  # fmt: skip
         if len(cams) <= 3 and not (cfg.reconstruct.track_gap and cfg.reconstruct.fill_gaps):
             log.info("with %d cameras, [reconstruct] track_gap = 15 and fill_gaps = 15 place the joints that one "
                      "view sees, or none, from their tracks (offline)", len(cams))  # fmt: skip

@@ -154,7 +154,7 @@ def _cmd_bench_table3(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench_subsets(args: argparse.Namespace) -> int:
-    from .tables import OFFLINE_GAP, bench_table, pcp_markdown, subset_rows, subset_summaries
+    from .tables import CAUSAL_GAP, OFFLINE_GAP, bench_table, pcp_markdown, subset_rows, subset_summaries
 
     def rows(s):
         return subset_rows(len(s.cameras), args.cameras, args.seed, "true" if args.true_cameras else None)
@@ -170,6 +170,10 @@ def _cmd_bench_subsets(args: argparse.Namespace) -> int:
            f"{sm['mpjpe_mm.max']:.0f}); cameras off by 1 degree or 100 mm or more: {sm['calibration_wrong']}, "
            f"{sm['calibration_silently_wrong']} of them with every self-check ok; {sm['calibration_failed']} "
            "calibrations failed their self-checks (mvdhpe run would stop there)\n")  # fmt: skip
+    cau = both["causal"]
+    md += (f"\nCausal (rows marked so: a joint one view sees takes the depth of its last position, at most "
+           f"{CAUSAL_GAP} frames before, that two views placed): PCP mean {cau['pcp.mean']:.1f} % (min "
+           f"{cau['pcp.min']:.1f}, max {cau['pcp.max']:.1f}), MPJPE mean {cau['mpjpe_mm.mean']:.0f} mm\n")  # fmt: skip
     off = both["offline"]
     md += (f"\nOffline (rows marked so: a joint one view sees takes the depth of its track between frames at "
            f"most {OFFLINE_GAP} apart that two views placed, and joints missing at most {OFFLINE_GAP} frames are "

@@ -8,7 +8,8 @@ PCP follows the COCO-13 protocol (:mod:`mvdhpe.evaluation.pose_metrics`), every 
 scored (a person nobody reconstructed scores 0); estimates are compared in the camera-0 gauge
 (rows without metric scale after the similarity that maps their cameras onto the true ones).
 Rows marked offline also use later frames (``[reconstruct] track_gap`` and ``fill_gaps``, both
-:data:`OFFLINE_GAP`), as the paper's per-frame rows do not.
+:data:`OFFLINE_GAP`), as the paper's per-frame rows do not; rows marked causal use earlier frames
+only (``track_gap`` = :data:`CAUSAL_GAP` with ``track_causal``), as a live stream can.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ log = logging.getLogger(__name__)
 
 TABLE2_PRESETS = ("office", "garage", "classroom", "classroom-v2")
 OFFLINE_GAP = 15  # frames: the offline rows' track gap (ReconstructionConfig.track_gap) and gaps filled (fill_gaps)
+CAUSAL_GAP = 5  # frames: the causal rows' track gap (with ReconstructionConfig.track_causal)
 
 
 @dataclass(frozen=True)
@@ -50,6 +52,7 @@ class Row:
     similarity: bool = False  # scored after the similarity that best maps the cameras onto the true ones
     subset: tuple[int, ...] | None = None  # these cameras only, associated by appearance among themselves
     offline: bool = False  # joints one view sees take the depth of their track, short gaps filled (OFFLINE_GAP)
+    causal: bool = False  # joints one view sees take the depth of their last position two views placed (CAUSAL_GAP)
 
 
 def table2_rows(seed: int = 0) -> tuple[Row, ...]:
@@ -80,6 +83,8 @@ def table3_rows(n_cameras: int, seed: int = 0) -> tuple[Row, ...]:
         Row("calibration w/o depth guidance and ICP", replace(ours, depth_guidance=False, icp=False)),
     ]
     rows += [Row(f"mvdhpe, {n} cameras", ours, n_cameras=n) for n in range(n_cameras - 1, 1, -1)]
+    rows += [Row(f"mvdhpe, {n} cameras, causal (earlier frames)", ours, n_cameras=n, causal=True)
+             for n in (3, 2) if n < n_cameras]  # fmt: skip
     rows += [Row(f"mvdhpe, {n} cameras, offline (tracks)", ours, n_cameras=n, offline=True)
              for n in (3, 2) if n < n_cameras]  # fmt: skip
     rows += [Row("mvdhpe + pictorial structure", ours, "pictorial")]
@@ -88,22 +93,26 @@ def table3_rows(n_cameras: int, seed: int = 0) -> tuple[Row, ...]:
 
 
 OFFLINE_SUFFIX = ", offline"
+CAUSAL_SUFFIX = ", causal"
 
 
 def subset_rows(n_cameras: int, size: int, seed: int = 0, cameras: str | None = None) -> tuple[Row, ...]:
     """mvdhpe on every set of ``size`` of the ``n_cameras`` cameras: estimated from the set's own views,
-    or the true ones (``cameras="true"``); each set per frame, then offline (one calibration for both)."""
+    or the true ones (``cameras="true"``); each set per frame, causal, then offline (one calibration for all)."""
     ours = cameras or CalibrationConfig(seed=seed)
-    return tuple(Row("cameras " + "+".join(str(i) for i in c) + (OFFLINE_SUFFIX if offline else ""), ours, subset=c,
+    kinds = (("", False, False), (CAUSAL_SUFFIX, True, False), (OFFLINE_SUFFIX, False, True))
+    sets = itertools.combinations(range(n_cameras), size)
+    return tuple(Row("cameras " + "+".join(str(i) for i in c) + suffix, ours, subset=c, causal=causal,
                      offline=offline)
-                 for c in itertools.combinations(range(n_cameras), size) for offline in (False, True))  # fmt: skip
+                 for c in sets for suffix, causal, offline in kinds)  # fmt: skip
 
 
 def subset_summaries(rows: dict[str, dict]) -> dict[str, dict[str, float]]:
-    """:func:`subset_summary` of the per-frame rows and of the offline rows."""
-    offline = {k: r for k, r in rows.items() if k.endswith(OFFLINE_SUFFIX)}
-    per_frame = {k: r for k, r in rows.items() if k not in offline}
-    return {"per_frame": subset_summary(per_frame)} | ({"offline": subset_summary(offline)} if offline else {})
+    """:func:`subset_summary` of the per-frame rows, of the causal rows and of the offline rows."""
+    groups = {kind: {k: r for k, r in rows.items() if k.endswith(suffix)}
+              for kind, suffix in (("causal", CAUSAL_SUFFIX), ("offline", OFFLINE_SUFFIX))}  # fmt: skip
+    per_frame = {k: r for k, r in rows.items() if not any(k in g for g in groups.values())}
+    return {"per_frame": subset_summary(per_frame)} | {kind: subset_summary(g) for kind, g in groups.items() if g}
 
 
 def subset_summary(rows: dict[str, dict]) -> dict[str, float]:
@@ -158,7 +167,8 @@ def run_rows(session: Session, labels: Labels, rows: tuple[Row, ...], seed: int 
                 calibrations[key] = res.cameras, res.report["checks"]["verdict"]
             cams, verdict = calibrations[key]
         geo = associate_with_cameras(s, cams).labels
-        config = replace(_row_config(row.mode), track_gap=OFFLINE_GAP if row.offline else 0)
+        gap = OFFLINE_GAP if row.offline else CAUSAL_GAP if row.causal else 0
+        config = replace(_row_config(row.mode), track_gap=gap, track_causal=row.causal)
         poses = reconstruct(s, geo, cams, config, lifted)
         if row.offline:
             poses, _ = fill_gaps(poses, OFFLINE_GAP)

@@ -50,6 +50,7 @@ class ReconstructionConfig:
     # offline: a joint one view sees takes the depth of its track between frames at most this many apart
     # that two views placed (track_depth.py); 0: off, every frame on its own
     track_gap: int = 0
+    track_causal: bool = False  # ... from the last such frame before instead, at most track_gap back (live streams)
 
 
 def _rows(P: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -226,9 +226,11 @@ def _reconstruct_group(
                                           missed=MissedJoints(cams, obs.weights))  # fmt: skip
             log.info("body prior: %d joints seen by one view placed on their rays", int(moved.sum()))
             if cfg.track_gap:
-                joints, tracked = place_from_track(joints, lone, origin, direction, good, cfg.track_gap)
+                joints, tracked = place_from_track(joints, lone, origin, direction, good, cfg.track_gap,
+                                                   causal=cfg.track_causal)  # fmt: skip
                 moved |= tracked
-                log.info("%d joints seen by one view set at the depth of their track (offline)", int(tracked.sum()))
+                log.info("%d joints seen by one view set at the depth of their track (%s)", int(tracked.sum()),
+                         "causal" if cfg.track_causal else "offline")  # fmt: skip
             views = np.where(moved.reshape(-1), 1, views)
     seen = np.isfinite(joints).all(axis=-1).any(axis=-1)
     ids = np.where(seen, obs.persons[None, :], -1)
@@ -279,7 +281,10 @@ def _lone_rays(
     return lone & np.isfinite(ray).all(axis=1), centre[view], ray
 
 
-def mode_config(mode: str, fix_swaps: bool = True, pictorial: bool = False, track_gap: int = 0) -> ReconstructionConfig:
+def mode_config(
+    mode: str, fix_swaps: bool = True, pictorial: bool = False, track_gap: int = 0, track_causal: bool = False
+) -> ReconstructionConfig:
     """The default settings with this depth mode (left-right swaps fixed or not, pictorial structure or not,
-    joints one view sees set at the depth of their track or not: ``track_gap``)."""
-    return replace(ReconstructionConfig(), mode=mode, fix_swaps=fix_swaps, pictorial=pictorial, track_gap=track_gap)
+    joints one view sees set at the depth of their track or not: ``track_gap``, ``track_causal``)."""
+    return replace(ReconstructionConfig(), mode=mode, fix_swaps=fix_swaps, pictorial=pictorial, track_gap=track_gap,
+                   track_causal=track_causal)  # fmt: skip

@@ -1,4 +1,4 @@
-"""Joints that one view sees, set on their ray at the depth their own track gives (offline).
+"""Joints that one view sees, set on their ray at the depth their own track gives (offline or causal).
 
 With two or three cameras, many joints are seen by one view only: hidden from the others, or
 on a person that only one camera sees. That view's 2D ray is reliable, but the depth along it
@@ -9,8 +9,11 @@ interpolated linearly in time between those two frames, and the point of its ray
 position replaces the joint when the two are more than ``tolerance`` apart (or the joint had no
 estimate). Joints that several views place are never moved.
 
-It uses later frames, so it is for recordings, not live streams; the paper scores per-frame
-estimates, and the benchmarks show both.
+This uses later frames, so it is for recordings, not live streams; the paper scores per-frame
+estimates, and the benchmarks show both. The causal variant uses earlier frames only, so a live
+stream can run it: the joint's position in the last frame, at most ``max_gap`` before, that two
+or more views placed it (held, not extrapolated: a velocity from frames a few centimetres
+noisy adds more error than a walking person's motion along one ray over a few frames).
 """
 
 from __future__ import annotations
@@ -20,22 +23,28 @@ import numpy as np
 
 def place_from_track(
     joints: np.ndarray, lone: np.ndarray, origin: np.ndarray, direction: np.ndarray, good: np.ndarray,
-    max_gap: int, tolerance: float = 0.1,
+    max_gap: int, tolerance: float = 0.1, causal: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """Joints (T, K, J, 3) with their lone ones (``lone`` (T, K, J); rays ``origin`` and unit
     ``direction`` (T, K, J, 3)) moved to the depth of their track between the ``good`` ones
-    (T, K, J: placed by two or more views). Returns the joints and a (T, K, J) mask of those moved."""
+    (T, K, J: placed by two or more views), or with ``causal`` at the last good one before.
+    Returns the joints and a (T, K, J) mask of those moved."""
     out = joints.copy()
     moved = np.zeros(lone.shape, bool)
-    if max_gap < 2:
+    if max_gap < (1 if causal else 2):
         return out, moved
     todo = lone & ~good & np.isfinite(direction).all(axis=-1)
-    for k, j in zip(*np.nonzero(todo.any(axis=0) & (good.sum(axis=0) >= 2)), strict=True):
-        t, before, after = _bracketed(np.flatnonzero(todo[:, k, j]), np.flatnonzero(good[:, k, j]), max_gap)
+    for k, j in zip(*np.nonzero(todo.any(axis=0) & (good.sum(axis=0) >= (1 if causal else 2))), strict=True):
+        frames, anchors = np.flatnonzero(todo[:, k, j]), np.flatnonzero(good[:, k, j])
+        if causal:
+            t, before = _after(frames, anchors, max_gap)
+            track = joints[before, k, j]
+        else:
+            t, before, after = _bracketed(frames, anchors, max_gap)
+            w = ((t - before) / (after - before))[:, None]
+            track = (1 - w) * joints[before, k, j] + w * joints[after, k, j]
         if not len(t):
             continue
-        w = ((t - before) / (after - before))[:, None]
-        track = (1 - w) * joints[before, k, j] + w * joints[after, k, j]
         o, d = origin[t, k, j], direction[t, k, j]
         on_ray = o + np.maximum(np.einsum("mi,mi->m", track - o, d), 0.0)[:, None] * d
         far = ~(np.linalg.norm(joints[t, k, j] - on_ray, axis=1) <= tolerance)  # NaN (no estimate) is far
@@ -53,3 +62,13 @@ def _bracketed(frames: np.ndarray, anchors: np.ndarray, max_gap: int) -> tuple[n
     before, after = anchors[i - 1], anchors[i]
     near = after - before <= max_gap
     return frames[near], before[near], after[near]
+
+
+def _after(frames: np.ndarray, anchors: np.ndarray, max_gap: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``frames`` (M,) at most ``max_gap`` after one of the ``anchors`` (sorted), with the last anchor
+    before each."""
+    i = np.searchsorted(anchors, frames)
+    frames, i = frames[i > 0], i[i > 0]
+    before = anchors[i - 1]
+    near = frames - before <= max_gap
+    return frames[near], before[near]

@@ -364,6 +364,8 @@ def test_two_cameras_gain_from_the_tracks_offline_or_causal_and_keep_what_two_vi
         assert poses.views[two].min() >= 2
     with pytest.raises(InputError, match="track gap"):
         reconstruct(session, labels, cams, ReconstructionConfig(track_gap=-1))
+    with pytest.raises(InputError, match="needs a track gap"):
+        reconstruct(session, labels, cams, ReconstructionConfig(track_causal=True))
 
 
 def _edge_scene():

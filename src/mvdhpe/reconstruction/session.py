@@ -64,6 +64,8 @@ def reconstruct(
     cfg = config or ReconstructionConfig()
     if cfg.track_gap < 0:
         raise InputError(f"the track gap must be 0 (off) or a number of frames, got {cfg.track_gap}")
+    if cfg.track_causal and not cfg.track_gap:
+        raise InputError("the causal track needs a track gap: how many frames back it may look (track_gap = 5)")
     if session.load_keypoints_cached() is None:
         raise DataError(f"{session.root} has no 2D detections (keypoints2d.json per camera)")
     cams = with_calibration(session, cameras)

@@ -136,3 +136,24 @@ def test_bench_scale_measures_every_stage_of_a_fresh_run(office_small, tmp_path)
     assert 50 < row["peak_mb"] < 2000 and row["metrics"]["pcp.average"] > 95
     md = (tmp_path / "scale.md").read_text()
     assert "| 24 | 1 |" in md and json.loads((tmp_path / "scale.json").read_text())["rows"][0]["frames"] == 24
+
+
+def _first_detections(session, frame):
+    """In a worker: whether the session's detections of one frame are memory-mapped, and their keypoints."""
+    kp = session.load_keypoints_cached().keypoints[(session.cameras[0].name, frame)]
+    return isinstance(kp, np.memmap), np.array(kp)
+
+
+def test_workers_map_the_detections_from_files_that_are_gone_afterwards(office, tmp_path, monkeypatch):
+    import tempfile
+
+    from mvdhpe.parallel import ordered_map
+
+    session, _ = office
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    frames = list(session.frames[:8])
+    found = list(ordered_map(_first_detections, frames, 2, recon._identity, (session,), min_items_per_worker=1))
+    assert all(mapped for mapped, _ in found)  # shared through the page cache, not pickled to each worker
+    for f, (_, kp) in zip(frames, found, strict=True):
+        np.testing.assert_array_equal(kp, session.load_keypoints_cached().keypoints[(session.cameras[0].name, f)])
+    assert list(tmp_path.iterdir()) == []

@@ -163,3 +163,19 @@ def test_detections_are_packed_per_camera_and_behave_as_a_mapping(rng):
     assert [len(merged.get("b", f)) for f in (2, 3)] == [1, 1] and len(merged.get("a", 7)) == 1
     with pytest.raises(AttributeError):
         det.skeleton = "halpe26"
+
+
+def test_mapped_detections_pickle_as_file_names_and_read_the_same(rng, tmp_path):
+    import pickle
+
+    kp = rng.uniform(1, 100, (400, 17, 3))
+    det = Detections2D("coco17", {**{("a", f): kp[4 * f : 4 * f + 4] for f in range(100)}, ("b", 3): kp[:0]})
+    blob = pickle.dumps(det.mapped(tmp_path))
+    assert len(blob) < len(pickle.dumps(det)) / 20  # what a worker process receives
+    back = pickle.loads(blob)
+    assert list(back.keypoints) == list(det.keypoints) and back.frames == det.frames
+    for key in det.keypoints:
+        np.testing.assert_array_equal(back.keypoints[key], det.keypoints[key])
+        np.testing.assert_array_equal(back.boxes[key], det.boxes[key])
+    back.keypoints[("a", 0)][0, 0, 2] = 0.5  # a process's writes stay its own
+    assert pickle.loads(blob).get("a", 0)[0, 0, 2] == kp[0, 0, 2]

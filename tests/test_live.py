@@ -137,6 +137,11 @@ def test_replay_command_prints_figures_and_writes_poses(office_small, tmp_path, 
     assert load_poses(tmp_path / "r" / "poses3d.npz").num_frames == 24
     assert main(["replay", str(office_small), "--calibration", cal, "--realtime", "--fps", "2000"]) == 0
     assert "0 dropped" not in capsys.readouterr().out  # frame-sets come faster than any machine keeps up
+    tracked = tmp_path / "t"
+    assert main(["replay", str(office_small), "--calibration", cal, "--track-gap", "5", "--out", str(tracked)]) == 0
+    assert load_poses(tracked / "poses3d.npz").num_frames == 24
+    assert main(["replay", str(office_small), "--calibration", cal, "--track-gap", "-1"]) == 2
+    assert "track gap must be 0" in capsys.readouterr().err
 
 
 def test_live_reconstruction_learns_the_floor_from_the_people_two_views_placed():
@@ -150,3 +155,21 @@ def test_live_reconstruction_learns_the_floor_from_the_people_two_views_placed()
             live._learn_floor(LivePeople(t, np.arange(3), joints, np.full((3, 17), 2)))
         normal, height = live._floor
     assert normal[2] > 0.999 and abs(height - np.median(walk[..., 15:17, 2].min(axis=-1))) < 0.01
+
+
+def test_two_cameras_live_gain_from_the_causal_track_and_keep_what_two_views_placed(office_small):
+    from mvdhpe.reconstruction.depth_constrained import ReconstructionConfig
+
+    whole = load_session(office_small)
+    session = whole.replaced(cameras=(whole.cameras[1], whole.cameras[3]))
+    cams = [c for c in whole.load_gt_cameras() if c.name in {k.name for k in session.cameras}]
+    per_frame = to_poses(replay(session, cams).people)
+    causal = to_poses(replay(session, cams, config=ReconstructionConfig(track_gap=5, track_causal=True)).people)
+    a, c = (evaluate_poses(p, whole.load_gt_poses()).summary() for p in (per_frame, causal))
+    assert c["pcp.average"] >= a["pcp.average"] + 2.5, (a, c)  # measured 86.9 -> 91.1 %
+    assert c["mpjpe_mm"] <= a["mpjpe_mm"] - 15.0, (a, c)  # 86.6 -> 57.4 mm
+    assert np.array_equal(causal.ids, per_frame.ids)
+    two = per_frame.views >= 2
+    np.testing.assert_array_equal(causal.joints[two], per_frame.joints[two])
+    with pytest.raises(InputError, match="cannot look ahead"):
+        LiveReconstructor(cams, ReconstructionConfig(track_gap=5))

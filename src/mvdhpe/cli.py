@@ -369,9 +369,11 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     from .io.session import load_session
     from .live import replay, to_poses
     from .poses import save_poses
+    from .reconstruction.depth_constrained import ReconstructionConfig
 
     session = load_session(args.session)
-    stats = replay(session, load_calibration(args.calibration), args.realtime, args.fps, workers=args.workers)
+    config = ReconstructionConfig(track_gap=args.track_gap, track_causal=True) if args.track_gap else None
+    stats = replay(session, load_calibration(args.calibration), args.realtime, args.fps, config, workers=args.workers)
     s = stats.summary()
     rate = f" at {args.fps or session.fps:g} frame-sets/s" if args.realtime else " as fast as it goes"
     print(f"mvdhpe replay: {session.root}{rate}: {s['processed']} frame-sets processed, {s['dropped']} dropped, "
@@ -694,6 +696,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="frame-sets arrive at the recording's frame rate; those overtaken while waiting are "
                      "dropped (default: as fast as it goes)")  # fmt: skip
     rep.add_argument("--fps", type=float, help="frame rate for --realtime (default: the session's)")
+    rep.add_argument("--track-gap", type=int, default=0, metavar="FRAMES",
+                     help="a joint that one view sees takes the depth of its last position, at most this many "
+                     "frame-sets back, that two views placed (helps 2-3 cameras; default 0: off)")  # fmt: skip
     rep.add_argument("--out", help="also write the live poses here (poses3d.npz, poses3d.jsonl)")
     rep.add_argument("--workers", type=_workers_arg, default=0, metavar="N",
                      help="processes in all: above 1, the depth is lifted in N - 1 worker processes while this "

@@ -6,7 +6,11 @@ frame-set linked to the live tracks (:class:`~mvdhpe.association.geometric.Geome
 the same as ``mvdhpe run``'s ``reassociate``), then the depth-constrained triangulation with
 the body priors. The priors cannot wait for the whole recording, so each person's bone lengths
 are the medians over its last ``history`` frame-sets (bones measured by two views or more).
-Offline, the medians run over the whole recording; that is the only difference.
+Offline, the medians run over the whole recording; that is the only difference. With the
+causal track (``ReconstructionConfig(track_gap=N, track_causal=True)``, ``mvdhpe replay
+--track-gap N``), a joint that one view sees takes the depth of its last position that two
+views placed in the last N frame-sets, as ``mvdhpe reconstruct --track-gap N --track-causal``
+does; the offline track (which looks ahead) cannot run live.
 
 :func:`replay` feeds a recorded session through it, as fast as it goes or at the recording's
 frame rate (``realtime``: a frame-set that arrives while the previous one is still being
@@ -79,8 +83,14 @@ class LiveReconstructor:
                  history: int = HISTORY, predict: bool = True, workers: int = 1):  # fmt: skip
         if len(cameras) < 2:
             raise InputError(f"live reconstruction needs two or more calibrated cameras, got {len(cameras)}")
-        self.cameras = list(cameras)
         self.config = config or ReconstructionConfig()
+        if self.config.track_gap < 0:
+            raise InputError(f"the track gap must be 0 (off) or a number of frames, got {self.config.track_gap}")
+        if self.config.track_gap and not self.config.track_causal:
+            raise InputError("live reconstruction cannot look ahead: a track gap needs track_causal=True (the depth "
+                             "of the last frame-sets before)")  # fmt: skip
+        self.cameras = list(cameras)
+        self._recent: deque = deque(maxlen=max(self.config.track_gap, 1))  # LivePeople of the last frame-sets
         self._tracker = GeometricTracker(self.cameras, geometric, track)
         self._bones: dict[int, deque] = {}
         self._seen: deque = deque(maxlen=FLOOR_PEOPLE)  # (joints (17, 3), placed by two views (17,)) of people
@@ -144,9 +154,11 @@ class LiveReconstructor:
             return LivePeople(frame, np.zeros(0, np.int64), np.zeros((0, 17, 3)), np.zeros((0, 17), np.int64))
         if not self._workers:
             lifted = self._lift(kps, depth or {}, frame)
+        recent = to_poses(self._recent) if self.config.track_gap and self._recent else None
         poses = reconstruct_detections(self.cameras, np.array([frame]), det, lab, self.config, lifted or None,
-                                       self._reference(), self._floor)  # fmt: skip
+                                       self._reference(), self._floor, recent)  # fmt: skip
         people = self._people(poses, frame)
+        self._recent.append(people)
         self._remember(people)
         self._learn_floor(people)
         return people

@@ -18,12 +18,14 @@ import os
 import signal
 import socket
 import sys
+import tempfile
 import uuid
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from .errors import InputError
@@ -184,9 +186,17 @@ def ordered_map(
         return
     chunk = max(1, len(items) // (8 * n))
     log.debug("%d items in %d worker processes, chunks of %d", len(items), n, chunk)
-    with worker_pool(n, make_context, context_args) as pool:
+    with tempfile.TemporaryDirectory(prefix="mvdhpe-workers-", ignore_cleanup_errors=True) as shared, \
+            worker_pool(n, make_context, _for_workers(context_args, Path(shared))) as pool:  # fmt: skip
         yield from _windowed(lambda part: pool.submit(_call, fn, part), Future.result, _chunks(items, chunk),
                              CHUNKS_AHEAD * n)  # fmt: skip
+
+
+def _for_workers(context_args: tuple, folder: Path) -> tuple:
+    """``context_args`` with each argument that has a ``for_workers(folder)`` method replaced by what it
+    returns: a copy whose bulk arrays are memory-mapped from files under ``folder``, which every
+    worker maps instead of receiving (and holding) a pickled copy of its own."""
+    return tuple(arg.for_workers(folder) if hasattr(arg, "for_workers") else arg for arg in context_args)
 
 
 def worker_pool(n: int, make_context: Callable[..., Any], context_args: tuple = ()) -> ProcessPoolExecutor:

@@ -99,6 +99,11 @@ def _packed_view(items: list[tuple[int, np.ndarray, np.ndarray]], J: int) -> _Vi
     return _ViewRows(np.array([f for f, _, _ in items], dtype=np.int64), starts, kps, boxes)
 
 
+def _mapped_rows(files: dict[str, list[str]]) -> dict[str, _ViewRows]:
+    """Each camera's packed rows memory-mapped (copy on write) from its ``.npy`` files (``_ViewRows`` order)."""
+    return {view: _ViewRows(*(np.load(path, mmap_mode="c") for path in paths)) for view, paths in files.items()}
+
+
 def _packed_rows(keys: list[tuple[str, int]], kps: np.ndarray, boxes: np.ndarray,
                  empty: Iterable[tuple[str, int]]) -> dict[str, _ViewRows]:  # fmt: skip
     """Packed cameras of rows keyed ``keys`` (N,) with keypoints (N, J, 3) and boxes (N, 5) (taken as they are
@@ -145,7 +150,7 @@ class Detections2D:
             detector gave none.
     """
 
-    __slots__ = ("_skeleton", "_rows")
+    __slots__ = ("_skeleton", "_rows", "_files")
 
     def __init__(self, skeleton: str, keypoints: Mapping, boxes: Mapping | None = None):
         """``keypoints`` ``{(view, frame): (N, J, 3)}`` and optional ``boxes`` ``{(view, frame): (N, 5)}`` (copied)."""
@@ -157,24 +162,43 @@ class Detections2D:
             per_view.setdefault(key[0], []).append((int(key[1]), kp, _box_rows(key, kp, boxes)))
         self._set(skeleton, {view: _packed_view(items, J) for view, items in per_view.items()})
 
-    def _set(self, skeleton: str, rows: dict[str, _ViewRows]) -> None:
+    def _set(self, skeleton: str, rows: dict[str, _ViewRows], files: dict[str, list[str]] | None = None) -> None:
         object.__setattr__(self, "_skeleton", skeleton)
         object.__setattr__(self, "_rows", rows)
+        object.__setattr__(self, "_files", files)
 
     def __setattr__(self, name, value) -> None:
         raise AttributeError(f"Detections2D is read-only (cannot set {name!r})")
 
     @classmethod
-    def _of_rows(cls, skeleton: str, rows: dict[str, _ViewRows]) -> Detections2D:
+    def _of_rows(cls, skeleton: str, rows: dict[str, _ViewRows], files: dict[str, list[str]] | None = None
+                 ) -> Detections2D:  # fmt: skip
         out = cls.__new__(cls)
-        out._set(skeleton, rows)
+        out._set(skeleton, rows, files)
         return out
 
-    def __getstate__(self) -> tuple[str, dict]:
+    def __getstate__(self) -> tuple:
+        if self._files is not None:  # mapped: the file names, not the arrays
+            return self._skeleton, None, self._files
         return self._skeleton, self._rows
 
-    def __setstate__(self, state: tuple[str, dict]) -> None:
-        self._set(*state)
+    def __setstate__(self, state: tuple) -> None:
+        if state[1] is None:
+            self._set(state[0], _mapped_rows(state[2]), state[2])
+        else:
+            self._set(*state)
+
+    def mapped(self, folder: Path) -> Detections2D:
+        """These detections saved under ``folder`` (one ``.npy`` per array) and memory-mapped: they pickle
+        as the file names, so that worker processes on this machine share one copy in the page cache
+        instead of each receiving and holding its own. A process's writes stay its own (copy on
+        write). ``folder`` must outlive them."""
+        files = {}
+        for i, (view, rows) in enumerate(self._rows.items()):
+            files[view] = [str(Path(folder) / f"{i}-{field}.npy") for field in _ViewRows._fields]
+            for path, array in zip(files[view], rows, strict=True):
+                np.save(path, array)
+        return Detections2D._of_rows(self._skeleton, _mapped_rows(files), files)
 
     def __repr__(self) -> str:
         return f"Detections2D({self._skeleton!r}, {len(self.keypoints)} images of cameras {self.views})"

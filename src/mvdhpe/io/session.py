@@ -316,6 +316,16 @@ class Session:
             out._keep_detections(self.__dict__["_derived_keypoints"])
         return out
 
+    def for_workers(self, folder: Path) -> Session:
+        """This session for worker processes on this machine: its loaded detections memory-mapped from
+        files under ``folder`` (:meth:`Detections2D.mapped`), so that they pickle as file names."""
+        det = self.__dict__.get("_keypoints")
+        if det is None:
+            return self
+        out = replace(self)
+        out._keep_detections(det.mapped(folder))
+        return out
+
     def _keep_detections(self, det: Detections2D | None) -> None:
         """Make ``det`` this derived session's detections: its keypoint files are the original session's."""
         object.__setattr__(self, "_keypoints", det)

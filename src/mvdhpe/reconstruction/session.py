@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -93,6 +94,10 @@ class _Chunks:
     spans: list[slice]
     margin: int
 
+    def for_workers(self, folder: Path) -> _Chunks:
+        """These chunks with the session's detections memory-mapped (:meth:`Session.for_workers`)."""
+        return replace(self, session=self.session.for_workers(folder))
+
 
 def _identity(value):
     return value
@@ -118,14 +123,15 @@ GROUP_CELLS = 5_000  # frames x persons reconstructed at once (tens of MB with 4
 def reconstruct_detections(
     cameras: Sequence[Camera], frames: np.ndarray, det: Detections2D, labels: Labels,
     config: ReconstructionConfig | None = None, lifted: Lifted | None = None,
-    reference: dict[int, np.ndarray] | None = None, floor: Floor | None = None,
+    reference: dict[int, np.ndarray] | None = None, floor: Floor | None = None, recent: Poses3D | None = None,
 ) -> Poses3D:  # fmt: skip
     """:func:`reconstruct` from calibrated cameras, 2D detections and their labels (depth optional).
 
     ``reference``: known bone lengths of some persons (id -> (len(COCO17_BONES),) metres, NaN
     where unknown) that the body priors use instead of the medians over ``frames``; ``floor``:
     the plane of the stance ankles known from earlier frames (:func:`~.lone_people.ankle_floor`),
-    used instead of one fitted to these frames.
+    used instead of one fitted to these frames; ``recent``: poses (with views) of the frame-sets
+    just before ``frames``, which the causal track (``config.track_causal``) looks back to.
 
     Every step works per person (its own bone lengths over its own frames), so persons are
     reconstructed in groups over the frames their members span (:func:`person_groups`): memory
@@ -135,7 +141,8 @@ def reconstruct_detections(
     parts = []
     for ids, span in person_groups(labels, frames, GROUP_CELLS):
         group = {k: np.where(np.isin(v, ids), v, -1) for k, v in labels.items() if k[1] in set(frames[span].tolist())}
-        parts.append(_reconstruct_group(list(cameras), frames[span], det, group, config, lifted, reference, floor))
+        parts.append(_reconstruct_group(list(cameras), frames[span], det, group, config, lifted, reference, floor,
+                                        recent))  # fmt: skip
     return merge_poses(parts, frames)
 
 
@@ -187,6 +194,7 @@ def merge_poses(parts: list[Poses3D], frames: np.ndarray) -> Poses3D:
 def _reconstruct_group(
     cams: list[Camera], frames: np.ndarray, det: Detections2D, labels: Labels, config: ReconstructionConfig | None,
     lifted: Lifted | None, reference: dict[int, np.ndarray] | None = None, floor: Floor | None = None,
+    recent: Poses3D | None = None,
 ) -> Poses3D:  # fmt: skip
     """Every labelled person of ``labels`` over ``frames``, as (T, persons) arrays."""
     cfg = config or ReconstructionConfig()
@@ -228,8 +236,8 @@ def _reconstruct_group(
                                           missed=MissedJoints(cams, obs.weights))  # fmt: skip
             log.info("body prior: %d joints seen by one view placed on their rays", int(moved.sum()))
             if cfg.track_gap:
-                joints, tracked = place_from_track(joints, lone, origin, direction, good, cfg.track_gap,
-                                                   causal=cfg.track_causal)  # fmt: skip
+                joints, tracked = _place_from_track(joints, lone, origin, direction, good, cfg, frames, obs.persons,
+                                                    recent)  # fmt: skip
                 moved |= tracked
                 log.info("%d joints seen by one view set at the depth of their track (%s)", int(tracked.sum()),
                          "causal" if cfg.track_causal else "offline")  # fmt: skip
@@ -245,6 +253,31 @@ def _reconstruct_group(
     ids = np.where(seen | np.isfinite(markers).all(axis=-1).any(axis=-1), obs.persons[None, :], -1)
     conf, views = np.concatenate([conf, m_conf], axis=2), np.concatenate([views, m_views], axis=2)
     return Poses3D(obs.frames, ids, np.concatenate([joints, markers], axis=2), "halpe26", confidence=conf, views=views)
+
+
+def _place_from_track(
+    joints: np.ndarray, lone: np.ndarray, origin: np.ndarray, direction: np.ndarray, good: np.ndarray,
+    cfg: ReconstructionConfig, frames: np.ndarray, persons: np.ndarray, recent: Poses3D | None,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """:func:`~.track_depth.place_from_track` on joints (T, K, 17, 3) of ``persons`` (K,) over ``frames`` (T,);
+    with the causal track, the joints that two views placed in the ``recent`` frame-sets before
+    ``frames`` (at most ``cfg.track_gap`` back, persons matched by id) count as earlier frames."""
+    if not (cfg.track_causal and recent is not None and recent.views is not None and len(recent.frames)):
+        return place_from_track(joints, lone, origin, direction, good, cfg.track_gap, causal=cfg.track_causal)
+    G, (K, J) = cfg.track_gap, lone.shape[1:]
+    before = np.full((G, K, J, 3), np.nan)  # row g: frame frames[0] - G + g, joints two views placed
+    for t, f in enumerate(recent.frames):
+        g = int(f) - int(frames[0]) + G
+        for k, pid in enumerate(persons if 0 <= g < G else ()):
+            hit = np.flatnonzero(recent.ids[t] == pid)
+            if len(hit):
+                placed = (recent.views[t, hit[0], :J] >= 2)[:, None]
+                before[g, k] = np.where(placed, recent.joints[t, hit[0], :J], np.nan)
+    pad = np.zeros((G, K, J), bool)
+    out, moved = place_from_track(np.concatenate([before, joints]), np.concatenate([pad, lone]),
+                                  np.concatenate([before, origin]), np.concatenate([before, direction]),
+                                  np.concatenate([np.isfinite(before).all(-1), good]), G, causal=True)  # fmt: skip
+    return out[G:], moved[G:]
 
 
 def _stand_upright(

@@ -29,8 +29,9 @@ def truth() -> Poses3D:
     return Poses3D(people.frames, people.ids, joints, "halpe26")
 
 
-def detections(cams, truth: Poses3D, rng, noise_px: float = 1.0):
-    """HALPE_26 keypoints of every person in every camera (score 0.9) and their labels."""
+def keypoints(cams, truth: Poses3D, rng, noise_px: float = 1.0) -> tuple[dict, dict]:
+    """HALPE_26 keypoints ``{(view, frame): (N, 26, 3)}`` of every person in every camera (score 0.9) and
+    their labels."""
     kps, labels = {}, {}
     for cam in cams:
         for t, frame in enumerate(truth.frames):
@@ -38,6 +39,12 @@ def detections(cams, truth: Poses3D, rng, noise_px: float = 1.0):
             uv = uv + rng.normal(0, noise_px, uv.shape)
             kps[(cam.name, int(frame))] = np.concatenate([uv, np.full(uv.shape[:2] + (1,), 0.9)], axis=-1)
             labels[(cam.name, int(frame))] = truth.ids[t].copy()
+    return kps, labels
+
+
+def detections(cams, truth: Poses3D, rng, noise_px: float = 1.0) -> tuple[Detections2D, dict]:
+    """:func:`keypoints` as detections, and their labels."""
+    kps, labels = keypoints(cams, truth, rng, noise_px)
     return Detections2D("halpe26", kps), labels
 
 
@@ -60,24 +67,26 @@ def test_feet_are_triangulated_and_the_core_stays_as_without_them(rig, truth, rn
 
 
 def test_a_wrong_foot_keypoint_is_outvoted_and_a_swapped_view_mirrored_back(rig, truth, rng):
-    det, labels = detections(rig, truth, rng)
+    kps, labels = keypoints(rig, truth, rng)
     key = (rig[1].name, int(truth.frames[5]))
-    det.keypoints[key][0, HALPE26.index("left_heel"), :2] += 120.0  # a heel keypoint on the floor's clutter
+    kps[key][0, HALPE26.index("left_heel"), :2] += 120.0  # a heel keypoint on the floor's clutter
     swapped = (rig[2].name, int(truth.frames[7]))
-    det.keypoints[swapped][1] = det.keypoints[swapped][1][MIRROR]  # a detector's left-right flip
+    kps[swapped][1] = kps[swapped][1][MIRROR]  # a detector's left-right flip
     for cam in rig[:2]:  # the feet of that moment seen by the flipped view and one other only
-        det.keypoints[(cam.name, int(truth.frames[7]))][1, 20:, 2] = 0.0
+        kps[(cam.name, int(truth.frames[7]))][1, 20:, 2] = 0.0
+    det = Detections2D("halpe26", kps)
     poses = reconstruct_detections(rig, truth.frames, det, labels, ReconstructionConfig(mode="naive"))
     err = foot_errors(poses, truth)
     assert err[5, 0, 4] < 0.03 and err[7, 1].max() < 0.03, (err[5, 0], err[7, 1])
 
 
 def test_a_foot_far_from_its_ankle_is_dropped(rig, truth, rng):
-    det, labels = detections(rig, truth, rng)
+    kps, labels = keypoints(rig, truth, rng)
     for cam in rig:  # every view agrees on a big toe 40 cm off: consistent, but not a foot
-        kp = det.keypoints[(cam.name, int(truth.frames[3]))]
+        kp = kps[(cam.name, int(truth.frames[3]))]
         far = truth.joints[3, 0, HALPE26.index("left_big_toe")] + [0.0, 0.4, 0.0]
         kp[0, HALPE26.index("left_big_toe"), :2] = cam.project(far[None])[0]
+    det = Detections2D("halpe26", kps)
     poses = reconstruct_detections(rig, truth.frames, det, labels, ReconstructionConfig(mode="naive"))
     assert np.isnan(poses.joints[3, 0, HALPE26.index("left_big_toe")]).all()
     assert np.isfinite(poses.joints[[2, 4], 0, HALPE26.index("left_big_toe")]).all()

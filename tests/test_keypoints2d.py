@@ -15,9 +15,14 @@ def test_coco_round_trip(tmp_path, rng):
     path = save_coco_keypoints(tmp_path / "k.json", det)
     back = load_coco_keypoints(path)
     assert sorted(back.keypoints) == [("a", 4), ("b", 4), ("b", 5)]
-    np.testing.assert_allclose(back.get("a", 4), kp, equal_nan=True, atol=1e-9)
-    np.testing.assert_allclose(back.boxes[("a", 4)], det.boxes[("a", 4)], equal_nan=True, atol=1e-9)
+    np.testing.assert_allclose(back.get("a", 4), kp, equal_nan=True, atol=5e-4)  # written to 1/1000 px
+    np.testing.assert_allclose(back.boxes[("a", 4)], det.boxes[("a", 4)], equal_nan=True, atol=1e-3)
     assert back.get("b", 5).shape == (0, 17, 3)
+    first = json.loads(path.read_text())["annotations"][0]
+    assert all(len(repr(v).partition(".")[2]) <= 3 for v in first["keypoints"] + first["bbox"])
+    assert all(len(repr(v).partition(".")[2]) <= 6 for v in first["keypoint_scores"])
+    again = load_coco_keypoints(save_coco_keypoints(tmp_path / "again.json", back))
+    np.testing.assert_allclose(again.get("a", 4), back.get("a", 4), equal_nan=True, atol=5e-4)
 
 
 def test_plain_coco_file_with_visibility_flags(tmp_path):
@@ -31,14 +36,14 @@ def test_plain_coco_file_with_visibility_flags(tmp_path):
     kp = det.get("cam3", 12)[0]
     assert kp[0].tolist() == [100, 50, 1.0] and kp[5].tolist() == [90, 80, 1.0]
     assert np.isnan(kp[1, 0]) and kp[1, 2] == 0
-    assert det.boxes[("cam3", 12)][0].tolist() == [80, 40, 110, 100, 0.9]
+    assert det.boxes[("cam3", 12)][0].tolist() == pytest.approx([80, 40, 110, 100, 0.9], abs=1e-7)
 
 
 def test_results_list_with_given_view(tmp_path):
     kps = np.tile([10.0, 20.0, 0.7], 17).tolist()
     (tmp_path / "r.json").write_text(json.dumps([{"image_id": 3, "keypoints": kps, "score": 0.8}]))
     det = load_coco_keypoints(tmp_path / "r.json", view="left")
-    assert det.get("left", 3)[0, 0].tolist() == [10, 20, 0.7]
+    assert det.get("left", 3)[0, 0].tolist() == pytest.approx([10, 20, 0.7], abs=1e-7)
 
 
 def test_openpose_folder(tmp_path):
@@ -153,10 +158,10 @@ def test_detections_are_packed_per_camera_and_behave_as_a_mapping(rng):
     det = Detections2D("coco17", {("b", 2): kp[:2], ("a", 7): kp[2:], ("a", 1): np.zeros((0, 17, 3))})
     assert list(det.keypoints) == [("a", 1), ("a", 7), ("b", 2)] and len(det.boxes) == 3
     assert det.views == ["a", "b"] and det.frames == [1, 2, 7] and ("a", 3) not in det.keypoints
-    np.testing.assert_array_equal(det.get("b", 2), kp[:2])
+    np.testing.assert_array_equal(det.get("b", 2), kp[:2].astype(np.float32))  # stored in single precision
     assert det.get("c", 2).shape == (0, 17, 3) and det.keypoints.get(("a", 9)) is None
-    det.keypoints[("b", 2)][1, 0, 2] = 0.25  # the arrays are views of the stored rows
-    assert det.get("b", 2)[1, 0, 2] == 0.25
+    det.keypoints[("b", 2)][1, 0, 2] = 0.25  # handed out as float64 copies: the stored rows stay as they were
+    assert det.get("b", 2).dtype == np.float64 and det.get("b", 2)[1, 0, 2] == np.float32(kp[1, 0, 2])
     back = pickle.loads(pickle.dumps(det))
     np.testing.assert_array_equal(back.get("b", 2), det.get("b", 2))
     merged = det.merged(Detections2D("coco17", {("b", 2): kp[:1], ("b", 3): kp[1:2]}))
@@ -177,5 +182,4 @@ def test_mapped_detections_pickle_as_file_names_and_read_the_same(rng, tmp_path)
     for key in det.keypoints:
         np.testing.assert_array_equal(back.keypoints[key], det.keypoints[key])
         np.testing.assert_array_equal(back.boxes[key], det.boxes[key])
-    back.keypoints[("a", 0)][0, 0, 2] = 0.5  # a process's writes stay its own
-    assert pickle.loads(blob).get("a", 0)[0, 0, 2] == kp[0, 0, 2]
+    assert back.get("a", 0)[0, 0, 2] == np.float32(kp[0, 0, 2])

@@ -42,9 +42,12 @@ def boxes_from_keypoints(kps: np.ndarray, min_score: float = 0.0) -> np.ndarray:
     return out
 
 
+STORED = np.float32  # keypoints and boxes are held in single precision (1e-4 px at 2000 px): half the memory
+
+
 class _ViewRows(NamedTuple):
     """One camera's detections, packed: frames (F,) increasing, row offsets (F + 1,) into keypoints
-    (M, J, 3) and boxes (M, 5); frame ``frames[i]`` holds rows ``starts[i]:starts[i + 1]``."""
+    (M, J, 3) and boxes (M, 5) (both ``STORED``); frame ``frames[i]`` holds rows ``starts[i]:starts[i + 1]``."""
 
     frames: np.ndarray
     starts: np.ndarray
@@ -61,7 +64,7 @@ class _ViewRows(NamedTuple):
 
 class KeyedRows(Mapping):
     """Read-only ``{(view, frame): rows}`` over a :class:`Detections2D`'s packed cameras: each value is a
-    view into one array per camera (keypoints (N, J, 3) or boxes (N, 5)); keys in (view, frame) order."""
+    float64 copy of the stored rows (keypoints (N, J, 3) or boxes (N, 5)); keys in (view, frame) order."""
 
     def __init__(self, rows: dict[str, _ViewRows], part: str):
         self._rows, self._part = rows, part
@@ -75,7 +78,7 @@ class KeyedRows(Mapping):
             raise KeyError(key) from None
         if span is None:
             raise KeyError(key)
-        return getattr(found, self._part)[span]
+        return getattr(found, self._part)[span].astype(np.float64)
 
     def __iter__(self) -> Iterator[tuple[str, int]]:
         for view in sorted(self._rows):
@@ -86,9 +89,8 @@ class KeyedRows(Mapping):
 
 
 def _stacked(parts: list[np.ndarray], empty: tuple[int, ...]) -> np.ndarray:
-    """``parts`` concatenated in the dtype of the non-empty ones (float64 when all are empty)."""
-    filled = [p for p in parts if len(p)]
-    return np.concatenate(parts, dtype=np.result_type(*filled)) if filled else np.zeros(empty)
+    """``parts`` concatenated as ``STORED`` (``empty``-shaped zeros when there are none)."""
+    return np.concatenate(parts, dtype=STORED) if parts else np.zeros(empty, dtype=STORED)
 
 
 def _packed_view(items: list[tuple[int, np.ndarray, np.ndarray]], J: int) -> _ViewRows:
@@ -125,8 +127,14 @@ def _packed_rows(keys: list[tuple[str, int]], kps: np.ndarray, boxes: np.ndarray
         counts = np.bincount(np.searchsorted(frames, own), minlength=len(frames))
         starts = np.concatenate([[0], np.cumsum(counts, dtype=np.int64)])
         whole = len(order) == len(kps) and bool(np.all(order == np.arange(len(kps))))  # one camera, in order
-        out[view] = _ViewRows(frames, starts, kps if whole else kps[order], boxes if whole else boxes[order])
+        out[view] = _ViewRows(frames, starts, _stored(kps if whole else kps[order]),
+                              _stored(boxes if whole else boxes[order]))  # fmt: skip
     return out
+
+
+def _stored(rows: np.ndarray) -> np.ndarray:
+    """``rows`` as ``STORED`` (not copied when they already are)."""
+    return rows.astype(STORED, copy=False)
 
 
 def _box_rows(key, kp: np.ndarray, boxes: Mapping) -> np.ndarray:
@@ -144,8 +152,8 @@ class Detections2D:
 
     Attributes:
         skeleton: joint set of the keypoints.
-        keypoints: ``{(view, frame): (N, J, 3)}`` pixel x, y and score in [0, 1] (a read-only mapping whose
-            arrays are views of the stored rows).
+        keypoints: ``{(view, frame): (N, J, 3)}`` pixel x, y and score in [0, 1] (a read-only mapping; the
+            rows are stored in single precision and handed out as float64 copies).
         boxes: ``{(view, frame): (N, 5)}`` x0, y0, x1, y1, score; derived from the keypoints where a
             detector gave none.
     """
@@ -228,7 +236,11 @@ class Detections2D:
         (converted as :meth:`to_skeleton` does)."""
         rows = self._rows.get(view)
         span = rows.span(frame) if rows is not None else None
-        kp = rows.keypoints[span] if span is not None else np.zeros((0, len(joint_set(self.skeleton)), 3))
+        kp = (
+            rows.keypoints[span].astype(np.float64)
+            if span is not None
+            else np.zeros((0, len(joint_set(self.skeleton)), 3))
+        )
         return kp if skeleton is None else keypoints_in(kp, self.skeleton, skeleton)
 
     def to_skeleton(self, skeleton: str) -> Detections2D:
@@ -240,7 +252,7 @@ class Detections2D:
             parts = [convert(kp, self.skeleton, skeleton) for _, kp, _ in _unpacked(r).values()]
             kps = np.concatenate(parts) if parts else np.zeros((0, len(joint_set(skeleton)), 3))
             kps[..., 2] = np.nan_to_num(kps[..., 2], nan=0.0)
-            rows[view] = r._replace(keypoints=kps)
+            rows[view] = r._replace(keypoints=_stored(kps))
         return Detections2D._of_rows(skeleton, rows)
 
     def merged(self, other: Detections2D) -> Detections2D:
@@ -399,20 +411,27 @@ def _coco_category(skeleton: str) -> dict:
     return {"id": 1, "name": "person", "keypoints": list(joint_set(skeleton)), "skeleton": []}
 
 
+PIXEL_DECIMALS, SCORE_DECIMALS = 3, 6  # written precision: about that of the single-precision rows
+
+
 def _coco_annotation(ann_id: int, image_id: int, kp: np.ndarray, box: np.ndarray) -> dict:
     ok = np.isfinite(kp[:, :2]).all(axis=1) & (kp[:, 2] > 0)
-    flat = np.where(ok[:, None], np.nan_to_num(kp[:, :2]), 0.0)
+    flat = np.where(ok[:, None], np.round(np.nan_to_num(kp[:, :2]), PIXEL_DECIMALS), 0.0)
     vis = np.where(ok, 2, 0)
-    x0, y0, x1, y1, score = (np.nan_to_num(box, nan=0.0)).tolist()
+    box = np.nan_to_num(box, nan=0.0)
+    x0, y0, x1, y1 = np.round(box[:4], PIXEL_DECIMALS).tolist()
+    score = round(float(box[4]), SCORE_DECIMALS)
     return {
         "id": ann_id,
         "image_id": image_id,
         "category_id": 1,
         "keypoints": np.column_stack([flat, vis]).reshape(-1).tolist(),
-        "keypoint_scores": np.where(ok, kp[:, 2], 0.0).tolist(),
+        "keypoint_scores": np.where(
+            ok, np.maximum(np.round(kp[:, 2], SCORE_DECIMALS), 0.1**SCORE_DECIMALS), 0.0
+        ).tolist(),  # fmt: skip
         "num_keypoints": int(ok.sum()),
-        "bbox": [x0, y0, x1 - x0, y1 - y0],
-        "area": float((x1 - x0) * (y1 - y0)),
+        "bbox": [x0, y0, round(x1 - x0, PIXEL_DECIMALS), round(y1 - y0, PIXEL_DECIMALS)],
+        "area": round((x1 - x0) * (y1 - y0), PIXEL_DECIMALS),
         "score": score,
         "iscrowd": 0,
     }
@@ -786,8 +805,8 @@ def _parse_annotation(ann: dict, J: int) -> tuple[np.ndarray, np.ndarray, np.nda
 
 
 def _parse_all(anns: list, J: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """:func:`_parse_annotation` of every annotation at once: keypoints (N, J, 3), boxes (N, 5) and
-    counts (N, 3); None when one of them is not of the plain form (each is then read alone, and
+    """:func:`_parse_annotation` of every annotation at once: keypoints (N, J, 3), boxes (N, 5) (both
+    ``STORED``) and counts (N, 3); None when one of them is not of the plain form (each is then read alone, and
     the first bad one named)."""
     try:
         if not all(isinstance(a, dict) and "image_id" in a for a in anns):
@@ -818,7 +837,7 @@ def _parse_all(anns: list, J: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] 
     if far.any():
         box[far, :4] = boxes_from_keypoints(kp[far])[:, :4]
     counts = np.stack([np.isnan(score).sum(1), (scored & ~near).sum(1), ok.sum(1)], axis=1)
-    return kp, box, counts
+    return _stored(kp), _stored(box), counts  # a batch at a time: the whole file is never held in float64
 
 
 #: OpenPose-format JSON (OpenPose, Pose2Sim, AlphaPose converted): values per person -> joint set.

@@ -236,11 +236,8 @@ class Detections2D:
         (converted as :meth:`to_skeleton` does)."""
         rows = self._rows.get(view)
         span = rows.span(frame) if rows is not None else None
-        kp = (
-            rows.keypoints[span].astype(np.float64)
-            if span is not None
-            else np.zeros((0, len(joint_set(self.skeleton)), 3))
-        )
+        kp = rows.keypoints[span] if span is not None else np.zeros((0, len(joint_set(self.skeleton)), 3))
+        kp = kp.astype(np.float64)
         return kp if skeleton is None else keypoints_in(kp, self.skeleton, skeleton)
 
     def to_skeleton(self, skeleton: str) -> Detections2D:
@@ -421,14 +418,13 @@ def _coco_annotation(ann_id: int, image_id: int, kp: np.ndarray, box: np.ndarray
     box = np.nan_to_num(box, nan=0.0)
     x0, y0, x1, y1 = np.round(box[:4], PIXEL_DECIMALS).tolist()
     score = round(float(box[4]), SCORE_DECIMALS)
+    scores = np.maximum(np.round(kp[:, 2], SCORE_DECIMALS), 10.0**-SCORE_DECIMALS)  # a detected joint stays one
     return {
         "id": ann_id,
         "image_id": image_id,
         "category_id": 1,
         "keypoints": np.column_stack([flat, vis]).reshape(-1).tolist(),
-        "keypoint_scores": np.where(
-            ok, np.maximum(np.round(kp[:, 2], SCORE_DECIMALS), 0.1**SCORE_DECIMALS), 0.0
-        ).tolist(),  # fmt: skip
+        "keypoint_scores": np.where(ok, scores, 0.0).tolist(),
         "num_keypoints": int(ok.sum()),
         "bbox": [x0, y0, round(x1 - x0, PIXEL_DECIMALS), round(y1 - y0, PIXEL_DECIMALS)],
         "area": round((x1 - x0) * (y1 - y0), PIXEL_DECIMALS),

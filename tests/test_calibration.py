@@ -1,5 +1,7 @@
 """Calibration from people: estimators, view graph, bundle adjustment, scale, ICP, floor."""
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -187,6 +189,47 @@ def test_scale_from_depth_separates_scale_and_surface_offset(rig, people):
     s, offsets = scale_from_depth(obs, half)
     assert s == pytest.approx(2.0, rel=1e-4)
     np.testing.assert_allclose(offsets, offset, atol=1e-3)
+
+
+def far_limited(points, limit, rng, spread=0.06, sigma=0.015, pixels=25):
+    """Depth points (..., 3) as a time-of-flight camera with a far ``limit`` (m) reads them: the median
+    of ``pixels`` readings spread ``spread`` m over the body's curved surface, each with ``sigma`` m of
+    noise and lost beyond ``limit``; NaN where all are lost."""
+    z = points[..., 2:]
+    shape = z.shape[:-1] + (pixels,)
+    reads = z + rng.uniform(0, spread, shape) + rng.normal(0, sigma, shape)
+    reads = np.where(reads < limit, reads, np.nan)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # readings all lost: NaN
+        zm = np.nanmedian(reads, axis=-1, keepdims=True) - spread / 2
+    return points * zm / z
+
+
+def test_scale_from_depth_is_not_pulled_low_by_the_far_limit(rig, people):
+    """Near the far limit only short readings survive (people here at 1.8-5.7 m, the limit at 4 m): with
+    every reading the scale came out 0.43 % low, without those near each joint's farthest 0.02 %."""
+    obs = observe(rig, people)
+    pts = far_limited(obs.points, 4.0, np.random.default_rng(0))
+    assert np.nanmax(pts[..., 2]) < 4.0 < np.nanmax(obs.points[..., 2])
+    obs = Observations(obs.cameras, obs.frames, obs.persons, obs.joints, obs.pixels, obs.normalized, obs.weights, pts)
+    half = [c.with_pose(Pose(c.pose.R, 0.5 * c.pose.t)) for c in rig]
+    s, _ = scale_from_depth(obs, half)
+    assert s == pytest.approx(2.0, rel=5e-4)
+
+
+def test_scale_from_depth_gives_each_person_a_surface_offset(rig, people):
+    """People differ in build: surfaces 3, 8 and 5 cm in front of the joints. One offset per joint gave
+    a scale 0.13 % off; one per person besides gives it exactly, and the average person's offsets."""
+    obs = observe(rig, people)
+    offset = np.array([0.03, 0.08, 0.05])[None, :, None, None, None]
+    pts = obs.points * (1 - offset / np.linalg.norm(obs.points, axis=-1, keepdims=True))
+    obs = Observations(obs.cameras, obs.frames, obs.persons, obs.joints, obs.pixels, obs.normalized, obs.weights, pts)
+    half = [c.with_pose(Pose(c.pose.R, 0.5 * c.pose.t)) for c in rig]
+    s, offsets = scale_from_depth(obs, half)
+    assert s == pytest.approx(2.0, rel=1e-5)
+    seen = np.isfinite(pts[..., 0]).sum(axis=(0, 2))  # (P, J) readings per person and joint
+    expected = (seen * np.array([0.03, 0.08, 0.05])[:, None]).sum(axis=0) / seen.sum(axis=0)
+    np.testing.assert_allclose(offsets, expected, atol=5e-3)
 
 
 def room_points(rng):

@@ -1,11 +1,11 @@
 """Metric scale of a reconstruction: from depth readings, from the people's body height (assumed or
 given), or from a known distance between two cameras.
 
-Depth sees the body surface, a joint-dependent distance in front of the joint centre that
-the 2D keypoints triangulate to. A robust linear fit of ``depth = s * range - offset_j``
-over all keypoints (range = distance of the triangulated joint along the viewing ray) gives
-the scale ``s`` together with one surface offset per joint type, so neither biases the
-other; the spread of the people's distances to the cameras separates the two.
+Depth sees the body surface, a joint- and person-dependent distance in front of the joint centre
+that the 2D keypoints triangulate to. A robust linear fit of
+``depth = s * range - offset_joint - offset_person`` over all keypoints (range = distance of the
+triangulated joint along the viewing ray) gives the scale ``s`` together with the surface offsets,
+so neither biases the other; the spread of the people's distances to the cameras separates them.
 """
 
 from __future__ import annotations
@@ -35,6 +35,16 @@ CONSISTENT_PX = 10.0
 #: one-sided tail that pulls the scale low (0.3 m: a 6-camera classroom 0.58 % low, camera pairs
 #: facing each other up to 2.5 %; 0.1 m: 0.11 % and 0.8 %, with the true cameras).
 DEPTH_WINDOW_M = 0.1
+#: Near a time-of-flight camera's far limit (Azure Kinect NFOV: 3.86 m) only the readings that come out
+#: short stay valid, so each joint's farthest readings in a camera read short and pull the scale low
+#: (4-camera office with the true cameras: 0.29 % low with them, 0.05 % without). Readings whose
+#: triangulated depth comes within FAR_MARGIN_M of the FAR_QUANTILE of the joint's depth readings in
+#: that camera are left out; where the camera has no such limit this drops only its farthest readings.
+FAR_QUANTILE = 0.99
+FAR_MARGIN_M = 0.05
+#: A label with this many readings gets a surface offset of its own beside the joints' (people differ in
+#: build); labels with fewer share the most-seen label's.
+PERSON_OFFSET_READINGS = 200
 
 
 def triangulate_tracks(obs: Observations, cameras: Sequence[Camera]) -> np.ndarray:
@@ -103,6 +113,19 @@ def depth_residual_mm(obs: Observations, cameras: Sequence[Camera], offsets: np.
     return np.array([np.median(res[view == v]) if np.any(view == v) else np.nan for v in range(len(cameras))])
 
 
+def near_far_limit(z_pred: np.ndarray, z_dep: np.ndarray, jid: np.ndarray, view: np.ndarray) -> np.ndarray:
+    """(K,) readings whose expected depth ``z_pred`` (K,) comes within :data:`FAR_MARGIN_M` of the
+    :data:`FAR_QUANTILE` of the measured depths ``z_dep`` (K,) of the same joint ``jid`` in the same
+    camera ``view``. The test is on the expected depth, not the measured one, so that it does not
+    select readings by their own noise."""
+    group = view.astype(np.int64) * (int(jid.max(initial=0)) + 1) + jid
+    far = np.zeros(len(z_dep), dtype=bool)
+    for g in np.unique(group):
+        m = group == g
+        far[m] = z_pred[m] > np.quantile(z_dep[m], FAR_QUANTILE) - FAR_MARGIN_M
+    return far
+
+
 def scale_from_depth(
     obs: Observations, cameras: Sequence[Camera], loss_scale_m: float = 0.03
 ) -> tuple[float, np.ndarray]:
@@ -111,19 +134,38 @@ def scale_from_depth(
     Raises:
         CalibrationError: fewer than 50 keypoints have both depth and a triangulation.
     """
-    r_tri, r_dep, jid, _, _ = joint_ranges(obs, cameras)
+    r_tri, r_dep, jid, view, track = joint_ranges(obs, cameras)
     J = len(obs.joints)
     if len(r_tri) < 50:
         raise CalibrationError(f"only {len(r_tri)} keypoints have depth readings; too few to fix the metric scale")
     s0 = densest(r_dep / r_tri)  # not the median: occluders (desks, other people) all read short
     keep = np.abs(r_dep - s0 * r_tri) < DEPTH_WINDOW_M
+    _, _, _, p = obs.flat()
+    z_dep = p[track[keep], view[keep], 2]
+    far = near_far_limit(s0 * r_tri[keep] * z_dep / r_dep[keep], z_dep, jid[keep], view[keep])
+    if np.count_nonzero(~far) >= 50:
+        keep[keep] = ~far
     r_tri, r_dep, jid = r_tri[keep], r_dep[keep], jid[keep]
+    pid = _offset_groups((track[keep] // J) % len(obs.persons))
+    n_p = int(pid.max())
 
     def residual(params):
-        return r_dep - (params[0] * r_tri - params[1:][jid])
+        return r_dep - (params[0] * r_tri - params[1 : J + 1][jid] - np.r_[0.0, params[J + 1 :]][pid])
 
-    sol = least_squares(residual, np.r_[s0, np.zeros(J)], loss="soft_l1", f_scale=loss_scale_m)
-    return float(sol.x[0]), sol.x[1:]
+    sol = least_squares(residual, np.r_[s0, np.zeros(J + n_p)], loss="soft_l1", f_scale=loss_scale_m)
+    mean_person = float(np.r_[0.0, sol.x[J + 1 :]][pid].mean())  # the joints' offsets for the average reading
+    return float(sol.x[0]), sol.x[1 : J + 1] + mean_person
+
+
+def _offset_groups(person: np.ndarray) -> np.ndarray:
+    """(K,) index of the surface offset of each reading's label (K,): 1.. for labels with at least
+    :data:`PERSON_OFFSET_READINGS` readings, 0 for the most-seen label and those with fewer."""
+    _, inverse, counts = np.unique(person, return_inverse=True, return_counts=True)
+    own = counts >= PERSON_OFFSET_READINGS
+    if own.any():
+        own[np.argmax(counts)] = False
+    index = np.where(own, np.cumsum(own), 0)
+    return index[inverse]
 
 
 def implied_stature(skel: np.ndarray, names: list[str], min_lengths: int = MIN_LIMBS) -> float:

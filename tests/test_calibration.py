@@ -217,21 +217,6 @@ def test_scale_from_depth_is_not_pulled_low_by_the_far_limit(rig, people):
     assert s == pytest.approx(2.0, rel=5e-4)
 
 
-def test_scale_from_depth_gives_each_person_a_surface_offset(rig, people):
-    """People differ in build: surfaces 3, 8 and 5 cm in front of the joints. One offset per joint gave
-    a scale 0.13 % off; one per person besides gives it exactly, and the average person's offsets."""
-    obs = observe(rig, people)
-    offset = np.array([0.03, 0.08, 0.05])[None, :, None, None, None]
-    pts = obs.points * (1 - offset / np.linalg.norm(obs.points, axis=-1, keepdims=True))
-    obs = Observations(obs.cameras, obs.frames, obs.persons, obs.joints, obs.pixels, obs.normalized, obs.weights, pts)
-    half = [c.with_pose(Pose(c.pose.R, 0.5 * c.pose.t)) for c in rig]
-    s, offsets = scale_from_depth(obs, half)
-    assert s == pytest.approx(2.0, rel=1e-5)
-    seen = np.isfinite(pts[..., 0]).sum(axis=(0, 2))  # (P, J) readings per person and joint
-    expected = (seen * np.array([0.03, 0.08, 0.05])[:, None]).sum(axis=0) / seen.sum(axis=0)
-    np.testing.assert_allclose(offsets, expected, atol=5e-3)
-
-
 def room_points(rng):
     """Floor (z = 0), two walls and a table top, (N, 3)."""
     n = 4000

@@ -1,11 +1,12 @@
 """Metric scale of a reconstruction: from depth readings, from the people's body height (assumed or
 given), or from a known distance between two cameras.
 
-Depth sees the body surface, a joint- and person-dependent distance in front of the joint centre
-that the 2D keypoints triangulate to. A robust linear fit of
-``depth = s * range - offset_joint - offset_person`` over all keypoints (range = distance of the
-triangulated joint along the viewing ray) gives the scale ``s`` together with the surface offsets,
-so neither biases the other; the spread of the people's distances to the cameras separates them.
+Depth sees the body surface, a joint-dependent distance in front of the joint centre that
+the 2D keypoints triangulate to. A robust linear fit of ``depth = s * range - offset_j``
+over all keypoints (range = distance of the triangulated joint along the viewing ray) gives
+the scale ``s`` together with one surface offset per joint type, so neither biases the
+other; the spread of the people's distances to the cameras separates the two. The readings
+near each camera's far limit are left out (:func:`near_far_limit`).
 """
 
 from __future__ import annotations
@@ -42,9 +43,6 @@ DEPTH_WINDOW_M = 0.1
 #: that camera are left out; where the camera has no such limit this drops only its farthest readings.
 FAR_QUANTILE = 0.99
 FAR_MARGIN_M = 0.05
-#: A label with this many readings gets a surface offset of its own beside the joints' (people differ in
-#: build); labels with fewer share the most-seen label's.
-PERSON_OFFSET_READINGS = 200
 
 
 def triangulate_tracks(obs: Observations, cameras: Sequence[Camera]) -> np.ndarray:
@@ -146,26 +144,12 @@ def scale_from_depth(
     if np.count_nonzero(~far) >= 50:
         keep[keep] = ~far
     r_tri, r_dep, jid = r_tri[keep], r_dep[keep], jid[keep]
-    pid = _offset_groups((track[keep] // J) % len(obs.persons))
-    n_p = int(pid.max())
 
     def residual(params):
-        return r_dep - (params[0] * r_tri - params[1 : J + 1][jid] - np.r_[0.0, params[J + 1 :]][pid])
+        return r_dep - (params[0] * r_tri - params[1:][jid])
 
-    sol = least_squares(residual, np.r_[s0, np.zeros(J + n_p)], loss="soft_l1", f_scale=loss_scale_m)
-    mean_person = float(np.r_[0.0, sol.x[J + 1 :]][pid].mean())  # the joints' offsets for the average reading
-    return float(sol.x[0]), sol.x[1 : J + 1] + mean_person
-
-
-def _offset_groups(person: np.ndarray) -> np.ndarray:
-    """(K,) index of the surface offset of each reading's label (K,): 1.. for labels with at least
-    :data:`PERSON_OFFSET_READINGS` readings, 0 for the most-seen label and those with fewer."""
-    _, inverse, counts = np.unique(person, return_inverse=True, return_counts=True)
-    own = counts >= PERSON_OFFSET_READINGS
-    if own.any():
-        own[np.argmax(counts)] = False
-    index = np.where(own, np.cumsum(own), 0)
-    return index[inverse]
+    sol = least_squares(residual, np.r_[s0, np.zeros(J)], loss="soft_l1", f_scale=loss_scale_m)
+    return float(sol.x[0]), sol.x[1:]
 
 
 def implied_stature(skel: np.ndarray, names: list[str], min_lengths: int = MIN_LIMBS) -> float:

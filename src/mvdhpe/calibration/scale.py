@@ -38,7 +38,7 @@ CONSISTENT_PX = 10.0
 DEPTH_WINDOW_M = 0.1
 #: Near a time-of-flight camera's far limit (Azure Kinect NFOV: 3.86 m) only the readings that come out
 #: short stay valid, so each joint's farthest readings in a camera read short and pull the scale low
-#: (4-camera office with the true cameras: 0.29 % low with them, 0.05 % without). Readings whose
+#: (4-camera office with the true cameras: 0.29 % low with them, 0.02 % without). Readings whose
 #: triangulated depth comes within FAR_MARGIN_M of the FAR_QUANTILE of the joint's depth readings in
 #: that camera are left out; where the camera has no such limit this drops only its farthest readings.
 FAR_QUANTILE = 0.99

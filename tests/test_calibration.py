@@ -207,7 +207,7 @@ def far_limited(points, limit, rng, spread=0.06, sigma=0.015, pixels=25):
 
 def test_scale_from_depth_is_not_pulled_low_by_the_far_limit(rig, people):
     """Near the far limit only short readings survive (people here at 1.8-5.7 m, the limit at 4 m): with
-    every reading the scale came out 0.43 % low, without those near each joint's farthest 0.02 %."""
+    every reading the scale came out 0.43 % low, without those near each joint's farthest 0.01 %."""
     obs = observe(rig, people)
     pts = far_limited(obs.points, 4.0, np.random.default_rng(0))
     assert np.nanmax(pts[..., 2]) < 4.0 < np.nanmax(obs.points[..., 2])

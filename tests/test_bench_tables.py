@@ -63,6 +63,8 @@ def test_every_camera_pair_is_a_row_calibrated_from_its_own_views(office):
     assert both["offline"]["rows"] == both["causal"]["rows"] == both["per_frame"]["rows"] == 1
     assert both["per_frame"]["pcp.mean"] == true["cameras 0+3"]["pcp.average"]
     assert both["causal"]["pcp.mean"] == true["cameras 0+3, causal"]["pcp.average"]
+    seen = true["cameras 0+3"]["pcp.in_view"]  # the true joints inside camera 0's or 3's picture
+    assert true["cameras 0+3"]["pcp.average"] <= seen <= 100.0 and both["per_frame"]["pcp.in_view.mean"] == seen
     out = run_rows(office, {}, (rows[6],))  # associated by appearance between its two cameras, then calibrated
     r = out["cameras 0+3"]
     assert r["cameras"] == 2 and r["calibration"] in ("ok", "doubtful", "failed") and r["pcp.average"] >= 0

@@ -128,3 +128,24 @@ def test_poses_are_scored_metric_and_after_similarity_alignment(rig, truth):
     assert evaluate(rig, rig, truth, truth)["pcp.average"] == 100.0
     assert "similarity.pcp.average" not in evaluate(rig[:2], rig[:2], truth, truth)  # 2 cameras: no similarity
     assert set(evaluate(None, None, truth, truth)) == set(evaluate_poses(truth, truth).summary())  # poses alone
+
+
+def test_in_view_keeps_the_joints_some_camera_pictures_and_nothing_else(truth, rig):
+    from mvdhpe.evaluation import in_view
+    from mvdhpe.synth.procedural import look_at
+
+    centre = np.nanmean(truth.joints.reshape(-1, 3), axis=0)
+    back = centre + [0.0, -12.0, 0.5]
+    whole = rig[0].with_pose(look_at(back, centre))  # 12 m back: everyone in the picture
+    away = rig[0].with_pose(look_at(back, back + [0.0, -1.0, 0.0]))  # everyone behind it
+    hip = truth.joints[0, 0, COCO17.index("left_hip")]
+    close = rig[0].with_pose(look_at(hip + [0.0, -0.5, 0.0], hip))  # half a metre from one hip
+    assert evaluate_poses(in_view(truth, [whole]), truth).pcp_average == 100.0
+    assert evaluate_poses(in_view(truth, [away]), truth).pcp_average == 0.0
+    part = in_view(truth, [close])
+    inside = close.color.contains(close.project(truth.joints[0, 0]))
+    assert 0 < inside.sum() < 17  # the picture cuts through that person
+    np.testing.assert_array_equal(np.isfinite(part.joints[0, 0]).all(-1), inside)
+    np.testing.assert_array_equal(part.joints[0, 0][inside], truth.joints[0, 0][inside])
+    assert 0.0 < evaluate_poses(part, truth).pcp_average < 100.0
+    assert evaluate_poses(in_view(truth, [close, whole]), truth).pcp_average == 100.0

@@ -256,7 +256,7 @@ def test_a_person_one_camera_sees_without_usable_depth_is_stood_upright_at_their
 
 
 def test_a_joint_one_view_sees_takes_the_depth_of_its_track_between_frames_two_views_placed():
-    from mvdhpe.reconstruction.track_depth import place_from_track
+    from mvdhpe.reconstruction.track_depth import ACROSS_RAY_BLEND, place_from_track
 
     T, wrist = 15, 9
     t = np.arange(T)[:, None]
@@ -267,14 +267,17 @@ def test_a_joint_one_view_sees_takes_the_depth_of_its_track_between_frames_two_v
     lone[5:10, 0, wrist] = True  # hidden from every view but one in frames 5-9
     joints = truth.copy()
     joints[5:10, 0, wrist] += 0.5 * direction[5:10, 0, wrist]  # its depth pixel hit the wall 0.5 m behind
-    joints[7, 0, wrist] = truth[7, 0, wrist] + 0.05 * direction[7, 0, wrist]  # right within 10 cm: kept
+    joints[7, 0, wrist] = truth[7, 0, wrist] + 0.05 * direction[7, 0, wrist]  # 5 cm behind: moved as well
     joints[8, 0, wrist] = np.nan  # no depth at all
+    side = np.cross(direction[6, 0, wrist], [0.0, 0.0, 1.0])
+    origin[6, 0, wrist] += 0.06 * side / np.linalg.norm(side)  # the detector's 2D error: a ray 6 cm to the side
     good = ~lone
     out, moved = place_from_track(joints, lone, origin, direction, good, max_gap=15)
-    assert moved[:, 0, wrist].tolist() == [t in (5, 6, 8, 9) for t in range(T)] and moved.sum() == 4
-    assert np.abs(out[[5, 6, 8, 9], 0, wrist] - truth[[5, 6, 8, 9], 0, wrist]).max() < 1e-9  # on its ray, on track
+    assert moved[:, 0, wrist].tolist() == [5 <= t <= 9 for t in range(T)] and moved.sum() == 5
+    assert np.abs(out[[5, 7, 8, 9], 0, wrist] - truth[[5, 7, 8, 9], 0, wrist]).max() < 1e-9  # on its ray, on track
+    err = np.linalg.norm(out[6, 0, wrist] - truth[6, 0, wrist])
+    assert ACROSS_RAY_BLEND == 0.5 and abs(err - 0.03) < 1e-6, err  # halfway from the ray to the track
     np.testing.assert_array_equal(out[good], joints[good])  # what two views placed never moves
-    np.testing.assert_array_equal(out[7, 0, wrist], joints[7, 0, wrist])
     same, none = place_from_track(joints, lone, origin, direction, good, max_gap=5)  # frames 4 and 10 are 6 apart
     assert not none.any()
     np.testing.assert_array_equal(same, joints)

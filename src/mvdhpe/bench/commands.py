@@ -154,6 +154,7 @@ def _cmd_bench_table3(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench_subsets(args: argparse.Namespace) -> int:
+    from ..reconstruction.smoothing import SAVGOL_WINDOW_S
     from .tables import CAUSAL_GAP, OFFLINE_GAP, bench_table, pcp_markdown, subset_rows, subset_summaries
 
     def rows(s):
@@ -169,16 +170,18 @@ def _cmd_bench_subsets(args: argparse.Namespace) -> int:
            f"{sm['pcp.max']:.1f}), MPJPE mean {sm['mpjpe_mm.mean']:.0f} mm (min {sm['mpjpe_mm.min']:.0f}, max "
            f"{sm['mpjpe_mm.max']:.0f}); cameras off by 1 degree or 100 mm or more: {sm['calibration_wrong']}, "
            f"{sm['calibration_silently_wrong']} of them with every self-check ok; {sm['calibration_failed']} "
-           "calibrations failed their self-checks (mvdhpe run would stop there)\n")  # fmt: skip
+           "calibrations failed their self-checks (mvdhpe run would stop there); every true joint inside a set "
+           f"camera's picture placed exactly would score PCP {sm['pcp.in_view.mean']:.1f} % on average (min "
+           f"{sm['pcp.in_view.min']:.1f}): what the fields of view allow\n")  # fmt: skip
     cau = both["causal"]
     md += (f"\nCausal (rows marked so: a joint one view sees takes the depth of its last position, at most "
            f"{CAUSAL_GAP} frames before, that two views placed): PCP mean {cau['pcp.mean']:.1f} % (min "
            f"{cau['pcp.min']:.1f}, max {cau['pcp.max']:.1f}), MPJPE mean {cau['mpjpe_mm.mean']:.0f} mm\n")  # fmt: skip
     off = both["offline"]
     md += (f"\nOffline (rows marked so: a joint one view sees takes the depth of its track between frames at "
-           f"most {OFFLINE_GAP} apart that two views placed, and joints missing at most {OFFLINE_GAP} frames are "
-           f"interpolated): PCP mean {off['pcp.mean']:.1f} % (min {off['pcp.min']:.1f}, max {off['pcp.max']:.1f}), "
-           f"MPJPE mean {off['mpjpe_mm.mean']:.0f} mm\n")  # fmt: skip
+           f"most {OFFLINE_GAP} apart that two views placed, joints missing at most {OFFLINE_GAP} frames are "
+           f"interpolated, and the tracks smoothed over {SAVGOL_WINDOW_S:g} s): PCP mean {off['pcp.mean']:.1f} % "
+           f"(min {off['pcp.min']:.1f}, max {off['pcp.max']:.1f}), MPJPE {off['mpjpe_mm.mean']:.0f} mm\n")  # fmt: skip
     name = f"{args.preset}-{args.cameras}-cameras" + ("-true" if args.true_cameras else "")
     _write_tables(args.out, name, md, {args.preset: res})
     return 0

@@ -8,8 +8,10 @@ PCP follows the COCO-13 protocol (:mod:`mvdhpe.evaluation.pose_metrics`), every 
 scored (a person nobody reconstructed scores 0); estimates are compared in the camera-0 gauge
 (rows without metric scale after the similarity that maps their cameras onto the true ones).
 Rows marked offline also use later frames (``[reconstruct] track_gap`` and ``fill_gaps``, both
-:data:`OFFLINE_GAP`), as the paper's per-frame rows do not; rows marked causal use earlier frames
-only (``track_gap`` = :data:`CAUSAL_GAP` with ``track_causal``), as a live stream can.
+:data:`OFFLINE_GAP`, and ``smoothing = "savgol"``), as the paper's per-frame rows do not; rows
+marked causal use earlier frames only (``track_gap`` = :data:`CAUSAL_GAP` with ``track_causal``), as
+a live stream can. Rows on a camera subset also give ``pcp.in_view``: the PCP of the true joints
+inside a set camera's picture (:func:`mvdhpe.evaluation.in_view`), what its fields of view allow.
 """
 
 from __future__ import annotations
@@ -25,13 +27,14 @@ import numpy as np
 
 from ..association.session import associate, associate_with_cameras
 from ..calibration.calibrate import CalibrationConfig, calibrate
-from ..evaluation import evaluate_cameras, evaluate_poses, gauge_transform
+from ..evaluation import evaluate_cameras, evaluate_poses, gauge_transform, in_view
 from ..io.labels import Labels, load_labels
 from ..io.session import Session
 from ..observations import lift_detections
 from ..reconstruction.depth_constrained import ReconstructionConfig
 from ..reconstruction.gaps import fill_gaps
 from ..reconstruction.session import ALL_JOINTS, mode_config, reconstruct
+from ..reconstruction.smoothing import smooth_poses
 from .common import open_session, similarity_aligned
 
 log = logging.getLogger(__name__)
@@ -51,7 +54,9 @@ class Row:
     n_cameras: int | None = None  # the first n cameras of the session only
     similarity: bool = False  # scored after the similarity that best maps the cameras onto the true ones
     subset: tuple[int, ...] | None = None  # these cameras only, associated by appearance among themselves
-    offline: bool = False  # joints one view sees take the depth of their track, short gaps filled (OFFLINE_GAP)
+    offline: bool = (
+        False  # joints one view sees take the depth of their track, short gaps filled (OFFLINE_GAP), smoothed
+    )
     causal: bool = False  # joints one view sees take the depth of their last position two views placed (CAUSAL_GAP)
 
 
@@ -123,8 +128,10 @@ def subset_summary(rows: dict[str, dict]) -> dict[str, float]:
     wrong = [r.get("camera.rotation_deg_mean", 0.0) >= 1.0 or r.get("camera.position_mm_mean", 0.0) >= 100.0
              for r in rows.values()]  # fmt: skip
     silent = sum(w and r.get("calibration") == "ok" for w, r in zip(wrong, rows.values(), strict=True))
+    seen = np.array([r.get("pcp.in_view", np.nan) for r in rows.values()])
     return {"rows": len(rows), "calibration_failed": failed, "calibration_wrong": sum(wrong),
-            "calibration_silently_wrong": silent, "pcp.mean": float(pcp.mean()), "pcp.min": float(pcp.min()),
+            "calibration_silently_wrong": silent, "pcp.in_view.mean": float(seen.mean()),
+            "pcp.in_view.min": float(seen.min()), "pcp.mean": float(pcp.mean()), "pcp.min": float(pcp.min()),
             "pcp.max": float(pcp.max()), "mpjpe_mm.mean": float(mpjpe.mean()), "mpjpe_mm.min": float(mpjpe.min()),
             "mpjpe_mm.max": float(mpjpe.max())}  # fmt: skip
 
@@ -172,6 +179,7 @@ def run_rows(session: Session, labels: Labels, rows: tuple[Row, ...], seed: int 
         poses = reconstruct(s, geo, cams, config, lifted)
         if row.offline:
             poses, _ = fill_gaps(poses, OFFLINE_GAP)
+            poses = smooth_poses(poses, session.fps, "savgol")
         if row.similarity:
             poses = similarity_aligned(poses, cams, gt_cams)
         else:
@@ -179,6 +187,9 @@ def run_rows(session: Session, labels: Labels, rows: tuple[Row, ...], seed: int 
         scores = evaluate_poses(poses, truth).summary()
         out[row.name] = {k: scores[k] for k in ("pcp.average", "pcp.per_actor", "mpjpe_mm")}
         out[row.name].update(cameras=len(s.cameras), seconds=time.perf_counter() - t0, calibration=verdict)
+        if row.subset is not None:
+            seen = [c for c in gt_cams if c.name in {k.name for k in s.cameras}]
+            out[row.name]["pcp.in_view"] = evaluate_poses(in_view(truth, seen), truth).pcp_average
         if row.cameras != "true":
             err = evaluate_cameras(cams, [c for c in gt_cams if c.name in {k.name for k in s.cameras}]).summary()
             keys = ("camera.rotation_deg_mean", "camera.position_mm_mean", "camera.similarity.scale")

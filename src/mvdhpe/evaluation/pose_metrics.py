@@ -24,13 +24,14 @@ Protocol, as computed here:
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from ..camera import Camera
 from ..poses import Poses3D
 from ..skeleton import (
     COCO13_INDICES,
@@ -192,6 +193,18 @@ def evaluate_poses(
         estimate = pred.at_frames(truth.frames)
         chunks.append(_chunk_scores(moved(estimate) if moved else estimate, truth, wanted, alpha))
     return _scores(protocol, chunks)
+
+
+def in_view(truth: Poses3D, cameras: Sequence[Camera]) -> Poses3D:
+    """The true poses with every joint that no camera's colour image holds (inside the picture, in
+    front of the camera) set missing: scored against ``truth``, the most that estimates seen by these
+    ``cameras`` can score (what their fields of view leave; occlusion is not counted)."""
+    X = truth.joints  # (T, K, J, 3)
+    seen = np.zeros(X.shape[:3], bool)
+    for cam in cameras:
+        with np.errstate(invalid="ignore"):
+            seen |= cam.color.contains(cam.project(X)) & (cam.pose.apply(X)[..., 2] > 0.1)
+    return Poses3D(truth.frames, truth.ids, np.where(seen[..., None], X, np.nan), truth.skeleton)
 
 
 class _Chunk(NamedTuple):

@@ -166,8 +166,8 @@ def test_two_cameras_live_gain_from_the_causal_track_and_keep_what_two_views_pla
     per_frame = to_poses(replay(session, cams).people)
     causal = to_poses(replay(session, cams, config=ReconstructionConfig(track_gap=5, track_causal=True)).people)
     a, c = (evaluate_poses(p, whole.load_gt_poses()).summary() for p in (per_frame, causal))
-    assert c["pcp.average"] >= a["pcp.average"] + 2.5, (a, c)  # measured 86.9 -> 91.1 %
-    assert c["mpjpe_mm"] <= a["mpjpe_mm"] - 15.0, (a, c)  # 86.6 -> 57.4 mm
+    assert c["pcp.average"] >= a["pcp.average"] + 2.5, (a, c)  # measured 86.9 -> 91.0 %
+    assert c["mpjpe_mm"] <= a["mpjpe_mm"] - 15.0, (a, c)  # 86.6 -> 58.2 mm
     assert np.array_equal(causal.ids, per_frame.ids)
     two = per_frame.views >= 2
     np.testing.assert_array_equal(causal.joints[two], per_frame.joints[two])

@@ -338,6 +338,33 @@ def test_two_cameras_facing_each_other_take_the_depth_their_rays_cannot_give():
     np.testing.assert_array_equal(X, naive)  # rejected
 
 
+def test_a_depth_point_off_the_joint_does_not_spoil_the_other_views_good_one():
+    """Camera 1 stands too far for its depth to reach the joint and reads a nearer person instead; each
+    depth point is tested on its own, so camera 0's exact one still fixes the joint along the line
+    between the cameras (the mean of the two lay half a metre off and was thrown away with it)."""
+    from mvdhpe.camera import Camera
+    from mvdhpe.synth.procedural import KINECT_COLOR, KINECT_DEPTH, KINECT_DEPTH_TO_COLOR, look_at
+
+    rng = np.random.default_rng(4)
+    cams = [Camera(f"kinect_{i}", KINECT_COLOR, look_at(np.array(c), np.array([0.0, 0.0, 1.0])), KINECT_DEPTH,
+                   KINECT_DEPTH_TO_COLOR) for i, c in enumerate([(-3.8, 0.0, 1.2), (3.8, 0.0, 1.2)])]  # fmt: skip
+    joints = np.column_stack([rng.uniform(-1, 1, 200), rng.uniform(-0.35, 0.35, 200), rng.uniform(0.2, 1.7, 200)])
+    x, w, d = views_of(cams, joints)
+    x += rng.normal(0, 3.0 / 600, x.shape)  # 3 px of keypoint noise
+    towards = cams[1].center - joints
+    d[:, 1] = joints + towards / np.linalg.norm(towards, axis=1, keepdims=True)  # someone 1 m in front of it
+    X, views, _ = triangulate_with_depth(cams, x, w, d, ReconstructionConfig())
+    off = np.mean(np.linalg.norm(X - joints, axis=1) > 0.1)
+    assert off < 0.1 and (views == 2).all(), off  # more than 10 cm off: measured 7 % (the mean of both: 44 %)
+    d[:, 1] = np.nan
+    alone, _, _ = triangulate_with_depth(cams, x, w, d, ReconstructionConfig())
+    same = np.linalg.norm(X - alone, axis=1) < 1e-9
+    assert same.mean() > 0.98, same.mean()  # as if camera 1 had no depth (measured: 199 of 200 joints)
+    d[:, 1] = joints + 0.02  # both right, 3.5 cm apart: both used
+    both, _, _ = triangulate_with_depth(cams, x, w, d, ReconstructionConfig())
+    assert 0.005 < np.median(np.linalg.norm(both - alone, axis=1)) < 0.03
+
+
 def test_two_cameras_gain_from_the_tracks_offline_or_causal_and_keep_what_two_views_placed(office_small):
     from mvdhpe.evaluation.pose_metrics import evaluate_poses
     from mvdhpe.io.labels import load_labels

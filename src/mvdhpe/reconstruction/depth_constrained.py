@@ -3,11 +3,12 @@
 For every pair of views that see a joint, a candidate is triangulated (two-view DLT); a
 candidate behind a camera or reprojecting worse than ``max_reprojection_px`` is discarded.
 The depth points of the pair (moved to the world with the extrinsics, surface-corrected)
-are averaged into ``P_depth``; in ``mode="selected"`` (the paper's selection w) it is used
-only when it lies within ``depth_threshold_m`` of the triangulated candidate (widened along a
-direction the two rays leave loose, nearly parallel or opposite ones, by the candidate's own
-uncertainty there: ``ray_noise_m`` of lateral error per view), in
-``mode="all_depth"`` whenever it exists, in ``mode="naive"`` never. With depth, the candidate
+are averaged into ``P_depth``: in ``mode="selected"`` (the paper's selection w) each only when it
+lies within ``depth_threshold_m`` of the triangulated candidate (widened along a direction the
+two rays leave loose, nearly parallel or opposite ones, by the candidate's own uncertainty
+there: ``ray_noise_m`` of lateral error per view), and of two such points more than twice that
+threshold apart only the nearer in those units; in ``mode="all_depth"`` whenever they exist, in
+``mode="naive"`` never. With depth, the candidate
 solves the joint objective ``sum |A X - b|^2 + lambda |X - P_depth|^2`` (inhomogeneous DLT
 rows, whose residuals are lateral errors in metres, plus the depth term) in closed form.
 The candidates of all pairs within ``candidate_spread_m`` of their median are averaged (a
@@ -156,31 +157,39 @@ def _combine(cand: np.ndarray, spread: float) -> tuple[np.ndarray, np.ndarray]:
     return out, agree
 
 
-def _within(offset: np.ndarray, A: np.ndarray, threshold: float, noise: float) -> np.ndarray:
-    """Whether depth points lie within ``threshold`` of pair candidates, offsets (M, 3), counting the candidates'
-    own uncertainty along the directions their rows A (M, R, 3) leave loose (``noise``: metres of lateral error).
+def _depth_score(offset: np.ndarray, A: np.ndarray, threshold: float, noise: float) -> np.ndarray:
+    """How far depth points lie from their pair candidates, offsets (M, K, 3), in units of the test's reach
+    (M, K) (< 1: within), counting the candidates' uncertainty along the directions their rows A (M, R, 3)
+    leave loose (``noise``: metres of lateral error); NaN offsets score inf.
 
-    The test is offset' S^-1 offset < 1 with S = noise^2 N^-1 + threshold^2 I (N = A'A), computed as
-    offset' (noise^2 I + threshold^2 N)^-1 N offset; offsets within ``threshold`` pass either way.
+    The score is offset' S^-1 offset with S = noise^2 N^-1 + threshold^2 I (N = A'A), computed as
+    offset' (noise^2 I + threshold^2 N)^-1 N offset; offsets within ``threshold`` score below 1 either way.
     """
-    near = np.linalg.norm(offset, axis=1) < threshold
-    check = np.flatnonzero(~near & np.isfinite(offset).all(axis=1))
+    score = np.einsum("mki,mki->mk", offset, offset) / threshold**2
+    score = np.where(np.isfinite(score), score, np.inf)
+    check = np.flatnonzero(((score >= 1.0) & np.isfinite(score)).any(axis=1))
     if noise <= 0 or not len(check):
-        return near
+        return score
     N = np.einsum("mri,mrj->mij", A[check], A[check])
-    off = offset[check]
-    scaled = np.linalg.solve(noise**2 * np.eye(3) + threshold**2 * N, np.einsum("mij,mj->mi", N, off)[..., None])
-    near[check] = np.einsum("mi,mi->m", off, scaled[..., 0]) < 1.0
-    return near
+    off = np.nan_to_num(offset[check])  # (C, K, 3)
+    scaled = np.linalg.solve(noise**2 * np.eye(3) + threshold**2 * N, np.einsum("mij,mkj->mik", N, off))  # (C, 3, K)
+    widened = np.einsum("mki,mik->mk", off, scaled)
+    score[check] = np.where(np.isfinite(score[check]), np.minimum(score[check], widened), np.inf)
+    return score
 
 
 def _with_depth(X, A, y, depth: np.ndarray, has: np.ndarray, cfg: ReconstructionConfig) -> np.ndarray:
-    """Re-solve pair candidates X (M, 3) with the mean of their views' depth points (M, 2, 3)."""
+    """Re-solve pair candidates X (M, 3) with the mean of their views' depth points (M, 2, 3) that are used:
+    in ``mode="selected"`` those within the test's reach, and of two that pass but lie more than twice the
+    threshold apart (one hit something else) the nearer in its units."""
+    if cfg.mode == "selected":
+        score = _depth_score(depth - X[:, None], A, cfg.depth_threshold_m, cfg.ray_noise_m)  # (M, 2)
+        has = has & (score < 1.0)
+        apart = has.all(axis=1) & (np.linalg.norm(depth[:, 0] - depth[:, 1], axis=1) > 2 * cfg.depth_threshold_m)
+        has[apart] = np.eye(2, dtype=bool)[np.argmin(score[apart], axis=1)]
     n = has.sum(axis=1)
     mean = np.where(n[:, None] > 0, np.where(has[..., None], depth, 0).sum(axis=1) / np.maximum(n, 1)[:, None], np.nan)
     use = n > 0
-    if cfg.mode == "selected":
-        use &= _within(mean - X, A, cfg.depth_threshold_m, cfg.ray_noise_m)
     if not use.any():
         return X
     X = X.copy()

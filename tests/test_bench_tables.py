@@ -93,3 +93,31 @@ def test_similarity_alignment_undoes_scale_rotation_and_shift(office):
     moved = Poses3D(truth.frames, truth.ids, s * warp.apply(truth.joints), truth.skeleton)
     back = similarity_aligned(moved, cams, gt_cams)
     assert np.nanmax(np.abs(back.joints - truth.joints)) < 1e-6
+
+
+def test_camera_subsets_command_writes_each_set_and_what_its_fields_of_view_allow(office_small, tmp_path, capsys):
+    import json
+
+    from mvdhpe.cli import main
+
+    out = tmp_path / "subsets"
+    args = [
+        "bench",
+        "camera-subsets",
+        "--preset",
+        "office",
+        "--session",
+        str(office_small),
+        "--cameras",
+        "3",
+        "--true-cameras",
+    ]
+    assert main(["-q", *args, "--out", str(out)]) == 0
+    md = (out / "office-3-cameras-true.md").read_text()
+    res = json.loads((out / "office-3-cameras-true.json").read_text())["office"]
+    assert len(res["rows"]) == 4 * 3 and md.count("\n| cameras ") == 4 * 3  # 4 triples, each 3 ways
+    seen = [r["pcp.in_view"] for r in res["rows"].values()]
+    assert all(r["pcp.average"] <= r["pcp.in_view"] <= 100.0 for r in res["rows"].values())
+    summary = res["summary"]["per_frame"]
+    assert summary["pcp.in_view.min"] == min(seen) and "what the fields of view allow" in md
+    assert "smoothed over 0.3 s" in md and "written:" in capsys.readouterr().out

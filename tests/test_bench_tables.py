@@ -101,17 +101,7 @@ def test_camera_subsets_command_writes_each_set_and_what_its_fields_of_view_allo
     from mvdhpe.cli import main
 
     out = tmp_path / "subsets"
-    args = [
-        "bench",
-        "camera-subsets",
-        "--preset",
-        "office",
-        "--session",
-        str(office_small),
-        "--cameras",
-        "3",
-        "--true-cameras",
-    ]
+    args = "bench camera-subsets --preset office --cameras 3 --true-cameras".split() + ["--session", str(office_small)]
     assert main(["-q", *args, "--out", str(out)]) == 0
     md = (out / "office-3-cameras-true.md").read_text()
     res = json.loads((out / "office-3-cameras-true.json").read_text())["office"]

@@ -341,7 +341,7 @@ def test_two_cameras_facing_each_other_take_the_depth_their_rays_cannot_give():
 def test_a_depth_point_off_the_joint_does_not_spoil_the_other_views_good_one():
     """Camera 1 stands too far for its depth to reach the joint and reads a nearer person instead; each
     depth point is tested on its own, so camera 0's exact one still fixes the joint along the line
-    between the cameras (the mean of the two lay half a metre off and was thrown away with it)."""
+    between the cameras (the two used to be averaged: half a metre off)."""
     from mvdhpe.camera import Camera
     from mvdhpe.synth.procedural import KINECT_COLOR, KINECT_DEPTH, KINECT_DEPTH_TO_COLOR, look_at
 

@@ -54,9 +54,7 @@ class Row:
     n_cameras: int | None = None  # the first n cameras of the session only
     similarity: bool = False  # scored after the similarity that best maps the cameras onto the true ones
     subset: tuple[int, ...] | None = None  # these cameras only, associated by appearance among themselves
-    offline: bool = (
-        False  # joints one view sees take the depth of their track, short gaps filled (OFFLINE_GAP), smoothed
-    )
+    offline: bool = False  # lone joints take their track's depth, gaps filled (OFFLINE_GAP), tracks smoothed
     causal: bool = False  # joints one view sees take the depth of their last position two views placed (CAUSAL_GAP)
 
 

@@ -294,7 +294,8 @@ def test_bench_association_chain_calibrates_from_appearance(office_small, capsys
 
 def test_run_on_a_two_camera_session_scores_without_alignment(tmp_path, capsys):
     """Two cameras give no similarity alignment (it needs three centres): the scores are printed without.
-    Rerun with the offline steps (depth from the tracks, gaps filled), it scores higher."""
+    Rerun with the offline steps (depth from the tracks, gaps filled), it scores higher, and higher again
+    with the skeleton fit."""
     session = tmp_path / "two"
     assert main(["-q", "synth", "--preset", "office", "--cameras", "2", "--frames", "20", "--size", "small",
                  "--out", str(session)]) == 0  # fmt: skip
@@ -307,5 +308,10 @@ def test_run_on_a_two_camera_session_scores_without_alignment(tmp_path, capsys):
     before = json.loads((tmp_path / "r" / "metrics.json").read_text())
     assert main(["run", str(session), "--out", str(tmp_path / "r"), "--config", str(rerun)]) == 0
     after = json.loads((tmp_path / "r" / "metrics.json").read_text())
-    assert after["pcp.average"] >= before["pcp.average"] + 3.0, (before, after)  # measured 84.6 -> 90.9 %
-    assert after["mpjpe_mm"] <= before["mpjpe_mm"] - 20.0, (before, after)  # 144 -> 100 mm
+    assert after["pcp.average"] >= before["pcp.average"] + 3.0, (before, after)  # measured 87.6 -> 95.1 %
+    assert after["mpjpe_mm"] <= before["mpjpe_mm"] - 20.0, (before, after)  # 125 -> 69 mm
+    rerun.write_text("[reconstruct]\ntrack_gap = 15\nfill_gaps = 15\nskeleton_fit = true\n")
+    assert main(["run", str(session), "--out", str(tmp_path / "r"), "--config", str(rerun)]) == 0
+    fitted = json.loads((tmp_path / "r" / "metrics.json").read_text())
+    assert fitted["pcp.average"] >= after["pcp.average"] + 1.0, (after, fitted)  # measured 95.1 -> 97.5 %
+    assert fitted["mpjpe_mm"] <= after["mpjpe_mm"] - 8.0, (after, fitted)  # 69 -> 54 mm

@@ -43,6 +43,7 @@ def test_a_file_changes_only_its_keys(tmp_path):
         "fill_gaps": 0,
         "track_gap": 0,
         "track_causal": False,
+        "skeleton_fit": False,
     }
 
 

@@ -493,3 +493,66 @@ def test_bone_lengths_from_one_views_depth_are_used_only_when_the_build_allows_t
     flank = ref[0, [names.index("left_flank"), names.index("right_flank")]].mean()
     assert ref[0, thighs] == pytest.approx(TYPICAL_BONE_SHARES["upper_leg"] * flank)
     assert np.abs(ref[0, thighs] / true - 1).max() < 0.15  # the simulated build is near the typical one
+
+
+def test_the_skeleton_fit_puts_joints_one_view_sees_where_their_bones_and_motion_agree():
+    """A person walks past two cameras; in frames 20-39 camera 1 does not see their left arm, whose elbow
+    and wrist camera 0's depth put 25 cm off along its ray, nearer and farther in turn. Solved over the
+    frames with the person's bone lengths and smooth motion, they come back onto the body."""
+    from mvdhpe.camera import Camera
+    from mvdhpe.reconstruction.skeleton_fit import fit_skeletons
+    from mvdhpe.skeleton import COCO17, bone_lengths
+    from mvdhpe.synth.procedural import KINECT_COLOR, KINECT_DEPTH, KINECT_DEPTH_TO_COLOR, look_at, walking_people
+
+    rng = np.random.default_rng(5)
+    truth = walking_people(1, 60, rng=rng).joints  # (60, 1, 17, 3)
+    centre = truth.reshape(-1, 3).mean(axis=0) * [1, 1, 0] + [0.0, 0.0, 1.0]
+    cams = [Camera(f"kinect_{i}", KINECT_COLOR, look_at(centre + c, centre), KINECT_DEPTH, KINECT_DEPTH_TO_COLOR)
+            for i, c in enumerate([(-4.0, 0.0, 0.5), (0.0, -4.0, 0.5)])]  # fmt: skip
+    T, V = len(truth), len(cams)
+    flat = truth.reshape(-1, 3)
+    x = np.stack([c.color.normalize(c.project(flat)) for c in cams], axis=1).reshape(T, 1, 17, V, 2)
+    x += rng.normal(0, 3.0 / 600, x.shape)  # 3 px of keypoint noise
+    w = np.ones(x.shape[:-1])
+    arm = [COCO17.index("left_elbow"), COCO17.index("left_wrist")]
+    hidden = np.zeros((T, 1, 17), bool)
+    hidden[20:40, 0, arm] = True
+    w[..., 1][hidden] = 0.0
+    joints = truth + rng.normal(0, 0.02, truth.shape)  # what two views placed: 2 cm off
+    ray = truth - cams[0].center
+    ray /= np.linalg.norm(ray, axis=-1, keepdims=True)
+    sign = np.where(np.arange(T) % 2, 1.0, -1.0)[:, None, None, None]
+    joints = np.where(hidden[..., None], truth + 0.25 * sign * ray, joints)
+    joints[5, 0, 0] = np.nan  # a joint nobody placed stays unplaced
+    lengths = np.median(bone_lengths(truth), axis=0)  # (1, B): the person's own
+    out = fit_skeletons(joints, cams, x, w, lengths, hidden)
+    before = np.linalg.norm(joints - truth, axis=-1)
+    after = np.linalg.norm(out - truth, axis=-1)
+    assert np.median(after[hidden]) < 0.04 and after[hidden].max() < 0.12, after[hidden]  # measured 17 / 59 mm
+    assert np.nanmean(after[~hidden]) < 0.5 * np.nanmean(before[~hidden])  # measured 32 -> 10 mm
+    assert np.isnan(out[5, 0, 0]).all() and np.isfinite(out[~np.isnan(joints).any(-1)]).all()
+    np.testing.assert_array_equal(fit_skeletons(joints, cams, x, w, lengths, hidden), out)  # same input, same output
+
+
+def test_two_cameras_gain_from_the_skeleton_fit_and_live_or_causal_runs_refuse_it(office_small):
+    from mvdhpe.evaluation.pose_metrics import evaluate_poses
+    from mvdhpe.io.labels import load_labels
+    from mvdhpe.io.session import load_session
+    from mvdhpe.live import LiveReconstructor
+    from mvdhpe.reconstruction.session import reconstruct
+
+    whole = load_session(office_small)
+    session = whole.replaced(cameras=(whole.cameras[1], whole.cameras[3]))
+    cams = [c for c in whole.load_gt_cameras() if c.name in {k.name for k in session.cameras}]
+    labels = load_labels(office_small / "gt" / "detection_ids.json")
+    track, fit = (reconstruct(session, labels, cams, ReconstructionConfig(track_gap=15, skeleton_fit=f))
+                  for f in (False, True))  # fmt: skip
+    a, b = (evaluate_poses(p, whole.load_gt_poses()).summary() for p in (track, fit))
+    assert b["pcp.average"] >= a["pcp.average"] + 0.5, (a, b)  # measured 92.4 -> 93.3 %
+    assert b["mpjpe_mm"] <= a["mpjpe_mm"] - 12.0, (a, b)  # 48.8 -> 30.8 mm
+    np.testing.assert_array_equal(fit.ids, track.ids)  # the same people, the same joints placed
+    np.testing.assert_array_equal(np.isfinite(fit.joints), np.isfinite(track.joints))
+    with pytest.raises(InputError, match="skeleton fit uses later frames"):
+        reconstruct(session, labels, cams, ReconstructionConfig(track_gap=5, track_causal=True, skeleton_fit=True))
+    with pytest.raises(InputError, match="skeleton fit"):
+        LiveReconstructor(cams, ReconstructionConfig(skeleton_fit=True))

@@ -341,7 +341,7 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
     session = load_session(args.session)
     cameras = load_calibration(args.calibration)
     config = mode_config(args.mode, fix_swaps=not args.keep_swaps, pictorial=args.pictorial, track_gap=args.track_gap,
-                         track_causal=args.track_causal)  # fmt: skip
+                         track_causal=args.track_causal, skeleton_fit=args.skeleton_fit)  # fmt: skip
     poses = reconstruct(session, _labels_for(session, args, cameras), cameras, config)
     poses, _ = fill_gaps(poses, args.fill_gaps)
     poses = smooth_poses(poses, session.fps, args.smooth)
@@ -687,6 +687,9 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--track-causal", action="store_true",
                      help="with --track-gap: the depth of the last frame, at most that many back, that two views "
                      "placed the joint in (earlier frames only, as a live stream has them)")  # fmt: skip
+    rec.add_argument("--skeleton-fit", action="store_true",
+                     help="solve each person's joints together over the frames: every view's detections, the "
+                     "person's bone lengths, smooth motion (offline; helps 2-3 cameras)")  # fmt: skip
     rec.set_defaults(func=_cmd_reconstruct)
 
     rep = sub.add_parser("replay", help="feed a session's frame-sets one at a time through live reconstruction")

@@ -89,6 +89,8 @@ class LiveReconstructor:
         if self.config.track_gap and not self.config.track_causal:
             raise InputError("live reconstruction cannot look ahead: a track gap needs track_causal=True (the depth "
                              "of the last frame-sets before)")  # fmt: skip
+        if self.config.skeleton_fit:
+            raise InputError("live reconstruction cannot look ahead: the skeleton fit needs the later frames too")
         self.cameras = list(cameras)
         self._recent: deque = deque(maxlen=max(self.config.track_gap, 1))  # LivePeople of the last frame-sets
         self._tracker = GeometricTracker(self.cameras, geometric, track)

@@ -279,12 +279,13 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
 
     def do_reconstruct():
         labels, cams = load_labels(out / "associations.json"), load_calibration(out / "calibration.toml")
-        rc = mode_config(cfg.reconstruct.mode, cfg.reconstruct.fix_swaps, cfg.reconstruct.pictorial,
-                         cfg.reconstruct.track_gap, cfg.reconstruct.track_causal)  # fmt: skip
+        r = cfg.reconstruct
+        rc = mode_config(r.mode, r.fix_swaps, r.pictorial, r.track_gap, r.track_causal, r.skeleton_fit)
         if len(cams) <= 3 and not cfg.reconstruct.track_gap:
             log.info("with %d cameras, [reconstruct] track_gap = 15 and fill_gaps = 15 place the joints that one "
-                     "view sees, or none, from their tracks, and smoothing = \"savgol\" evens them out (offline); "
-                     "track_gap = 5 with track_causal = true uses earlier frames only", len(cams))  # fmt: skip
+                     "view sees, or none, from their tracks, skeleton_fit = true solves each person over the "
+                     "frames and smoothing = \"savgol\" evens them out (offline); track_gap = 5 with "
+                     "track_causal = true uses earlier frames only", len(cams))  # fmt: skip
         poses = reconstruct(s(), labels, cams, rc, workers=cfg.workers, partial=ctx["partial"])
         poses, _ = fill_gaps(poses, cfg.reconstruct.fill_gaps)
         poses = smooth_poses(poses, s().fps, cfg.reconstruct.smoothing)

@@ -8,7 +8,7 @@ PCP follows the COCO-13 protocol (:mod:`mvdhpe.evaluation.pose_metrics`), every 
 scored (a person nobody reconstructed scores 0); estimates are compared in the camera-0 gauge
 (rows without metric scale after the similarity that maps their cameras onto the true ones).
 Rows marked offline also use later frames (``[reconstruct] track_gap`` and ``fill_gaps``, both
-:data:`OFFLINE_GAP`, and ``smoothing = "savgol"``), as the paper's per-frame rows do not; rows
+:data:`OFFLINE_GAP`, ``skeleton_fit`` and ``smoothing = "savgol"``), as the paper's per-frame rows do not; rows
 marked causal use earlier frames only (``track_gap`` = :data:`CAUSAL_GAP` with ``track_causal``), as
 a live stream can. Rows on a camera subset also give ``pcp.in_view``: the PCP of the true joints
 inside a set camera's picture (:func:`mvdhpe.evaluation.in_view`), what its fields of view allow.
@@ -54,7 +54,7 @@ class Row:
     n_cameras: int | None = None  # the first n cameras of the session only
     similarity: bool = False  # scored after the similarity that best maps the cameras onto the true ones
     subset: tuple[int, ...] | None = None  # these cameras only, associated by appearance among themselves
-    offline: bool = False  # lone joints take their track's depth, gaps filled (OFFLINE_GAP), tracks smoothed
+    offline: bool = False  # lone joints take their track's depth, skeleton fit, gaps filled (OFFLINE_GAP), smoothed
     causal: bool = False  # joints one view sees take the depth of their last position two views placed (CAUSAL_GAP)
 
 
@@ -173,7 +173,7 @@ def run_rows(session: Session, labels: Labels, rows: tuple[Row, ...], seed: int 
             cams, verdict = calibrations[key]
         geo = associate_with_cameras(s, cams).labels
         gap = OFFLINE_GAP if row.offline else CAUSAL_GAP if row.causal else 0
-        config = replace(_row_config(row.mode), track_gap=gap, track_causal=row.causal)
+        config = replace(_row_config(row.mode), track_gap=gap, track_causal=row.causal, skeleton_fit=row.offline)
         poses = reconstruct(s, geo, cams, config, lifted)
         if row.offline:
             poses, _ = fill_gaps(poses, OFFLINE_GAP)

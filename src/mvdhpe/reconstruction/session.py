@@ -24,6 +24,7 @@ from .depth_constrained import ReconstructionConfig, triangulate_with_depth
 from .lone_people import Floor, ankle_floor, stand_lone_people
 from .markers import triangulate_markers
 from .pictorial import select_pictorial
+from .skeleton_fit import fit_skeletons
 from .swaps import unswap_views
 from .track_depth import place_from_track
 from .visibility import MissedJoints
@@ -67,6 +68,8 @@ def reconstruct(
         raise InputError(f"the track gap must be 0 (off) or a number of frames, got {cfg.track_gap}")
     if cfg.track_causal and not cfg.track_gap:
         raise InputError("the causal track needs a track gap: how many frames back it may look (track_gap = 5)")
+    if cfg.track_causal and cfg.skeleton_fit:
+        raise InputError("the skeleton fit uses later frames: turn it off (skeleton_fit = false) for causal results")
     if session.load_keypoints_cached() is None:
         raise DataError(f"{session.root} has no 2D detections (keypoints2d.json per camera)")
     cams = with_calibration(session, cameras)
@@ -242,6 +245,10 @@ def _reconstruct_group(
                 log.info("%d joints seen by one view set at the depth of their track (%s)", int(tracked.sum()),
                          "causal" if cfg.track_causal else "offline")  # fmt: skip
             views = np.where(moved.reshape(-1), 1, views)
+            if cfg.skeleton_fit:
+                lengths = reference_lengths(joints, good, known, fallback=np.isfinite(joints).all(-1))
+                joints = fit_skeletons(joints, cams, x.reshape(T, K, J, V, 2), w.reshape(T, K, J, V), lengths, moved)
+                log.info("skeleton fit over %d frames: %d persons", T, K)
     seen = np.isfinite(joints).all(axis=-1).any(axis=-1)
     ids = np.where(seen, obs.persons[None, :], -1)
     log.info("reconstructed %d person-frames over %d frames", int(seen.sum()), T)
@@ -317,9 +324,11 @@ def _lone_rays(
 
 
 def mode_config(
-    mode: str, fix_swaps: bool = True, pictorial: bool = False, track_gap: int = 0, track_causal: bool = False
-) -> ReconstructionConfig:
+    mode: str, fix_swaps: bool = True, pictorial: bool = False, track_gap: int = 0, track_causal: bool = False,
+    skeleton_fit: bool = False,
+) -> ReconstructionConfig:  # fmt: skip
     """The default settings with this depth mode (left-right swaps fixed or not, pictorial structure or not,
-    joints one view sees set at the depth of their track or not: ``track_gap``, ``track_causal``)."""
+    joints one view sees set at the depth of their track or not: ``track_gap``, ``track_causal``; the
+    skeleton fit over the frames or not)."""
     return replace(ReconstructionConfig(), mode=mode, fix_swaps=fix_swaps, pictorial=pictorial, track_gap=track_gap,
-                   track_causal=track_causal)  # fmt: skip
+                   track_causal=track_causal, skeleton_fit=skeleton_fit)  # fmt: skip

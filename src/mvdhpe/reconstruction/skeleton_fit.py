@@ -1,0 +1,137 @@
+"""Offline: each person's joints refined together over the recording, as one skeleton that moves smoothly.
+
+Per frame, a joint that one view sees gets its depth along that view's ray from one depth
+pixel, a bone length or its track (:mod:`.body_priors`, :mod:`.track_depth`), each on its own.
+Here every person's joints over all frames are solved at once, by robust nonlinear least
+squares (SciPy ``least_squares``, sparse Jacobian), from:
+
+- each view's 2D detection of each joint (reprojection error over :data:`PIXEL_SIGMA`);
+- the person's bone lengths, fixed over the recording (:func:`~.body_priors.reference_lengths`),
+  within :data:`BONE_SIGMA_M`;
+- smooth motion: each joint's acceleration, frame to frame, within :data:`ACCELERATION_SIGMA_M`;
+- the estimate the frame gave on its own, within :data:`PLACED_SIGMA_M` where two views or a
+  depth pixel placed the joint, or :data:`GUESSED_SIGMA_M` where a bone length or the track did.
+
+A joint hidden from all but one view is thus placed along its ray where its bones and its own
+motion before and after agree. The loss is soft-L1, so a wrong detection or a fast turn costs
+less than its square. This uses later frames: offline only (``ReconstructionConfig.skeleton_fit``).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+
+import numpy as np
+from scipy import sparse
+from scipy.optimize import least_squares
+
+from ..camera import Camera
+from ..skeleton import COCO17, COCO17_BONES
+
+log = logging.getLogger(__name__)
+
+PIXEL_SIGMA = 5.0  # px: a detector's 2D error on a visible joint
+BONE_SIGMA_M = 0.02  # a bone's length from frame to frame
+ACCELERATION_SIGMA_M = 0.02  # second difference of a joint's position, frame to frame (30 frames/s: 18 m/s^2)
+PLACED_SIGMA_M = 0.05  # a joint two views or a depth pixel placed
+GUESSED_SIGMA_M = 0.15  # a joint one view sees, placed from a bone length or its track
+MAX_EVALUATIONS = 30  # the solver's steps (each with at most LSMR_ITERATIONS of its inner linear solver)
+LSMR_ITERATIONS = 100
+
+_ENDS = np.array([(COCO17.index(a), COCO17.index(b)) for _, a, b in COCO17_BONES])
+
+
+def fit_skeletons(
+    joints: np.ndarray, cameras: Sequence[Camera], normalized: np.ndarray, weights: np.ndarray,
+    lengths: np.ndarray, guessed: np.ndarray,
+) -> np.ndarray:  # fmt: skip
+    """Joints (T, K, 17, 3), refined per person; NaN ones stay NaN.
+
+    ``normalized`` (T, K, 17, V, 2) undistorted detections and ``weights`` (T, K, 17, V) (0:
+    unseen) in the ``cameras``; ``lengths`` (K, B) each person's bone lengths
+    (:data:`~mvdhpe.skeleton.COCO17_BONES`, NaN: unknown); ``guessed`` (T, K, 17): joints
+    placed from a bone length or a track, held more loosely.
+    """
+    out = joints.copy()
+    for k in range(joints.shape[1]):
+        if np.isfinite(joints[:, k]).all(-1).sum() >= 2:
+            out[:, k] = _fit_person(joints[:, k], cameras, normalized[:, k], weights[:, k], lengths[k], guessed[:, k])
+    return out
+
+
+class _Problem:
+    """The residuals of one person's joints (N finite of T x 17) and their sparse Jacobian."""
+
+    def __init__(self, joints, cameras, normalized, weights, lengths, guessed):  # noqa: D107
+        ok = np.isfinite(joints).all(-1)  # (T, J)
+        index = np.full(ok.shape, -1)
+        index[ok] = np.arange(ok.sum())
+        self.n = int(ok.sum())
+        self.x0 = joints[ok].reshape(-1)
+        # reprojection: (t, j, v) seen and placed
+        t, j, v = np.nonzero((weights > 0) & ok[..., None] & np.isfinite(normalized).all(-1))
+        self.p_var, self.p_view = index[t, j], v
+        self.p_obs = normalized[t, j, v]
+        f = np.array([c.color.K[0, 0] for c in cameras])
+        self.p_scale = f[v] * np.sqrt(weights[t, j, v]) / PIXEL_SIGMA
+        self.R = np.stack([c.pose.R for c in cameras])
+        self.tr = np.stack([c.pose.t for c in cameras])
+        # bones: (t, bone) with both ends placed and a known length
+        have = ok[:, _ENDS[:, 0]] & ok[:, _ENDS[:, 1]] & np.isfinite(lengths)[None]
+        t, b = np.nonzero(have)
+        self.b_a, self.b_b, self.b_len = index[t, _ENDS[b, 0]], index[t, _ENDS[b, 1]], lengths[b]
+        # acceleration: (t, j) placed in frames t - 1, t and t + 1
+        run = ok[:-2] & ok[1:-1] & ok[2:]
+        t, j = np.nonzero(run)
+        self.a_idx = np.stack([index[t, j], index[t + 1, j], index[t + 2, j]], axis=1)
+        sigma = np.where(guessed, GUESSED_SIGMA_M, PLACED_SIGMA_M)[ok]
+        self.anchor_scale = 1.0 / sigma
+        self.acc = self._acceleration_matrix()
+
+    def _acceleration_matrix(self) -> sparse.csr_matrix:
+        m = len(self.a_idx)
+        rows = np.repeat(np.arange(m), 3)
+        A = sparse.csr_matrix((np.tile([1.0, -2.0, 1.0], m), (rows, self.a_idx.reshape(-1))), shape=(m, self.n))
+        return sparse.kron(A, sparse.eye(3), format="csr") / ACCELERATION_SIGMA_M
+
+    def residuals(self, x: np.ndarray) -> np.ndarray:
+        X = x.reshape(-1, 3)
+        Xc = np.einsum("mij,mj->mi", self.R[self.p_view], X[self.p_var]) + self.tr[self.p_view]
+        z = np.maximum(Xc[:, 2:3], 1e-3)
+        proj = (Xc[:, :2] / z - self.p_obs) * self.p_scale[:, None]
+        bone = (np.linalg.norm(X[self.b_a] - X[self.b_b], axis=1) - self.b_len) / BONE_SIGMA_M
+        anchor = (x - self.x0) * np.repeat(self.anchor_scale, 3)
+        return np.concatenate([proj.reshape(-1), bone, self.acc @ x, anchor])
+
+    def jacobian(self, x: np.ndarray) -> sparse.csr_matrix:
+        X = x.reshape(-1, 3)
+        R = self.R[self.p_view]
+        Xc = np.einsum("mij,mj->mi", R, X[self.p_var]) + self.tr[self.p_view]
+        z = np.maximum(Xc[:, 2], 1e-3)
+        uv = Xc[:, :2] / z[:, None]
+        d = (R[:, :2] - uv[:, :, None] * R[:, 2:3]) / z[:, None, None] * self.p_scale[:, None, None]  # (M, 2, 3)
+        m = len(self.p_var)
+        rows = np.repeat(np.arange(2 * m), 3)
+        cols = (3 * self.p_var[:, None, None] + np.arange(3)[None, None, :]).repeat(2, axis=1).reshape(-1)
+        proj = sparse.csr_matrix((d.reshape(-1), (rows, cols)), shape=(2 * m, 3 * self.n))
+        e = X[self.b_a] - X[self.b_b]
+        e /= np.maximum(np.linalg.norm(e, axis=1, keepdims=True), 1e-9) * BONE_SIGMA_M
+        nb = len(self.b_a)
+        cols = np.concatenate([3 * self.b_a[:, None] + np.arange(3), 3 * self.b_b[:, None] + np.arange(3)], axis=1)
+        bone = sparse.csr_matrix((np.concatenate([e, -e], axis=1).reshape(-1), (np.repeat(np.arange(nb), 6),
+                                  cols.reshape(-1))), shape=(nb, 3 * self.n))  # fmt: skip
+        anchor = sparse.diags(np.repeat(self.anchor_scale, 3))
+        return sparse.vstack([proj, bone, self.acc, anchor], format="csr")
+
+
+def _fit_person(joints, cameras, normalized, weights, lengths, guessed) -> np.ndarray:
+    """One person's joints (T, 17, 3) solved together (see the module)."""
+    problem = _Problem(joints, cameras, normalized, weights, lengths, guessed)
+    res = least_squares(problem.residuals, problem.x0, jac=problem.jacobian, method="trf", tr_solver="lsmr",
+                        tr_options={"maxiter": LSMR_ITERATIONS}, loss="soft_l1", max_nfev=MAX_EVALUATIONS)  # fmt: skip
+    out = joints.copy()
+    out[np.isfinite(joints).all(-1)] = res.x.reshape(-1, 3)
+    log.debug("skeleton fit: cost %.1f -> %.1f in %d evaluations", 0.5 * np.sum(problem.residuals(problem.x0) ** 2),
+              res.cost, res.nfev)  # fmt: skip
+    return out

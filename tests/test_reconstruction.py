@@ -498,7 +498,8 @@ def test_bone_lengths_from_one_views_depth_are_used_only_when_the_build_allows_t
 def test_the_skeleton_fit_puts_joints_one_view_sees_where_their_bones_and_motion_agree():
     """A person walks past two cameras; in frames 20-39 camera 1 does not see their left arm, whose elbow
     and wrist camera 0's depth put 25 cm off along its ray, nearer and farther in turn. Solved over the
-    frames with the person's bone lengths and smooth motion, they come back onto the body."""
+    frames with the person's bone lengths and smooth motion, they come back onto the body. A label that
+    passes to someone else is not smoothed across."""
     from mvdhpe.camera import Camera
     from mvdhpe.reconstruction.skeleton_fit import fit_skeletons
     from mvdhpe.skeleton import COCO17, bone_lengths
@@ -532,6 +533,12 @@ def test_the_skeleton_fit_puts_joints_one_view_sees_where_their_bones_and_motion
     assert np.nanmean(after[~hidden]) < 0.5 * np.nanmean(before[~hidden])  # measured 32 -> 10 mm
     assert np.isnan(out[5, 0, 0]).all() and np.isfinite(out[~np.isnan(joints).any(-1)]).all()
     np.testing.assert_array_equal(fit_skeletons(joints, cams, x, w, lengths, hidden), out)  # same input, same output
+    other = truth + [1.5, 0.0, 0.0]  # from frame 30 on, the label is someone else's, 1.5 m away
+    switched = np.where(np.arange(T)[:, None, None, None] >= 30, other, truth)
+    xs = np.stack([c.color.normalize(c.project(switched.reshape(-1, 3))) for c in cams], axis=1).reshape(x.shape)
+    out = fit_skeletons(switched, cams, xs, np.ones(w.shape), lengths, np.zeros_like(hidden))
+    err = np.linalg.norm(out - switched, axis=-1)
+    assert err[28:32].max() < 0.03 and err.max() < 0.03  # not smoothed across the switch: 10 / 16 mm (510 across)
 
 
 def test_two_cameras_gain_from_the_skeleton_fit_and_live_or_causal_runs_refuse_it(office_small):

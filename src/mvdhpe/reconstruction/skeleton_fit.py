@@ -28,6 +28,7 @@ from scipy.optimize import least_squares
 
 from ..camera import Camera
 from ..skeleton import COCO17, COCO17_BONES
+from ..stats import nanmedian
 
 log = logging.getLogger(__name__)
 
@@ -36,6 +37,9 @@ BONE_SIGMA_M = 0.02  # a bone's length from frame to frame
 ACCELERATION_SIGMA_M = 0.02  # second difference of a joint's position, frame to frame (30 frames/s: 18 m/s^2)
 PLACED_SIGMA_M = 0.05  # a joint two views or a depth pixel placed
 GUESSED_SIGMA_M = 0.15  # a joint one view sees, placed from a bone length or its track
+#: the median joint moving this far from one frame to the next is no motion but two people under one
+#: label (an identity switch of the tracking): the motion term is not applied across it
+JUMP_M = 0.4
 MAX_EVALUATIONS = 30  # the solver's steps (each with at most LSMR_ITERATIONS of its inner linear solver)
 LSMR_ITERATIONS = 100
 
@@ -81,8 +85,11 @@ class _Problem:
         have = ok[:, _ENDS[:, 0]] & ok[:, _ENDS[:, 1]] & np.isfinite(lengths)[None]
         t, b = np.nonzero(have)
         self.b_a, self.b_b, self.b_len = index[t, _ENDS[b, 0]], index[t, _ENDS[b, 1]], lengths[b]
-        # acceleration: (t, j) placed in frames t - 1, t and t + 1
-        run = ok[:-2] & ok[1:-1] & ok[2:]
+        # acceleration: (t, j) placed in frames t - 1, t and t + 1, the person not jumping in between
+        with np.errstate(invalid="ignore"):
+            step = nanmedian(np.linalg.norm(np.diff(joints, axis=0), axis=-1), axis=1)  # (T - 1,)
+        steady = ~(step > JUMP_M)[:, None]
+        run = ok[:-2] & ok[1:-1] & ok[2:] & steady[:-1] & steady[1:]
         t, j = np.nonzero(run)
         self.a_idx = np.stack([index[t, j], index[t + 1, j], index[t + 2, j]], axis=1)
         sigma = np.where(guessed, GUESSED_SIGMA_M, PLACED_SIGMA_M)[ok]

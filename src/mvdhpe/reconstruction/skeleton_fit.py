@@ -8,7 +8,8 @@ squares (SciPy ``least_squares``, sparse Jacobian), from:
 - each view's 2D detection of each joint (reprojection error over :data:`PIXEL_SIGMA`);
 - the person's bone lengths, fixed over the recording (:func:`~.body_priors.reference_lengths`),
   within :data:`BONE_SIGMA_M`;
-- smooth motion: each joint's acceleration, frame to frame, within :data:`ACCELERATION_SIGMA_M`;
+- smooth motion: each joint's acceleration, frame to frame, within :data:`ACCELERATION_SIGMA_M`
+  (not across a jump of the whole person, :data:`JUMP_M`: a label passed to someone else);
 - the estimate the frame gave on its own, within :data:`PLACED_SIGMA_M` where two views or a
   depth pixel placed the joint, or :data:`GUESSED_SIGMA_M` where a bone length or the track did.
 

@@ -526,17 +526,19 @@ def test_the_skeleton_fit_puts_joints_one_view_sees_where_their_bones_and_motion
     joints = np.where(hidden[..., None], truth + 0.25 * sign * ray, joints)
     joints[5, 0, 0] = np.nan  # a joint nobody placed stays unplaced
     lengths = np.median(bone_lengths(truth), axis=0)  # (1, B): the person's own
-    out = fit_skeletons(joints, cams, x, w, lengths, hidden)
+    frames = np.arange(T)
+    out = fit_skeletons(joints, frames, cams, x, w, lengths, hidden)
     before = np.linalg.norm(joints - truth, axis=-1)
     after = np.linalg.norm(out - truth, axis=-1)
     assert np.median(after[hidden]) < 0.04 and after[hidden].max() < 0.12, after[hidden]  # measured 17 / 59 mm
     assert np.nanmean(after[~hidden]) < 0.5 * np.nanmean(before[~hidden])  # measured 32 -> 10 mm
     assert np.isnan(out[5, 0, 0]).all() and np.isfinite(out[~np.isnan(joints).any(-1)]).all()
-    np.testing.assert_array_equal(fit_skeletons(joints, cams, x, w, lengths, hidden), out)  # same input, same output
+    same = fit_skeletons(joints, frames, cams, x, w, lengths, hidden)
+    np.testing.assert_array_equal(same, out)  # same input, same output
     other = truth + [1.5, 0.0, 0.0]  # from frame 30 on, the label is someone else's, 1.5 m away
     switched = np.where(np.arange(T)[:, None, None, None] >= 30, other, truth)
     xs = np.stack([c.color.normalize(c.project(switched.reshape(-1, 3))) for c in cams], axis=1).reshape(x.shape)
-    out = fit_skeletons(switched, cams, xs, np.ones(w.shape), lengths, np.zeros_like(hidden))
+    out = fit_skeletons(switched, frames, cams, xs, np.ones(w.shape), lengths, np.zeros_like(hidden))
     err = np.linalg.norm(out - switched, axis=-1)
     assert err[28:32].max() < 0.03 and err.max() < 0.03  # not smoothed across the switch: 10 / 16 mm (510 across)
 
@@ -561,5 +563,7 @@ def test_two_cameras_gain_from_the_skeleton_fit_and_live_or_causal_runs_refuse_i
     np.testing.assert_array_equal(np.isfinite(fit.joints), np.isfinite(track.joints))
     with pytest.raises(InputError, match="skeleton fit uses later frames"):
         reconstruct(session, labels, cams, ReconstructionConfig(track_gap=5, track_causal=True, skeleton_fit=True))
+    with pytest.raises(InputError, match="needs a limb tolerance"):
+        reconstruct(session, labels, cams, ReconstructionConfig(limb_tolerance=None, skeleton_fit=True))
     with pytest.raises(InputError, match="skeleton fit"):
         LiveReconstructor(cams, ReconstructionConfig(skeleton_fit=True))

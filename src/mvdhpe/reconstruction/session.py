@@ -69,7 +69,10 @@ def reconstruct(
     if cfg.track_causal and not cfg.track_gap:
         raise InputError("the causal track needs a track gap: how many frames back it may look (track_gap = 5)")
     if cfg.track_causal and cfg.skeleton_fit:
-        raise InputError("the skeleton fit uses later frames: turn it off (skeleton_fit = false) for causal results")
+        raise InputError("the skeleton fit uses later frames: turn it off (skeleton_fit = false, or leave out "
+                         "--skeleton-fit) for causal results")  # fmt: skip
+    if cfg.skeleton_fit and cfg.limb_tolerance is None:
+        raise InputError("the skeleton fit starts from the body priors: it needs a limb tolerance (0.2)")
     if session.load_keypoints_cached() is None:
         raise DataError(f"{session.root} has no 2D detections (keypoints2d.json per camera)")
     cams = with_calibration(session, cameras)
@@ -231,6 +234,7 @@ def _reconstruct_group(
             lone, origin, direction = _lone_rays(cams, x, w, d, single, np.isfinite(joints).all(-1).reshape(-1))
             sh = (T, K, J)
             lone, origin, direction = lone.reshape(sh), origin.reshape(sh + (3,)), direction.reshape(sh + (3,))
+            stood = np.zeros(lone.shape, bool)
             if cfg.lone_upright:
                 joints, stood = _stand_upright(joints, lone, origin, direction, known, floor)
                 views = np.where(stood.reshape(-1), 1, views)
@@ -247,8 +251,9 @@ def _reconstruct_group(
             views = np.where(moved.reshape(-1), 1, views)
             if cfg.skeleton_fit:
                 lengths = reference_lengths(joints, good, known, fallback=np.isfinite(joints).all(-1))
-                joints = fit_skeletons(joints, cams, x.reshape(T, K, J, V, 2), w.reshape(T, K, J, V), lengths, moved)
-                log.info("skeleton fit over %d frames: %d persons", T, K)
+                joints = fit_skeletons(joints, frames, cams, x.reshape(T, K, J, V, 2), w.reshape(T, K, J, V), lengths,
+                                       moved | stood)  # fmt: skip
+                log.info("skeleton fit: each person solved over %d frames", T)
     seen = np.isfinite(joints).all(axis=-1).any(axis=-1)
     ids = np.where(seen, obs.persons[None, :], -1)
     log.info("reconstructed %d person-frames over %d frames", int(seen.sum()), T)

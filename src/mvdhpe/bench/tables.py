@@ -88,7 +88,7 @@ def table3_rows(n_cameras: int, seed: int = 0) -> tuple[Row, ...]:
     rows += [Row(f"mvdhpe, {n} cameras", ours, n_cameras=n) for n in range(n_cameras - 1, 1, -1)]
     rows += [Row(f"mvdhpe, {n} cameras, causal (earlier frames)", ours, n_cameras=n, causal=True)
              for n in (3, 2) if n < n_cameras]  # fmt: skip
-    rows += [Row(f"mvdhpe, {n} cameras, offline (tracks)", ours, n_cameras=n, offline=True)
+    rows += [Row(f"mvdhpe, {n} cameras, offline (tracks, skeleton fit)", ours, n_cameras=n, offline=True)
              for n in (3, 2) if n < n_cameras]  # fmt: skip
     rows += [Row("mvdhpe + pictorial structure", ours, "pictorial")]
     rows += [Row("mvdhpe + pictorial structure, 3 cameras", ours, "pictorial", n_cameras=3)] if n_cameras > 3 else []

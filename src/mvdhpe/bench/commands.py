@@ -179,8 +179,9 @@ def _cmd_bench_subsets(args: argparse.Namespace) -> int:
            f"{cau['pcp.min']:.1f}, max {cau['pcp.max']:.1f}), MPJPE mean {cau['mpjpe_mm.mean']:.0f} mm\n")  # fmt: skip
     off = both["offline"]
     md += (f"\nOffline (rows marked so: a joint one view sees takes the depth of its track between frames at "
-           f"most {OFFLINE_GAP} apart that two views placed, joints missing at most {OFFLINE_GAP} frames are "
-           f"interpolated, and the tracks smoothed over {SAVGOL_WINDOW_S:g} s): PCP mean {off['pcp.mean']:.1f} % "
+           f"most {OFFLINE_GAP} apart that two views placed, each person solved over the frames (skeleton fit), "
+           f"joints missing at most {OFFLINE_GAP} frames interpolated, and the tracks smoothed over "
+           f"{SAVGOL_WINDOW_S:g} s): PCP mean {off['pcp.mean']:.1f} % "
            f"(min {off['pcp.min']:.1f}, max {off['pcp.max']:.1f}), MPJPE {off['mpjpe_mm.mean']:.0f} mm\n")  # fmt: skip
     name = f"{args.preset}-{args.cameras}-cameras" + ("-true" if args.true_cameras else "")
     _write_tables(args.out, name, md, {args.preset: res})

@@ -1,9 +1,9 @@
-"""Offline: each person's joints refined together over the recording, as one skeleton that moves smoothly.
+"""Offline: each person's joints refined together over the frames, as one skeleton that moves smoothly.
 
 Per frame, a joint that one view sees gets its depth along that view's ray from one depth
 pixel, a bone length or its track (:mod:`.body_priors`, :mod:`.track_depth`), each on its own.
-Here every person's joints over all frames are solved at once, by robust nonlinear least
-squares (SciPy ``least_squares``, sparse Jacobian), from:
+Here every person's joints over all frames of a chunk are solved at once, by robust nonlinear
+least squares (SciPy ``least_squares``, soft-L1 loss, sparse Jacobian), from:
 
 - each view's 2D detection of each joint (reprojection error over :data:`PIXEL_SIGMA`);
 - the person's bone lengths, fixed over the chunk of frames solved (medians,
@@ -15,12 +15,10 @@ squares (SciPy ``least_squares``, sparse Jacobian), from:
   depth pixel placed the joint, or :data:`GUESSED_SIGMA_M` where a bone length, the track or the
   person's size and the floor did.
 
-Every view with a detection counts, also one the triangulation left out as too far off: the
-robust loss lets a wrong one pull by its distance, not its square.
-
 A joint hidden from all but one view is thus placed along its ray where its bones and its own
-motion before and after agree. The loss is soft-L1, so a wrong detection or a fast turn costs
-less than its square. This uses later frames: offline only (``ReconstructionConfig.skeleton_fit``).
+motion before and after agree. Every view with a detection counts, also one the triangulation
+left out as too far off: with the robust loss a wrong detection or a fast turn costs its
+distance, not its square. This uses later frames: offline only (``ReconstructionConfig.skeleton_fit``).
 """
 
 from __future__ import annotations
@@ -43,7 +41,7 @@ MIN_DEPTH_M = 0.1  # a view that the frame's estimate puts behind (or this near)
 BONE_SIGMA_M = 0.02  # a bone's length from frame to frame
 ACCELERATION_SIGMA_M = 0.02  # second difference of a joint's position, frame to frame (30 frames/s: 18 m/s^2)
 PLACED_SIGMA_M = 0.05  # a joint two views or a depth pixel placed
-GUESSED_SIGMA_M = 0.15  # a joint one view sees, placed from a bone length or its track
+GUESSED_SIGMA_M = 0.15  # a joint one view sees, placed from a bone length, its track or the person's size
 #: the median joint moving this far from one frame to the next is no motion but two people under one
 #: label (an identity switch of the tracking): the motion term is not applied across it
 JUMP_M = 0.4
@@ -85,33 +83,33 @@ class _Problem:
         self.x0 = joints[ok].reshape(-1)
         self.R = np.stack([c.pose.R for c in cameras])
         self.tr = np.stack([c.pose.t for c in cameras])
-        # reprojection: (t, j, v) seen, placed and in front of the view
+        self._views(joints, ok, index, cameras, normalized, weights)
+        # bones: (t, bone) with both ends placed and a known length
+        t, b = np.nonzero(ok[:, _ENDS[:, 0]] & ok[:, _ENDS[:, 1]] & np.isfinite(lengths)[None])
+        self.b_a, self.b_b, self.b_len = index[t, _ENDS[b, 0]], index[t, _ENDS[b, 1]], lengths[b]
+        self.acc = self._acceleration_matrix(joints, frames, ok, index)
+        self.anchor_scale = 1.0 / np.where(guessed, GUESSED_SIGMA_M, PLACED_SIGMA_M)[ok]
+
+    def _views(self, joints, ok, index, cameras, normalized, weights) -> None:
+        """The reprojection terms: every (t, j, v) seen, placed, and in front of view v."""
         t, j, v = np.nonzero((weights > 0) & ok[..., None] & np.isfinite(normalized).all(-1))
-        depth = np.einsum("mi,mi->m", self.R[v, 2], joints[t, j]) + self.tr[v, 2]
-        t, j, v = t[depth > MIN_DEPTH_M], j[depth > MIN_DEPTH_M], v[depth > MIN_DEPTH_M]
+        front = np.einsum("mi,mi->m", self.R[v, 2], joints[t, j]) + self.tr[v, 2] > MIN_DEPTH_M
+        t, j, v = t[front], j[front], v[front]
         self.p_var, self.p_view = index[t, j], v
         self.p_obs = normalized[t, j, v]
         f = np.array([[c.color.K[0, 0], c.color.K[1, 1]] for c in cameras])  # (V, 2)
         self.p_scale = f[v] * np.sqrt(weights[t, j, v])[:, None] / PIXEL_SIGMA  # (M, 2)
-        # bones: (t, bone) with both ends placed and a known length
-        have = ok[:, _ENDS[:, 0]] & ok[:, _ENDS[:, 1]] & np.isfinite(lengths)[None]
-        t, b = np.nonzero(have)
-        self.b_a, self.b_b, self.b_len = index[t, _ENDS[b, 0]], index[t, _ENDS[b, 1]], lengths[b]
-        # acceleration: (t, j) placed in three consecutive frames, the person not jumping in between
+
+    def _acceleration_matrix(self, joints, frames, ok, index) -> sparse.csr_matrix:
+        """(3m, 3n) second differences of every joint placed in three consecutive frames, the person
+        not jumping in between, over :data:`ACCELERATION_SIGMA_M`."""
         with np.errstate(invalid="ignore"):
             step = nanmedian(np.linalg.norm(np.diff(joints, axis=0), axis=-1), axis=1)  # (T - 1,)
         steady = (~(step > JUMP_M) & (np.diff(frames) == 1))[:, None]
-        run = ok[:-2] & ok[1:-1] & ok[2:] & steady[:-1] & steady[1:]
-        t, j = np.nonzero(run)
-        self.a_idx = np.stack([index[t, j], index[t + 1, j], index[t + 2, j]], axis=1)
-        sigma = np.where(guessed, GUESSED_SIGMA_M, PLACED_SIGMA_M)[ok]
-        self.anchor_scale = 1.0 / sigma
-        self.acc = self._acceleration_matrix()
-
-    def _acceleration_matrix(self) -> sparse.csr_matrix:
-        m = len(self.a_idx)
-        rows = np.repeat(np.arange(m), 3)
-        A = sparse.csr_matrix((np.tile([1.0, -2.0, 1.0], m), (rows, self.a_idx.reshape(-1))), shape=(m, self.n))
+        t, j = np.nonzero(ok[:-2] & ok[1:-1] & ok[2:] & steady[:-1] & steady[1:])
+        cols = np.stack([index[t, j], index[t + 1, j], index[t + 2, j]], axis=1).reshape(-1)
+        m = len(t)
+        A = sparse.csr_matrix((np.tile([1.0, -2.0, 1.0], m), (np.repeat(np.arange(m), 3), cols)), shape=(m, self.n))
         return sparse.kron(A, sparse.eye(3), format="csr") / ACCELERATION_SIGMA_M
 
     def _camera_points(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

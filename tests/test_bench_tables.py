@@ -43,7 +43,7 @@ def test_camera_subsets_and_ablation_rows(office):
     assert with_cameras(half, 2).load_keypoints() is half.load_keypoints()
     names = [r.name for r in table3_rows(6)]
     assert names[-10:-6] == [f"mvdhpe, {n} cameras" for n in (5, 4, 3, 2)] and len(set(names)) == len(names)
-    assert names[-6:-4] == [f"mvdhpe, {n} cameras, causal (earlier frames)" for n in (3, 2)]
+    assert names[-6:-4] == [f"mvdhpe, {n} cameras, causal (earlier frames, skeleton fit)" for n in (3, 2)]
     assert names[-4:-2] == [f"mvdhpe, {n} cameras, offline (tracks, skeleton fit)" for n in (3, 2)]
     assert names[-2:] == ["mvdhpe + pictorial structure", "mvdhpe + pictorial structure, 3 cameras"]
     assert "mvdhpe + pictorial structure, 3 cameras" not in [r.name for r in table3_rows(3)]

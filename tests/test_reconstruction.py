@@ -543,7 +543,7 @@ def test_the_skeleton_fit_puts_joints_one_view_sees_where_their_bones_and_motion
     assert err[28:32].max() < 0.03 and err.max() < 0.03  # not smoothed across the switch: 10 / 16 mm (510 across)
 
 
-def test_two_cameras_gain_from_the_skeleton_fit_and_live_or_causal_runs_refuse_it(office_small):
+def test_two_cameras_gain_from_the_skeleton_fit_offline_and_causal(office_small):
     from mvdhpe.evaluation.pose_metrics import evaluate_poses
     from mvdhpe.io.labels import load_labels
     from mvdhpe.io.session import load_session
@@ -561,9 +561,56 @@ def test_two_cameras_gain_from_the_skeleton_fit_and_live_or_causal_runs_refuse_i
     assert b["mpjpe_mm"] <= a["mpjpe_mm"] - 12.0, (a, b)  # 48.8 -> 30.8 mm
     np.testing.assert_array_equal(fit.ids, track.ids)  # the same people, the same joints placed
     np.testing.assert_array_equal(np.isfinite(fit.joints), np.isfinite(track.joints))
-    with pytest.raises(InputError, match="skeleton fit uses later frames"):
-        reconstruct(session, labels, cams, ReconstructionConfig(track_gap=5, track_causal=True, skeleton_fit=True))
+    causal, filtered = (reconstruct(session, labels, cams, ReconstructionConfig(track_gap=5, track_causal=True,
+                                                                              skeleton_fit=f))
+                        for f in (False, True))  # fmt: skip
+    c, d = (evaluate_poses(p, whole.load_gt_poses()).summary() for p in (causal, filtered))
+    assert d["pcp.average"] >= c["pcp.average"] - 0.5, (c, d)  # measured 92.8 -> 92.7 % (24 frames)
+    assert d["mpjpe_mm"] <= c["mpjpe_mm"] - 4.0, (c, d)  # 52.1 -> 45.3 mm
+    np.testing.assert_array_equal(np.isfinite(filtered.joints), np.isfinite(causal.joints))
     with pytest.raises(InputError, match="needs a limb tolerance"):
         reconstruct(session, labels, cams, ReconstructionConfig(limb_tolerance=None, skeleton_fit=True))
-    with pytest.raises(InputError, match="skeleton fit"):
+    with pytest.raises(InputError, match="needs track_causal"):
         LiveReconstructor(cams, ReconstructionConfig(skeleton_fit=True))
+
+
+def test_the_causal_skeleton_fit_uses_no_later_frame_and_reaches_the_least_squares_minimum():
+    """Frame by frame, each person's joints solve the robust least squares of their views, bones, own
+    estimate and motion so far: what frame t gets does not depend on the frames after it, and a frame's
+    solve ends where SciPy's least_squares on the same residuals does."""
+    from scipy.optimize import least_squares
+
+    from mvdhpe.reconstruction.skeleton_filter import FrameTerms, filter_skeletons
+    from mvdhpe.skeleton import bone_lengths
+    from mvdhpe.synth.procedural import ring_rig, walking_people
+
+    rng = np.random.default_rng(7)
+    truth = walking_people(2, 30, rng=rng).joints  # (30, 2, 17, 3)
+    cams = ring_rig(2)
+    T, K, V = truth.shape[0], truth.shape[1], len(cams)
+    flat = truth.reshape(-1, 3)
+    x = np.stack([c.color.normalize(c.project(flat)) for c in cams], axis=1).reshape(T, K, 17, V, 2)
+    x += rng.normal(0, 3.0 / 600, x.shape)
+    w = (rng.uniform(size=x.shape[:-1]) > 0.3).astype(float)  # each view misses 30 % of the joints
+    joints = truth + rng.normal(0, 0.05, truth.shape)
+    joints[3, 1, 9] = np.nan
+    lengths = np.median(bone_lengths(truth), axis=0)  # (K, B)
+    guessed = rng.uniform(size=joints.shape[:3]) < 0.2
+    frames = np.arange(T)
+    out = filter_skeletons(joints, frames, cams, x, w, lengths, guessed)
+    err, before = (np.linalg.norm(p - truth, axis=-1) for p in (out, joints))
+    assert np.nanmedian(err) < 0.5 * np.nanmedian(before), (np.nanmedian(err), np.nanmedian(before))
+    assert np.isnan(out[3, 1, 9]).all() and np.isfinite(out[~np.isnan(joints).any(-1)]).all()
+    later = joints.copy()
+    later[20:] += 0.3  # later frames changed: the frames before them are not
+    np.testing.assert_array_equal(filter_skeletons(later, frames, cams, x, w, lengths, guessed)[:20], out[:20])
+    split = filter_skeletons(joints[15:], frames[15:], cams, x[15:], w[15:], lengths, guessed[15:], out[13:15])
+    np.testing.assert_allclose(split, out[15:], atol=1e-9)  # a stream goes on from the last two frames
+    terms = FrameTerms(joints[10], cams, x[10], w[10], lengths, guessed[10], truth[10] + 0.02)
+    solved = terms.solve()
+
+    def residuals(v):
+        return np.concatenate([r.reshape(-1) for r in terms.residuals(v.reshape(K, 17, 3))])
+
+    ref = least_squares(residuals, terms.x0.reshape(-1), loss="soft_l1", xtol=1e-12, ftol=1e-12, gtol=1e-12)
+    assert np.abs(solved - ref.x.reshape(K, 17, 3)).max() < 1e-4

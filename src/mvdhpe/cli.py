@@ -372,7 +372,10 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     from .reconstruction.depth_constrained import ReconstructionConfig
 
     session = load_session(args.session)
-    config = ReconstructionConfig(track_gap=args.track_gap, track_causal=True) if args.track_gap else None
+    if args.skeleton_fit and not args.track_gap:
+        raise InputError("--skeleton-fit live needs --track-gap (5, say): the frame-sets it may look back on")
+    config = ReconstructionConfig(track_gap=args.track_gap, track_causal=True, skeleton_fit=args.skeleton_fit)
+    config = config if args.track_gap else None
     stats = replay(session, load_calibration(args.calibration), args.realtime, args.fps, config, workers=args.workers)
     s = stats.summary()
     rate = f" at {args.fps or session.fps:g} frame-sets/s" if args.realtime else " as fast as it goes"
@@ -689,7 +692,8 @@ def build_parser() -> argparse.ArgumentParser:
                      "placed the joint in (earlier frames only, as a live stream has them)")  # fmt: skip
     rec.add_argument("--skeleton-fit", action="store_true",
                      help="solve each person's joints together over the frames: every view's detections, the "
-                     "person's bone lengths, smooth motion (offline; helps 2-3 cameras)")  # fmt: skip
+                     "person's bone lengths, smooth motion (helps 2-3 cameras; with --track-causal its causal "
+                     "form, frame by frame from the frames before)")  # fmt: skip
     rec.set_defaults(func=_cmd_reconstruct)
 
     rep = sub.add_parser("replay", help="feed a session's frame-sets one at a time through live reconstruction")
@@ -702,6 +706,9 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--track-gap", type=int, default=0, metavar="FRAMES",
                      help="a joint that one view sees takes the depth of its last position, at most this many "
                      "frame-sets back, that two views placed (helps 2-3 cameras; default 0: off)")  # fmt: skip
+    rep.add_argument("--skeleton-fit", action="store_true",
+                     help="with --track-gap: solve each frame-set's people from every view's detections, their "
+                     "bone lengths and where the two frame-sets before carry them (helps 2-3 cameras)")  # fmt: skip
     rep.add_argument("--out", help="also write the live poses here (poses3d.npz, poses3d.jsonl)")
     rep.add_argument("--workers", type=_workers_arg, default=0, metavar="N",
                      help="processes in all: above 1, the depth is lifted in N - 1 worker processes while this "

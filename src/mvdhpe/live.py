@@ -10,7 +10,10 @@ Offline, the medians run over the whole recording; that is the only difference. 
 causal track (``ReconstructionConfig(track_gap=N, track_causal=True)``, ``mvdhpe replay
 --track-gap N``), a joint that one view sees takes the depth of its last position that two
 views placed in the last N frame-sets, as ``mvdhpe reconstruct --track-gap N --track-causal``
-does; the offline track (which looks ahead) cannot run live.
+does; the offline track (which looks ahead) cannot run live. With ``skeleton_fit=True`` as well
+(``mvdhpe replay --track-gap N --skeleton-fit``), each frame-set is then solved as the skeleton
+fit's causal form does (:func:`~mvdhpe.reconstruction.skeleton_fit.filter_skeletons`), from the
+people of the last two frame-sets.
 
 :func:`replay` feeds a recorded session through it, as fast as it goes or at the recording's
 frame rate (``realtime``: a frame-set that arrives while the previous one is still being
@@ -89,10 +92,11 @@ class LiveReconstructor:
         if self.config.track_gap and not self.config.track_causal:
             raise InputError("live reconstruction cannot look ahead: a track gap needs track_causal=True (the depth "
                              "of the last frame-sets before)")  # fmt: skip
-        if self.config.skeleton_fit:
-            raise InputError("live reconstruction cannot look ahead: the skeleton fit needs the later frames too")
+        if self.config.skeleton_fit and not self.config.track_causal:
+            raise InputError("live reconstruction cannot look ahead: the skeleton fit needs track_causal=True (its "
+                             "causal form, from the frame-sets before) and a track gap")  # fmt: skip
         self.cameras = list(cameras)
-        self._recent: deque = deque(maxlen=max(self.config.track_gap, 1))  # LivePeople of the last frame-sets
+        self._recent: deque = deque(maxlen=max(self.config.track_gap, 2))  # LivePeople of the last frame-sets
         self._tracker = GeometricTracker(self.cameras, geometric, track)
         self._bones: dict[int, deque] = {}
         self._seen: deque = deque(maxlen=FLOOR_PEOPLE)  # (joints (17, 3), placed by two views (17,)) of people

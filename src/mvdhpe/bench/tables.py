@@ -9,9 +9,10 @@ scored (a person nobody reconstructed scores 0); estimates are compared in the c
 (rows without metric scale after the similarity that maps their cameras onto the true ones).
 Rows marked offline also use later frames (``[reconstruct] track_gap`` and ``fill_gaps``, both
 :data:`OFFLINE_GAP`, ``skeleton_fit`` and ``smoothing = "savgol"``), as the paper's per-frame rows do not; rows
-marked causal use earlier frames only (``track_gap`` = :data:`CAUSAL_GAP` with ``track_causal``), as
-a live stream can. Rows on a camera subset also give ``pcp.in_view``: the PCP of the true joints
-inside a set camera's picture (:func:`mvdhpe.evaluation.in_view`), what its fields of view allow.
+marked causal use earlier frames only (``track_gap`` = :data:`CAUSAL_GAP` with ``track_causal``, and
+the skeleton fit's causal form), as a live stream can. Rows on a camera subset also give
+``pcp.in_view``: the PCP of the true joints inside a set camera's picture
+(:func:`mvdhpe.evaluation.in_view`), what its fields of view allow.
 """
 
 from __future__ import annotations
@@ -86,7 +87,7 @@ def table3_rows(n_cameras: int, seed: int = 0) -> tuple[Row, ...]:
         Row("calibration w/o depth guidance and ICP", replace(ours, depth_guidance=False, icp=False)),
     ]
     rows += [Row(f"mvdhpe, {n} cameras", ours, n_cameras=n) for n in range(n_cameras - 1, 1, -1)]
-    rows += [Row(f"mvdhpe, {n} cameras, causal (earlier frames)", ours, n_cameras=n, causal=True)
+    rows += [Row(f"mvdhpe, {n} cameras, causal (earlier frames, skeleton fit)", ours, n_cameras=n, causal=True)
              for n in (3, 2) if n < n_cameras]  # fmt: skip
     rows += [Row(f"mvdhpe, {n} cameras, offline (tracks, skeleton fit)", ours, n_cameras=n, offline=True)
              for n in (3, 2) if n < n_cameras]  # fmt: skip
@@ -173,7 +174,8 @@ def run_rows(session: Session, labels: Labels, rows: tuple[Row, ...], seed: int 
             cams, verdict = calibrations[key]
         geo = associate_with_cameras(s, cams).labels
         gap = OFFLINE_GAP if row.offline else CAUSAL_GAP if row.causal else 0
-        config = replace(_row_config(row.mode), track_gap=gap, track_causal=row.causal, skeleton_fit=row.offline)
+        config = replace(_row_config(row.mode), track_gap=gap, track_causal=row.causal,
+                         skeleton_fit=row.offline or row.causal)  # fmt: skip
         poses = reconstruct(s, geo, cams, config, lifted)
         if row.offline:
             poses, _ = fill_gaps(poses, OFFLINE_GAP)

@@ -24,6 +24,7 @@ from .depth_constrained import ReconstructionConfig, triangulate_with_depth
 from .lone_people import Floor, ankle_floor, stand_lone_people
 from .markers import triangulate_markers
 from .pictorial import select_pictorial
+from .skeleton_filter import filter_skeletons
 from .skeleton_fit import fit_skeletons
 from .swaps import unswap_views
 from .track_depth import place_from_track
@@ -68,9 +69,6 @@ def reconstruct(
         raise InputError(f"the track gap must be 0 (off) or a number of frames, got {cfg.track_gap}")
     if cfg.track_causal and not cfg.track_gap:
         raise InputError("the causal track needs a track gap: how many frames back it may look (track_gap = 5)")
-    if cfg.track_causal and cfg.skeleton_fit:
-        raise InputError("the skeleton fit uses later frames: turn it off (skeleton_fit = false, or leave out "
-                         "--skeleton-fit) for causal results")  # fmt: skip
     if cfg.skeleton_fit and cfg.limb_tolerance is None:
         raise InputError("the skeleton fit starts from the body priors: it needs a limb tolerance (0.2)")
     if session.load_keypoints_cached() is None:
@@ -251,9 +249,13 @@ def _reconstruct_group(
             views = np.where(moved.reshape(-1), 1, views)
             if cfg.skeleton_fit:
                 lengths = reference_lengths(joints, good, known, fallback=np.isfinite(joints).all(-1))
-                joints = fit_skeletons(joints, frames, cams, x.reshape(T, K, J, V, 2), w.reshape(T, K, J, V), lengths,
-                                       moved | stood)  # fmt: skip
-                log.info("skeleton fit: each person solved over %d frames", T)
+                fit = (joints, frames, cams, x.reshape(T, K, J, V, 2), w.reshape(T, K, J, V), lengths, moved | stood)
+                if cfg.track_causal:
+                    joints = filter_skeletons(*fit, _earlier(recent, obs.persons, frames, 2, J))
+                    log.info("skeleton fit (causal): %d frames solved one by one", T)
+                else:
+                    joints = fit_skeletons(*fit)
+                    log.info("skeleton fit: each person solved over %d frames", T)
     seen = np.isfinite(joints).all(axis=-1).any(axis=-1)
     ids = np.where(seen, obs.persons[None, :], -1)
     log.info("reconstructed %d person-frames over %d frames", int(seen.sum()), T)
@@ -277,19 +279,30 @@ def _place_from_track(
     if not (cfg.track_causal and recent is not None and recent.views is not None and len(recent.frames)):
         return place_from_track(joints, lone, origin, direction, good, cfg.track_gap, causal=cfg.track_causal)
     G, (K, J) = cfg.track_gap, lone.shape[1:]
-    before = np.full((G, K, J, 3), np.nan)  # row g: frame frames[0] - G + g, joints two views placed
-    for t, f in enumerate(recent.frames):
-        g = int(f) - int(frames[0]) + G
-        for k, pid in enumerate(persons if 0 <= g < G else ()):
-            hit = np.flatnonzero(recent.ids[t] == pid)
-            if len(hit):
-                placed = (recent.views[t, hit[0], :J] >= 2)[:, None]
-                before[g, k] = np.where(placed, recent.joints[t, hit[0], :J], np.nan)
+    before = _earlier(recent, persons, frames, G, J, min_views=2)
     pad = np.zeros((G, K, J), bool)
     out, moved = place_from_track(np.concatenate([before, joints]), np.concatenate([pad, lone]),
                                   np.concatenate([before, origin]), np.concatenate([before, direction]),
                                   np.concatenate([np.isfinite(before).all(-1), good]), G, causal=True)  # fmt: skip
     return out[G:], moved[G:]
+
+
+def _earlier(recent: Poses3D | None, persons: np.ndarray, frames: np.ndarray, n: int, joints: int,
+             min_views: int = 0) -> np.ndarray | None:  # fmt: skip
+    """The first ``joints`` joints (n, K, joints, 3) of ``persons`` (K,) in the ``n`` frames before ``frames[0]``
+    (row g: frame ``frames[0] - n + g``) from the ``recent`` poses (persons matched by id; NaN where
+    unknown, or placed by fewer than ``min_views`` views); None without recent poses."""
+    if recent is None or recent.views is None or not len(recent.frames) or not len(frames):
+        return None
+    out = np.full((n, len(persons), joints, 3), np.nan)
+    for t, f in enumerate(recent.frames):
+        g = int(f) - int(frames[0]) + n
+        for k, pid in enumerate(persons if 0 <= g < n else ()):
+            hit = np.flatnonzero(recent.ids[t] == pid)
+            if len(hit):
+                placed = (recent.views[t, hit[0], :joints] >= min_views)[:, None]
+                out[g, k] = np.where(placed, recent.joints[t, hit[0], :joints], np.nan)
+    return out
 
 
 def _stand_upright(

@@ -18,7 +18,8 @@ least squares (SciPy ``least_squares``, soft-L1 loss, sparse Jacobian), from:
 A joint hidden from all but one view is thus placed along its ray where its bones and its own
 motion before and after agree. Every view with a detection counts, also one the triangulation
 left out as too far off: with the robust loss a wrong detection or a fast turn costs its
-distance, not its square. This uses later frames: offline only (``ReconstructionConfig.skeleton_fit``).
+distance, not its square. This uses later frames: offline only (``ReconstructionConfig.skeleton_fit``);
+:mod:`.skeleton_filter` is its causal form.
 """
 
 from __future__ import annotations
@@ -153,6 +154,7 @@ class _Problem:
                             tr_solver="lsmr", tr_options=inner, max_nfev=MAX_EVALUATIONS)  # fmt: skip
         out = joints.copy()
         out[np.isfinite(joints).all(-1)] = res.x.reshape(-1, 3)
-        start = np.sum(np.sqrt(1.0 + self.residuals(self.x0) ** 2) - 1.0)  # the soft-L1 cost, as res.cost
-        log.debug("skeleton fit: cost %.1f -> %.1f in %d evaluations", start, res.cost, res.nfev)
+        if log.isEnabledFor(logging.DEBUG):
+            start = np.sum(np.sqrt(1.0 + self.residuals(self.x0) ** 2) - 1.0)  # the soft-L1 cost, as res.cost
+            log.debug("skeleton fit: cost %.1f -> %.1f in %d evaluations", start, res.cost, res.nfev)
         return out

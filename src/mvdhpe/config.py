@@ -92,7 +92,8 @@ class ReconstructSettings:
     fill_gaps: int = 0  # frames: joints missing this long between two frames that place them are interpolated
     track_gap: int = 0  # frames: joints one view sees take the depth of their track between frames this far apart
     track_causal: bool = False  # ... from the last frame (at most track_gap back) that placed them: earlier frames only
-    skeleton_fit: bool = False  # each person's joints solved together over the frames (offline; helps 2-3 cameras)
+    skeleton_fit: bool = False  # each person's joints solved together over the frames (with track_causal: frame by
+    # frame from the frames before); helps 2-3 cameras
 
     def __post_init__(self) -> None:
         _validate("reconstruct", self)

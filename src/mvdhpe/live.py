@@ -12,7 +12,7 @@ causal track (``ReconstructionConfig(track_gap=N, track_causal=True)``, ``mvdhpe
 views placed in the last N frame-sets, as ``mvdhpe reconstruct --track-gap N --track-causal``
 does; the offline track (which looks ahead) cannot run live. With ``skeleton_fit=True`` as well
 (``mvdhpe replay --track-gap N --skeleton-fit``), each frame-set is then solved as the skeleton
-fit's causal form does (:func:`~mvdhpe.reconstruction.skeleton_fit.filter_skeletons`), from the
+fit's causal form does (:func:`~mvdhpe.reconstruction.skeleton_filter.filter_skeletons`), from the
 people of the last two frame-sets.
 
 :func:`replay` feeds a recorded session through it, as fast as it goes or at the recording's

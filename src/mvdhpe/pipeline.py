@@ -285,7 +285,7 @@ def _runners(ctx: dict, out: Path, cfg: RunConfig) -> dict[str, Callable[[], Non
             log.info("with %d cameras, [reconstruct] track_gap = 15 and fill_gaps = 15 place the joints that one "
                      "view sees, or none, from their tracks, skeleton_fit = true solves each person over the "
                      "frames and smoothing = \"savgol\" evens them out (offline); track_gap = 5 with "
-                     "track_causal = true uses earlier frames only", len(cams))  # fmt: skip
+                     "track_causal = true (and skeleton_fit = true) uses earlier frames only", len(cams))  # fmt: skip
         poses = reconstruct(s(), labels, cams, rc, workers=cfg.workers, partial=ctx["partial"])
         poses, _ = fill_gaps(poses, cfg.reconstruct.fill_gaps)
         poses = smooth_poses(poses, s().fps, cfg.reconstruct.smoothing)

@@ -46,7 +46,7 @@ from .poses import Poses3D
 from .reconstruction.depth_constrained import ReconstructionConfig
 from .reconstruction.lone_people import Floor, ankle_floor
 from .reconstruction.session import ALL_JOINTS, reconstruct_detections, with_calibration
-from .skeleton import COCO17, COCO17_BONES, bone_lengths
+from .skeleton import COCO17_BONE_ENDS, bone_lengths
 from .stats import nanmedian
 
 log = logging.getLogger(__name__)
@@ -54,7 +54,6 @@ log = logging.getLogger(__name__)
 HISTORY = 90  # frame-sets of bone lengths a person's priors remember (3 s at 30 fps)
 FLOOR_PEOPLE = 3000  # person-frames whose ankles the floor is fitted to
 FLOOR_EVERY = 30  # frame-sets between two fits of the floor
-BONE_ENDS = np.array([(COCO17.index(a), COCO17.index(b)) for _, a, b in COCO17_BONES])  # (B, 2)
 
 
 @dataclass(frozen=True)
@@ -203,7 +202,7 @@ class LiveReconstructor:
 
     def _remember(self, people: LivePeople) -> None:
         """Bone lengths of this frame-set whose two ends two views or more placed."""
-        ends = BONE_ENDS
+        ends = COCO17_BONE_ENDS
         for pid, X, v in zip(people.ids, people.joints, people.views, strict=True):
             lengths = bone_lengths(X)
             lengths[~((v[ends[:, 0]] >= 2) & (v[ends[:, 1]] >= 2))] = np.nan

@@ -256,6 +256,8 @@ COCO17_BONES = LIMBS + (
     ("shoulders", "left_shoulder", "right_shoulder"),
     ("hips", "left_hip", "right_hip"),
 )
+#: (B, 2) the joint indices (into COCO17) of each bone of :data:`COCO17_BONES`.
+COCO17_BONE_ENDS = np.array([(COCO17.index(a), COCO17.index(b)) for _, a, b in COCO17_BONES])
 #: Shoulder and hip widths over the torso length (shoulders' to hips' midpoint): medians of
 #: CMU Panoptic people 0.74 and 0.52, of the simulated bodies 0.90 and 0.35.
 TYPICAL_WIDTHS = (0.75, 0.45)

@@ -17,7 +17,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..skeleton import COCO17, COCO17_BONES, COCO17_SYMMETRIC_BONES, LIMBS, TYPICAL_BONE_SHARES
+from ..skeleton import (
+    COCO17,
+    COCO17_BONE_ENDS,
+    COCO17_BONES,
+    COCO17_SYMMETRIC_BONES,
+    LIMBS,
+    TYPICAL_BONE_SHARES,
+)
 from ..stats import nanmedian
 from .visibility import MissedJoints
 
@@ -102,7 +109,7 @@ def reference_lengths(
     occluder gives any length), else the typical share of the flank
     (:data:`mvdhpe.skeleton.TYPICAL_BONE_SHARES`; the flank runs about as long as the torso).
     """
-    ends = np.array([(COCO17.index(a), COCO17.index(b)) for _, a, b in COCO17_BONES])
+    ends = COCO17_BONE_ENDS
     ref = _median_lengths(joints, good, ends)
     if known is not None:
         ref = np.where(np.isfinite(known), known, ref)

@@ -23,13 +23,12 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..skeleton import COCO17, COCO17_BONES
+from ..skeleton import COCO17, COCO17_BONE_ENDS, COCO17_BONES
 from ..stats import nanmedian
 
 ANKLES = np.array([COCO17.index("left_ankle"), COCO17.index("right_ankle")])
 HIPS = np.array([COCO17.index("left_hip"), COCO17.index("right_hip")])
 TRUNK = np.array([COCO17.index(n) for n in ("left_shoulder", "right_shoulder", "left_hip", "right_hip")])
-_ENDS = np.array([(COCO17.index(a), COCO17.index(b)) for _, a, b in COCO17_BONES])
 SIZE_BONES = np.array([i for i, b in enumerate(COCO17_BONES) if b[0].endswith(("flank", "upper_leg", "lower_leg"))])
 
 MIN_ANKLES = 40  # well-seen ankles needed to fit the floor
@@ -116,7 +115,7 @@ def _depth_scale(joints: np.ndarray, lengths: np.ndarray) -> np.ndarray:
     """Median ratio (M,) of the upright bones of depth-placed joints (M, 17, 3) to the person's ``lengths``
     (M, len(COCO17_BONES)); NaN when fewer than two bones tell. Depth off a nearer or farther surface
     shrinks or stretches them across the line of sight by the ratio of the distances."""
-    ends = _ENDS[SIZE_BONES]
+    ends = COCO17_BONE_ENDS[SIZE_BONES]
     with np.errstate(invalid="ignore", divide="ignore"):
         ratio = np.linalg.norm(joints[:, ends[:, 1]] - joints[:, ends[:, 0]], axis=-1) / lengths[:, SIZE_BONES]
     ratio = np.where(np.isfinite(ratio) & (ratio > 0), ratio, np.nan)
@@ -142,7 +141,7 @@ def _distance(
 ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """Distance (M,) along ``facing`` of each person's upright plane and its expected error (M,): NaN when
     neither the feet nor the size tell."""
-    ends = _ENDS[SIZE_BONES]
+    ends = COCO17_BONE_ENDS[SIZE_BONES]
     span = np.linalg.norm(unit[:, ends[:, 1]] - unit[:, ends[:, 0]], axis=-1)  # (M, bones): length at distance 1
     both = seen[:, ends[:, 0]] & seen[:, ends[:, 1]] & np.isfinite(lengths[:, SIZE_BONES]) & (span > 1e-4)
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -27,8 +27,9 @@ from collections.abc import Sequence
 import numpy as np
 
 from ..camera import Camera
+from ..skeleton import COCO17_BONE_ENDS
 from ..stats import nanmedian
-from .skeleton_fit import _ENDS, BONE_SIGMA_M, GUESSED_SIGMA_M, JUMP_M, MIN_DEPTH_M, PIXEL_SIGMA, PLACED_SIGMA_M
+from .skeleton_fit import BONE_SIGMA_M, GUESSED_SIGMA_M, JUMP_M, MIN_DEPTH_M, PIXEL_SIGMA, PLACED_SIGMA_M
 
 #: A joint's distance from where the frames before carry it. Two cameras, mocap classroom pairs 0+1 and
 #: 0+3 (true cameras): 0.05 m gives 94.8 / 83.8 % PCP, 0.1 m 95.5 / 83.8 %, 0.2 m 83.5 % on 0+3, no
@@ -93,8 +94,9 @@ class FrameTerms:
         self.p_obs = normalized[self.pk, self.pj, self.pv]
         f = np.array([[c.color.K[0, 0], c.color.K[1, 1]] for c in cameras])  # (V, 2)
         self.p_scale = f[self.pv] * np.sqrt(weights[self.pk, self.pj, self.pv])[:, None] / PIXEL_SIGMA
-        k, b = np.nonzero(self.ok[:, _ENDS[:, 0]] & self.ok[:, _ENDS[:, 1]] & np.isfinite(lengths))
-        self.bk, self.ba, self.bb, self.b_len = k, _ENDS[b, 0], _ENDS[b, 1], lengths[k, b]
+        ends = COCO17_BONE_ENDS
+        k, b = np.nonzero(self.ok[:, ends[:, 0]] & self.ok[:, ends[:, 1]] & np.isfinite(lengths))
+        self.bk, self.ba, self.bb, self.b_len = k, ends[b, 0], ends[b, 1], lengths[k, b]
         self.anchor = np.where(guessed, 1.0 / GUESSED_SIGMA_M, 1.0 / PLACED_SIGMA_M) * self.ok  # (K, 17)
         self.has_prior = self.ok & np.isfinite(prior).all(-1)
         self.prior = np.where(self.has_prior[..., None], prior, 0.0)

@@ -32,7 +32,7 @@ from scipy import sparse
 from scipy.optimize import least_squares
 
 from ..camera import Camera
-from ..skeleton import COCO17, COCO17_BONES
+from ..skeleton import COCO17_BONE_ENDS
 from ..stats import nanmedian
 
 log = logging.getLogger(__name__)
@@ -48,8 +48,6 @@ GUESSED_SIGMA_M = 0.15  # a joint one view sees, placed from a bone length, its 
 JUMP_M = 0.4
 MAX_EVALUATIONS = 30  # the solver's steps (each with at most LSMR_ITERATIONS of its inner linear solver)
 LSMR_ITERATIONS = 100
-
-_ENDS = np.array([(COCO17.index(a), COCO17.index(b)) for _, a, b in COCO17_BONES])
 
 
 def fit_skeletons(
@@ -86,8 +84,9 @@ class _Problem:
         self.tr = np.stack([c.pose.t for c in cameras])
         self._views(joints, ok, index, cameras, normalized, weights)
         # bones: (t, bone) with both ends placed and a known length
-        t, b = np.nonzero(ok[:, _ENDS[:, 0]] & ok[:, _ENDS[:, 1]] & np.isfinite(lengths)[None])
-        self.b_a, self.b_b, self.b_len = index[t, _ENDS[b, 0]], index[t, _ENDS[b, 1]], lengths[b]
+        ends = COCO17_BONE_ENDS
+        t, b = np.nonzero(ok[:, ends[:, 0]] & ok[:, ends[:, 1]] & np.isfinite(lengths)[None])
+        self.b_a, self.b_b, self.b_len = index[t, ends[b, 0]], index[t, ends[b, 1]], lengths[b]
         self.acc = self._acceleration_matrix(joints, frames, ok, index)
         self.anchor_scale = 1.0 / np.where(guessed, GUESSED_SIGMA_M, PLACED_SIGMA_M)[ok]
 

@@ -142,6 +142,12 @@ def test_replay_command_prints_figures_and_writes_poses(office_small, tmp_path, 
     assert load_poses(tracked / "poses3d.npz").num_frames == 24
     assert main(["replay", str(office_small), "--calibration", cal, "--track-gap", "-1"]) == 2
     assert "track gap must be 0" in capsys.readouterr().err
+    fitted = tmp_path / "f"
+    argv = ["replay", str(office_small), "--calibration", cal, "--track-gap", "5", "--skeleton-fit"]
+    assert main([*argv, "--out", str(fitted)]) == 0
+    assert not np.array_equal(load_poses(fitted / "poses3d.npz").joints, load_poses(tracked / "poses3d.npz").joints)
+    assert main([*argv[:4], "--skeleton-fit", "--out", str(tmp_path / "x")]) == 2
+    assert "needs --track-gap" in capsys.readouterr().err and not (tmp_path / "x").exists()
 
 
 def test_live_reconstruction_learns_the_floor_from_the_people_two_views_placed():

@@ -55,10 +55,11 @@ def filter_skeletons(
     last = np.full((2, K, 17, 3), np.nan) if before is None else np.asarray(before, float).copy()
     last_frames = np.array([frames[0] - 2, frames[0] - 1]) if len(frames) else np.zeros(2, int)
     for t, f in enumerate(frames):
-        if np.isfinite(joints[t]).all(-1).any():
-            terms = FrameTerms(joints[t], cameras, normalized[t], weights[t], lengths, guessed[t],
-                               carried(last, f - last_frames, joints[t]))  # fmt: skip
-            out[t] = terms.solve()
+        k = np.isfinite(joints[t]).all(-1).any(-1)  # (K,) the people of this frame
+        if k.any():
+            prior = carried(last[:, k], f - last_frames, joints[t, k])
+            out[t, k] = FrameTerms(joints[t, k], cameras, normalized[t, k], weights[t, k], lengths[k], guessed[t, k],
+                                   prior).solve()  # fmt: skip
         last, last_frames = np.stack([last[1], out[t]]), np.array([last_frames[1], f])
     return out
 

@@ -570,8 +570,9 @@ def test_two_cameras_gain_from_the_skeleton_fit_offline_and_causal(office_small)
     np.testing.assert_array_equal(np.isfinite(filtered.joints), np.isfinite(causal.joints))
     with pytest.raises(InputError, match="needs a limb tolerance"):
         reconstruct(session, labels, cams, ReconstructionConfig(limb_tolerance=None, skeleton_fit=True))
-    with pytest.raises(InputError, match="needs track_causal"):
-        LiveReconstructor(cams, ReconstructionConfig(skeleton_fit=True))
+    for live in (ReconstructionConfig(skeleton_fit=True), ReconstructionConfig(track_causal=True, skeleton_fit=True)):
+        with pytest.raises(InputError, match="needs track_causal"):
+            LiveReconstructor(cams, live)
 
 
 def test_the_causal_skeleton_fit_uses_no_later_frame_and_reaches_the_least_squares_minimum():

@@ -91,7 +91,7 @@ class LiveReconstructor:
         if self.config.track_gap and not self.config.track_causal:
             raise InputError("live reconstruction cannot look ahead: a track gap needs track_causal=True (the depth "
                              "of the last frame-sets before)")  # fmt: skip
-        if self.config.skeleton_fit and not self.config.track_causal:
+        if self.config.skeleton_fit and not (self.config.track_causal and self.config.track_gap):
             raise InputError("live reconstruction cannot look ahead: the skeleton fit needs track_causal=True (its "
                              "causal form, from the frame-sets before) and a track gap")  # fmt: skip
         self.cameras = list(cameras)

@@ -175,8 +175,10 @@ def _cmd_bench_subsets(args: argparse.Namespace) -> int:
            f"{sm['pcp.in_view.min']:.1f}): what the fields of view allow\n")  # fmt: skip
     cau = both["causal"]
     md += (f"\nCausal (rows marked so: a joint one view sees takes the depth of its last position, at most "
-           f"{CAUSAL_GAP} frames before, that two views placed): PCP mean {cau['pcp.mean']:.1f} % (min "
-           f"{cau['pcp.min']:.1f}, max {cau['pcp.max']:.1f}), MPJPE mean {cau['mpjpe_mm.mean']:.0f} mm\n")  # fmt: skip
+           f"{CAUSAL_GAP} frames before, that two views placed, then each frame's people solved from their views, "
+           f"bone lengths and the two frames before (the skeleton fit's causal form)): PCP mean "
+           f"{cau['pcp.mean']:.1f} % (min {cau['pcp.min']:.1f}, max {cau['pcp.max']:.1f}), MPJPE mean "
+           f"{cau['mpjpe_mm.mean']:.0f} mm\n")  # fmt: skip
     off = both["offline"]
     md += (f"\nOffline (rows marked so: a joint one view sees takes the depth of its track between frames at "
            f"most {OFFLINE_GAP} apart that two views placed, each person solved over the frames (skeleton fit), "

@@ -573,6 +573,9 @@ def test_two_cameras_gain_from_the_skeleton_fit_offline_and_causal(office_small)
     for live in (ReconstructionConfig(skeleton_fit=True), ReconstructionConfig(track_causal=True, skeleton_fit=True)):
         with pytest.raises(InputError, match="needs track_causal"):
             LiveReconstructor(cams, live)
+    with pytest.raises(InputError, match="needs a limb tolerance"):
+        LiveReconstructor(cams, ReconstructionConfig(track_gap=5, track_causal=True, skeleton_fit=True,
+                                                     limb_tolerance=None))  # fmt: skip
 
 
 def test_the_causal_skeleton_fit_uses_no_later_frame_and_reaches_the_least_squares_minimum():
@@ -615,3 +618,5 @@ def test_the_causal_skeleton_fit_uses_no_later_frame_and_reaches_the_least_squar
 
     ref = least_squares(residuals, terms.x0.reshape(-1), loss="soft_l1", xtol=1e-12, ftol=1e-12, gtol=1e-12)
     assert np.abs(solved - ref.x.reshape(K, 17, 3)).max() < 1e-4
+    alone = FrameTerms(joints[10, :1], cams, x[10, :1], w[10, :1], lengths[:1], guessed[10, :1], truth[10, :1] + 0.02)
+    np.testing.assert_array_equal(alone.solve(), solved[:1])  # whoever else is in the frame

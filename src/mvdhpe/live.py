@@ -94,6 +94,8 @@ class LiveReconstructor:
         if self.config.skeleton_fit and not (self.config.track_causal and self.config.track_gap):
             raise InputError("live reconstruction cannot look ahead: the skeleton fit needs track_causal=True (its "
                              "causal form, from the frame-sets before) and a track gap")  # fmt: skip
+        if self.config.skeleton_fit and self.config.limb_tolerance is None:
+            raise InputError("the skeleton fit starts from the body priors: it needs a limb tolerance (0.2)")
         self.cameras = list(cameras)
         self._recent: deque = deque(maxlen=max(self.config.track_gap, 2))  # LivePeople of the last frame-sets
         self._tracker = GeometricTracker(self.cameras, geometric, track)

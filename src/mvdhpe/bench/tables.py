@@ -10,9 +10,10 @@ scored (a person nobody reconstructed scores 0); estimates are compared in the c
 Rows marked offline also use later frames (``[reconstruct] track_gap`` and ``fill_gaps``, both
 :data:`OFFLINE_GAP`, ``skeleton_fit`` and ``smoothing = "savgol"``), as the paper's per-frame rows do not; rows
 marked causal use earlier frames only (``track_gap`` = :data:`CAUSAL_GAP` with ``track_causal``, and
-the skeleton fit's causal form), as a live stream can. Rows on a camera subset also give
-``pcp.in_view``: the PCP of the true joints inside a set camera's picture
-(:func:`mvdhpe.evaluation.in_view`), what its fields of view allow.
+the skeleton fit's causal form), as a live stream can, but for the people's bone lengths: every
+row takes them as medians over the recording, where a live stream has those of the frames so far.
+Rows on a camera subset also give ``pcp.in_view``: the PCP of the true joints inside a set
+camera's picture (:func:`mvdhpe.evaluation.in_view`), what its fields of view allow.
 """
 
 from __future__ import annotations

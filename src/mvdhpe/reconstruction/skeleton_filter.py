@@ -36,7 +36,7 @@ from .skeleton_fit import BONE_SIGMA_M, GUESSED_SIGMA_M, JUMP_M, MIN_DEPTH_M, PI
 #: such term 83.5 % (without the filter 95.3 / 80.4 %).
 PREDICTION_SIGMA_M = 0.1
 ITERATIONS = 10  # Levenberg-Marquardt steps per frame, at most
-CONVERGED_M = 1e-4  # ... ended when no joint moves farther in one
+CONVERGED_M = 1e-4  # ... a person's ended when none of their joints moves farther in one
 DAMPING = 1e-3  # the first step's damping, relative to the normal equations' diagonal
 
 
@@ -156,20 +156,26 @@ class FrameTerms:
         return (R[:, :2] - uv[:, :, None] * R[:, 2:3]) / z[:, None, None] * self.p_scale[:, :, None]
 
     def solve(self) -> np.ndarray:
-        """The people's joints (K, 17, 3) that minimise :meth:`cost`, NaN where unplaced."""
+        """The people's joints (K, 17, 3) after at most :data:`ITERATIONS` steps towards the minimum of
+        :meth:`cost` (NaN where unplaced). Each person stops on their own, once a step moves no joint
+        :data:`CONVERGED_M`, so that a person's result does not depend on who else is in the frame.
+        With clean detections the steps end within millimetres of the minimum; where many detections
+        are far off (tens of pixels), the reweighted steps shrink slowly and may end centimetres short."""
         X = self.x0.copy()
         cost = self.cost(X)
         lam = np.full(len(X), DAMPING)
+        active = np.ones(len(X), bool)
         for _ in range(ITERATIONS):
             H, g = self.normal_equations(X)
             diag = np.einsum("kii->ki", H)
             step = np.linalg.solve(H + lam[:, None, None] * diag[:, :, None] * np.eye(51), -g[..., None])[..., 0]
             trial = X + step.reshape(X.shape)
             new = self.cost(trial)
-            better = new < cost
+            better = active & (new < cost)
             X[better], cost[better] = trial[better], new[better]
             lam = np.where(better, lam / 3, lam * 10)
-            if np.abs(step).max() < CONVERGED_M:
+            active &= ~(better & (np.abs(step).max(axis=1) < CONVERGED_M))
+            if not active.any():
                 break
         return np.where(self.ok[..., None], X, np.nan)
 

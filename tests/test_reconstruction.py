@@ -109,6 +109,34 @@ def test_a_lone_joint_off_its_body_is_put_back_on_its_viewing_ray(rng):
     assert np.array_equal(fixed[~moved], joints[~moved], equal_nan=True)
 
 
+def test_a_lone_joint_beyond_its_bodys_reach_is_brought_back_on_its_ray():
+    """A knee that one view sees, its hip undetected: no bone checks it. Its depth pixel hit an
+    occluder 2.5 m in front, farther from the other hip than hip width and thigh reach together."""
+    from mvdhpe.reconstruction.body_priors import place_on_rays
+    from mvdhpe.skeleton import COCO17
+    from mvdhpe.synth.procedural import walking_people
+
+    truth = walking_people(1, 30, rng=np.random.default_rng(4)).joints  # (T, 1, 17, 3)
+    centre = truth.reshape(-1, 3).mean(axis=0) + [0.0, -6.0, 0.0]  # one camera 6 m away
+    ray = truth - centre
+    direction = ray / np.linalg.norm(ray, axis=-1, keepdims=True)
+    origin = np.broadcast_to(centre, truth.shape).copy()
+    hip, knee, ankle, wrist = (COCO17.index(n) for n in ("left_hip", "left_knee", "left_ankle", "left_wrist"))
+    lone = np.zeros(truth.shape[:3], bool)
+    lone[10, 0, [knee, ankle]] = lone[12, 0, wrist] = True
+    joints = truth.copy()
+    joints[10, 0, [hip, ankle]] = np.nan  # undetected
+    joints[10, 0, knee] -= 2.5 * direction[10, 0, knee]
+    joints[12, 0, COCO17.index("left_elbow")] = np.nan
+    joints[12, 0, wrist] -= 0.3 * direction[12, 0, wrist]  # within its reach: kept
+    fixed, moved = place_on_rays(joints, lone, origin, direction)
+    assert moved[10, 0, knee] and moved.sum() == 1
+    on_ray = np.cross(fixed[10, 0, knee] - centre, direction[10, 0, knee])
+    assert np.linalg.norm(on_ray) < 1e-9  # stays on its ray
+    assert np.linalg.norm(fixed[10, 0, knee] - truth[10, 0, knee]) < 0.3  # was 2.5 m off
+    assert np.array_equal(fixed[~moved], joints[~moved], equal_nan=True)
+
+
 def test_a_side_only_one_view_ever_sees_is_placed_from_the_other_side():
     """The left side's depth reads an occluder 1.5 m in front in every frame: the shoulders' width is
     never measured, so it comes from the flank (typical build) and the left arm hangs from there."""

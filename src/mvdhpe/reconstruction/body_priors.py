@@ -8,14 +8,18 @@ restores the length best replaces it, when one does so within the tolerance.
 A joint that only one view sees keeps that view's 2D ray, which is reliable, while its
 depth pixel may have hit what is behind or in front of the person: when it has no estimate or
 breaks its bone length, :func:`place_on_rays` puts it on the ray at the person's bone length
-from a neighbouring joint, then the head joints near where the head sits on the trunk. Lengths of a side never
-measured are taken from the other side, else from one view's depth when that is plausible,
-else from the typical build (:data:`mvdhpe.skeleton.TYPICAL_BONE_SHARES`).
+from a neighbouring joint; one whose neighbour is missing, when its depth puts it beyond what the
+bones between it and the rest of the body reach, goes to the point of its ray nearest the body;
+then the head joints near where the head sits on the trunk. Lengths of a side never measured are
+taken from the other side, else from one view's depth when that is plausible, else from the
+typical build (:data:`mvdhpe.skeleton.TYPICAL_BONE_SHARES`).
 """
 
 from __future__ import annotations
 
 import numpy as np
+from scipy import sparse
+from scipy.sparse.csgraph import shortest_path
 
 from ..skeleton import (
     COCO17,
@@ -168,7 +172,9 @@ def place_on_rays(
     joint (``missed``); else the point of the ray nearest the anchor. A lone joint that fits its
     bone anchors the next ones; a person-frame that no two views placed starts from its trunk
     joints as its depth placed them, with bone lengths from the frames where one view's depth
-    measured both ends (a person only one camera sees). The head joints go last
+    measured both ends (a person only one camera sees). A lone joint with no anchor next to it
+    whose depth lies beyond its bones' reach from an anchor goes to its ray's point nearest that
+    anchor (:func:`_bring_within_reach`). The head joints go last
     (:func:`place_head_on_rays`). ``reference``: known bone lengths (K, B) as in
     :func:`repair_limbs`. Returns the joints and a (T, K, 17) mask of those moved.
     """
@@ -197,8 +203,48 @@ def place_on_rays(
         s_best = s[:, 0] + pick * (s[:, 1] - s[:, 0])
         out[t, k, b] = origin[t, k, b] + s_best[:, None] * direction[t, k, b]
         moved[t, k, b] = anchor[t, k, b] = True
+    out, beyond = _bring_within_reach(out, lone & ~checked, origin, direction, anchor, ref, tolerance)
     out, head = place_head_on_rays(out, lone, origin, direction, good, window)
-    return out, moved | head
+    return out, moved | beyond | head
+
+
+def _reach_lengths(ref: np.ndarray) -> np.ndarray:
+    """(K, 17, 17) the length of the shortest chain of bones (lengths ``ref`` (K, B)) between two
+    joints: as far apart as a person can hold them; inf where no known bones join them (the head)."""
+    ends = COCO17_BONE_ENDS
+    out = np.full((len(ref), 17, 17), np.inf)
+    for k, lengths in enumerate(ref):
+        ok = np.isfinite(lengths) & (lengths > 0)
+        graph = sparse.csr_matrix((lengths[ok], (ends[ok, 0], ends[ok, 1])), shape=(17, 17))
+        out[k] = shortest_path(graph, directed=False)
+    return out
+
+
+def _bring_within_reach(
+    joints: np.ndarray, unchecked: np.ndarray, origin: np.ndarray, direction: np.ndarray, anchor: np.ndarray,
+    ref: np.ndarray, tolerance: float,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Lone body joints that no bone checked (``unchecked`` (T, K, 17): the joint next to them on the
+    body is missing) whose depth puts them farther from an ``anchor`` joint of their person than the
+    bones between them reach (lengths ``ref`` (K, B), plus ``tolerance``): the depth pixel hit
+    something in front of or behind the person. Each is moved to the point of its ray nearest the
+    anchor joint with the shortest reach. Returns the joints and a (T, K, 17) mask of those moved."""
+    out = joints.copy()
+    moved = np.zeros(unchecked.shape, bool)
+    t, k, b = np.nonzero(unchecked & np.isfinite(joints).all(-1) & np.isfinite(direction).all(-1))
+    if not len(t):
+        return out, moved
+    reach = _reach_lengths(ref)[k, b] * (1.0 + tolerance)  # (M, 17)
+    dist = np.linalg.norm(joints[t, k] - joints[t, k, b][:, None], axis=-1)  # (M, 17)
+    valid = anchor[t, k] & np.isfinite(reach) & np.isfinite(dist)
+    beyond = (valid & (dist > reach)).any(axis=1)
+    t, k, b = t[beyond], k[beyond], b[beyond]
+    nearest = np.argmin(np.where(valid, reach, np.inf)[beyond], axis=1)
+    o, d = origin[t, k, b], direction[t, k, b]
+    s = np.maximum(np.einsum("mi,mi->m", joints[t, k, nearest] - o, d), 0.0)
+    out[t, k, b] = o + s[:, None] * d
+    moved[t, k, b] = True
+    return out, moved
 
 
 def _pick_crossing(

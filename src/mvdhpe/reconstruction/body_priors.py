@@ -226,7 +226,7 @@ def _bring_within_reach(
 ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """Lone body joints that no bone checked (``unchecked`` (T, K, 17): the joint next to them on the
     body is missing) whose depth puts them farther from an ``anchor`` joint of their person than the
-    bones between them reach (lengths ``ref`` (K, B), plus ``tolerance``): the depth pixel hit
+    bones between them reach (lengths ``ref`` (K, B)), by more than the share ``tolerance``: the depth pixel hit
     something in front of or behind the person. Each is moved to the point of its ray nearest the
     anchor joint with the shortest reach. Returns the joints and a (T, K, 17) mask of those moved."""
     out = joints.copy()

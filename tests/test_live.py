@@ -172,14 +172,14 @@ def test_two_cameras_live_gain_from_the_causal_track_and_keep_what_two_views_pla
     per_frame = to_poses(replay(session, cams).people)
     causal = to_poses(replay(session, cams, config=ReconstructionConfig(track_gap=5, track_causal=True)).people)
     a, c = (evaluate_poses(p, whole.load_gt_poses()).summary() for p in (per_frame, causal))
-    assert c["pcp.average"] >= a["pcp.average"] + 2.5, (a, c)  # measured 86.9 -> 91.0 %
-    assert c["mpjpe_mm"] <= a["mpjpe_mm"] - 15.0, (a, c)  # 82.0 -> 52.4 mm
+    assert c["pcp.average"] >= a["pcp.average"] + 5.0, (a, c)  # measured 86.9 -> 94.4 %
+    assert c["mpjpe_mm"] <= a["mpjpe_mm"] - 15.0, (a, c)  # 82.0 -> 54.8 mm
     assert np.array_equal(causal.ids, per_frame.ids)
     two = per_frame.views >= 2
     np.testing.assert_array_equal(causal.joints[two], per_frame.joints[two])
     fit = ReconstructionConfig(track_gap=5, track_causal=True, skeleton_fit=True)
     fitted = evaluate_poses(to_poses(replay(session, cams, config=fit).people), whole.load_gt_poses()).summary()
-    assert fitted["pcp.average"] >= c["pcp.average"] - 0.5, (c, fitted)  # measured 91.0 -> 91.3 %
-    assert fitted["mpjpe_mm"] <= c["mpjpe_mm"] - 3.0, (c, fitted)  # 52.4 -> 46.6 mm
+    assert fitted["pcp.average"] >= c["pcp.average"] - 0.5, (c, fitted)  # measured 94.4 -> 94.7 %
+    assert fitted["mpjpe_mm"] <= c["mpjpe_mm"] - 3.0, (c, fitted)  # 54.8 -> 48.2 mm
     with pytest.raises(InputError, match="cannot look ahead"):
         LiveReconstructor(cams, ReconstructionConfig(track_gap=5))

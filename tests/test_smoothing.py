@@ -80,3 +80,34 @@ def test_short_gaps_are_filled_from_the_frames_around_them():
     assert fill_gaps(poses, 0)[0] == poses
     with pytest.raises(InputError, match="0 or more"):
         fill_gaps(poses, -1)
+
+
+def test_the_causal_hold_keeps_a_missing_joints_offset_from_the_trunk_from_earlier_frames_only():
+    from mvdhpe.reconstruction.gaps import hold_missing
+    from mvdhpe.skeleton import COCO17
+    from mvdhpe.synth.procedural import walking_people
+
+    truth = walking_people(2, 40, rng=np.random.default_rng(2)).joints  # (40, 2, 17, 3)
+    wrist, hip = COCO17.index("left_wrist"), COCO17.index("left_hip")
+    joints = truth.copy()
+    joints[10:13, 0, wrist] = np.nan  # 3 frames: held
+    joints[20:28, 0, wrist] = np.nan  # 8 frames: the first 5 held, the rest left missing
+    joints[5:7, 1, hip] = np.nan  # a trunk joint: held at its position
+    joints[30:33, 1] = np.nan  # the person absent: nothing held
+    before = truth[:3].copy()
+    joints[0, 0, wrist] = np.nan  # the first frame: held from the frames before, when given
+    out, held = hold_missing(joints, 5, before)
+    assert held.sum() == 1 + 3 + 5 + 2
+    assert held[0, 0, wrist] and held[10:13, 0, wrist].all() and held[20:25, 0, wrist].all()
+    assert np.isnan(out[25:28, 0, wrist]).all() and np.isnan(out[30:33, 1]).all()
+    np.testing.assert_array_equal(out[~held], joints[~held])  # placed joints untouched
+    # the wrist keeps its offset from the trunk of frame 9: it walks on with the body, errs by its swing only
+    trunk = truth[:, 0, [5, 6, 11, 12]].mean(axis=1)
+    np.testing.assert_allclose(out[10:13, 0, wrist], trunk[10:13] + truth[9, 0, wrist] - trunk[9], atol=1e-12)
+    assert np.linalg.norm(out[10:13, 0, wrist] - truth[10:13, 0, wrist], axis=-1).max() < 0.1
+    np.testing.assert_array_equal(out[5:7, 1, hip], truth[[4, 4], 1, hip])  # no trunk there: held in place
+    # causal: a frame's result does not depend on any later frame
+    later = joints.copy()
+    later[13:] += 1.0
+    np.testing.assert_array_equal(hold_missing(later, 5, before)[0][:13], out[:13])
+    assert not hold_missing(joints, 5)[1][0].any()  # without frames before, the first frame holds nothing

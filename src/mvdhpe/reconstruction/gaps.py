@@ -1,4 +1,4 @@
-"""Short gaps in a person's joint tracks, filled from the frames around them (offline).
+"""Short gaps in a person's joint tracks, filled from the frames around them (offline) or before them (causal).
 
 A joint that no view saw for a few frames (hidden behind the body or someone else, or below
 the detector's confidence) is missing there although the person is reconstructed. When the
@@ -7,6 +7,11 @@ after it, it is interpolated linearly in time: as an offset from the person's tr
 mean of shoulders and hips) when the trunk is placed in every frame from one end to the other
 (the person walks on while an arm is hidden), else as a position. Filled joints get ``views``
 0. It uses the frame after the gap, so it is for recordings, not for live use.
+
+:func:`hold_missing` is the causal form, which the causal track runs (``ReconstructionConfig(track_gap=N,
+track_causal=True)``, live streams): a joint missing in a frame of its person, placed at most N
+frames before, keeps its offset from the trunk centre of that frame (its position, when either
+frame lacks the trunk).
 """
 
 from __future__ import annotations
@@ -50,6 +55,28 @@ def fill_gaps(poses: Poses3D, max_gap: int = 5) -> tuple[Poses3D, int]:
     views_now[t, slot[t, k]] = base[t, k]
     views = np.where(marked, 0, views_now)
     return poses.with_tracks(filled, slot, views), n
+
+
+def hold_missing(joints: np.ndarray, max_gap: int, before: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Joints (T, K, J, 3) (slot k: the same person in every frame) with each joint that is missing where
+    its person has others placed, but was placed at most ``max_gap`` frames before, held there (see the
+    module); ``before`` (G, K, J, 3): the frames just before the first (NaN: unknown). Returns the joints
+    and which were held (T, K, J). Earlier frames only: no frame depends on a later one."""
+    G = 0 if before is None else len(before)
+    X = joints if before is None else np.concatenate([np.asarray(before, float), joints])
+    placed = np.isfinite(X).all(axis=-1)  # (G + T, K, J)
+    centre = X[:, :, TRUNK].mean(axis=2)  # (G + T, K, 3), NaN unless the whole trunk is placed
+    out, held = X.copy(), np.zeros(placed.shape, bool)
+    last = np.full(placed.shape[1:], -(max_gap + 1))  # (K, J) frame index each joint was last placed in
+    for t in range(len(X)):
+        hold = ~placed[t] & placed[t].any(axis=-1)[:, None] & (t - last <= max_gap) & (t >= G)
+        k, j = np.nonzero(hold)
+        s = last[k, j]
+        offset = np.isfinite(centre[t, k]).all(-1) & np.isfinite(centre[s, k]).all(-1)
+        out[t, k, j] = np.where(offset[:, None], centre[t, k] + X[s, k, j] - centre[s, k], X[s, k, j])
+        held[t, k, j] = True
+        last = np.where(placed[t], t, last)
+    return out[G:], held[G:]
 
 
 def _gaps(finite: np.ndarray, present: np.ndarray, max_gap: int) -> list[tuple[int, int]]:

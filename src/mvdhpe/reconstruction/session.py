@@ -21,6 +21,7 @@ from ..poses import Poses3D, load_poses, save_poses
 from ..skeleton import COCO17_BONES, joint_set, richest_skeleton
 from .body_priors import place_on_rays, reference_lengths, repair_limbs
 from .depth_constrained import ReconstructionConfig, triangulate_with_depth
+from .gaps import hold_missing
 from .lone_people import Floor, ankle_floor, stand_lone_people
 from .markers import triangulate_markers
 from .pictorial import select_pictorial
@@ -256,6 +257,12 @@ def _reconstruct_group(
                 else:
                     joints = fit_skeletons(*fit)
                     log.info("skeleton fit: each person solved over %d frames", T)
+            if cfg.track_causal:
+                joints, held = hold_missing(joints, cfg.track_gap, _earlier(recent, obs.persons, frames,
+                                                                            cfg.track_gap, J, min_views=1))  # fmt: skip
+                views = np.where(held.reshape(-1), 0, views)
+                log.info("%d joints that no view placed held at their last offset from the trunk (causal)",
+                         int(held.sum()))  # fmt: skip
     seen = np.isfinite(joints).all(axis=-1).any(axis=-1)
     ids = np.where(seen, obs.persons[None, :], -1)
     log.info("reconstructed %d person-frames over %d frames", int(seen.sum()), T)

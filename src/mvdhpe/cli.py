@@ -689,7 +689,8 @@ def build_parser() -> argparse.ArgumentParser:
                      "this many apart, that two views placed (offline; helps 2-3 cameras; default 0: off)")  # fmt: skip
     rec.add_argument("--track-causal", action="store_true",
                      help="with --track-gap: the depth of the last frame, at most that many back, that two views "
-                     "placed the joint in (earlier frames only, as a live stream has them)")  # fmt: skip
+                     "placed the joint in, and a joint that no view placed held at its last offset from the trunk "
+                     "(earlier frames only, as a live stream has them)")  # fmt: skip
     rec.add_argument("--skeleton-fit", action="store_true",
                      help="solve each person's joints together over the frames: every view's detections, the "
                      "person's bone lengths, smooth motion (helps 2-3 cameras; with --track-causal its causal "

@@ -52,6 +52,7 @@ class ReconstructionConfig:
     # that two views placed (track_depth.py); 0: off, every frame on its own
     track_gap: int = 0
     track_causal: bool = False  # ... from the last such frame before instead, at most track_gap back (live streams)
+    # (and a joint that no view placed keeps its offset from the trunk of its last frame, at most track_gap back)
     # each person's joints then solved together over the frames, as one smoothly moving skeleton of fixed
     # bone lengths that fits every view's detections (skeleton_fit.py); with track_causal, frame by frame
     # from the frames before (skeleton_filter.py)

@@ -176,7 +176,9 @@ def _cmd_bench_subsets(args: argparse.Namespace) -> int:
     cau = both["causal"]
     md += (f"\nCausal (rows marked so: a joint one view sees takes the depth of its last position, at most "
            f"{CAUSAL_GAP} frames before, that two views placed, then each frame's people solved from their views, "
-           f"bone lengths and the two frames before (the skeleton fit's causal form)): PCP mean "
+           f"bone lengths and the two frames before (the skeleton fit's causal form), and a joint that no view "
+           f"placed keeps its offset from the trunk of the last frame, at most {CAUSAL_GAP} before, that placed it): "
+           f"PCP mean "
            f"{cau['pcp.mean']:.1f} % (min {cau['pcp.min']:.1f}, max {cau['pcp.max']:.1f}), MPJPE mean "
            f"{cau['mpjpe_mm.mean']:.0f} mm\n")  # fmt: skip
     off = both["offline"]

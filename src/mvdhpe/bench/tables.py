@@ -9,9 +9,10 @@ scored (a person nobody reconstructed scores 0); estimates are compared in the c
 (rows without metric scale after the similarity that maps their cameras onto the true ones).
 Rows marked offline also use later frames (``[reconstruct] track_gap`` and ``fill_gaps``, both
 :data:`OFFLINE_GAP`, ``skeleton_fit`` and ``smoothing = "savgol"``), as the paper's per-frame rows do not; rows
-marked causal use earlier frames only (``track_gap`` = :data:`CAUSAL_GAP` with ``track_causal``, and
-the skeleton fit's causal form), as a live stream can, but for the people's bone lengths: every
-row takes them as medians over the recording, where a live stream has those of the frames so far.
+marked causal use earlier frames only (``track_gap`` = :data:`CAUSAL_GAP` with ``track_causal``, which
+also holds joints that no view placed, and the skeleton fit's causal form), as a live stream can, but
+for the people's bone lengths: every row takes them as medians over the recording, where a live
+stream has those of the frames so far.
 Rows on a camera subset also give ``pcp.in_view``: the PCP of the true joints inside a set
 camera's picture (:func:`mvdhpe.evaluation.in_view`), what its fields of view allow.
 """
@@ -57,7 +58,8 @@ class Row:
     similarity: bool = False  # scored after the similarity that best maps the cameras onto the true ones
     subset: tuple[int, ...] | None = None  # these cameras only, associated by appearance among themselves
     offline: bool = False  # lone joints take their track's depth, skeleton fit, gaps filled (OFFLINE_GAP), smoothed
-    causal: bool = False  # joints one view sees take the depth of their last position two views placed (CAUSAL_GAP)
+    causal: bool = False  # joints one view sees take the depth of their last position two views placed (CAUSAL_GAP),
+    # joints no view placed are held, and each frame is solved from the frames before (skeleton filter)
 
 
 def table2_rows(seed: int = 0) -> tuple[Row, ...]:
